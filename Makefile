@@ -1,0 +1,33 @@
+# make test / make train / make bench: each creates .venv and installs the project on first use.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# CPU installs pin torch 2.13.0; on a GPU machine install your CUDA torch into .venv first
+# (or pass TORCH="torch==X.Y.Z" with an index that serves CUDA builds): an importable torch is kept.
+TORCH ?= torch==2.13.0
+STAMP := $(VENV)/.o3f-installed
+
+.PHONY: test train bench vulkan install clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH)"
+	$(PY) -m pip install -q -e ".[test]"
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+vulkan:
+	@bash scripts/ensure_vulkan.sh
+
+test: install vulkan
+	$(PY) -m pytest -q
+
+train: install vulkan
+	$(PY) train.py env=O3FGrasp-v0
+
+bench: install vulkan
+	$(PY) benchmarks/sim_throughput.py
+
+clean:
+	rm -rf $(VENV) build dist *.egg-info

@@ -1,0 +1,35 @@
+"""The project's YAML configs, read from the installed package (configs/ ships as
+o3f_maniskill.configs), so tasks get their defaults the same way from a clone or a wheel."""
+
+from __future__ import annotations
+
+import copy
+from functools import lru_cache
+from importlib import resources
+
+import yaml
+
+ENV_IDS = ("O3FGrasp-v0",)
+
+
+@lru_cache(maxsize=None)
+def _read_env_yaml(env_id: str) -> dict:
+    if env_id not in ENV_IDS:
+        raise ValueError(f"unknown O3F env id {env_id!r}; known: {', '.join(ENV_IDS)}")
+    text = resources.files("o3f_maniskill.configs").joinpath("env", f"{env_id}.yaml").read_text()
+    return yaml.safe_load(text)
+
+
+def load_env_config(env_id: str) -> dict:
+    """The env's config file as a dict (a fresh copy, safe to modify)."""
+    return copy.deepcopy(_read_env_yaml(env_id))
+
+
+def task_defaults(env_id: str, overrides: dict) -> dict:
+    """The env's `task` block with `overrides` applied; unknown override keys are an error."""
+    cfg = load_env_config(env_id)["task"]
+    unknown = sorted(set(overrides) - set(cfg))
+    if unknown:
+        raise TypeError(f"{env_id}: unknown option(s) {unknown}; allowed: {sorted(cfg)}")
+    cfg.update(overrides)
+    return cfg

@@ -1,0 +1,6 @@
+"""O3F ManiSkill tasks (installed as o3f_maniskill.tasks); importing registers their env IDs."""
+
+from o3f_maniskill.tasks.grasp import O3FGraspEnv
+from o3f_maniskill.tasks.table import ClutterTableEnv
+
+__all__ = ["ClutterTableEnv", "O3FGraspEnv"]

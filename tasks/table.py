@@ -1,0 +1,280 @@
+"""ClutterTableEnv: the shared clutter-table base of the O3F tasks.
+
+A ManiSkill table (TableSceneBuilder) with a robot and a fixed number of object slots built
+once in every sub-scene. Each episode a subclass decides, per env, which slots are active and
+where they go (`_sample_layout`); inactive slots are parked at rest on the floor behind the
+robot inside their own sub-scene, and are never part of success, failure or the scene state's
+active mask.
+
+The "table top" of the O3F tasks is the paper's 50 x 70 cm workspace: a footprint on
+ManiSkill's (larger) table, drawn as a mat when the scene renders. An object whose centre
+leaves that footprint, or sinks `drop_below` under the table top, counts as dropped.
+
+Everything is batched: `_initialize_episode(env_idx)` touches only the envs in env_idx (partial
+resets on physx_cuda); loops run over object slots and robot links, never over envs. Random
+numbers come from ManiSkill's per-env `_batched_episode_rng`, so one seed gives one scene on
+physx_cpu and physx_cuda, whatever the number of envs.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+
+import numpy as np
+import sapien
+import torch
+
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
+from mani_skill.utils.geometry.trimesh_utils import get_component_mesh
+from mani_skill.utils.scene_builder.table import TableSceneBuilder
+from mani_skill.utils.structs import Actor, Pose
+from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
+
+from o3f_maniskill.config import task_defaults
+from o3f_maniskill.vulkan import vulkan_errors_explained
+
+PANDA_BASE_POSE = sapien.Pose(p=[-0.615, 0, 0])  # where TableSceneBuilder puts the Panda
+TABLE_HEIGHT = 0.9196429  # TableSceneBuilder: table top at z = 0, floor at -TABLE_HEIGHT
+
+
+@dataclass
+class SlotSpec:
+    """One object slot, identical in every sub-scene."""
+
+    name: str
+    half_size: tuple[float, float, float]
+    color: tuple[float, float, float, float]
+
+
+@dataclass
+class Layout:
+    """Where a reset puts the objects of the envs being reset (b = len(env_idx))."""
+
+    positions: torch.Tensor  # (b, N, 3) absolute, ignored for inactive slots
+    quats: torch.Tensor  # (b, N, 4) wxyz
+    active: torch.Tensor  # (b, N) bool
+    target_index: torch.Tensor  # (b,) long, slot of the task's target
+    level: torch.Tensor  # (b,) long, task-defined difficulty index
+
+
+class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
+    """Base for O3F clutter tasks; subclasses set `ENV_ID` and implement `_slot_specs`,
+    `_sample_layout` and `evaluate` (calling `_failure_checks`)."""
+
+    ENV_ID: str = ""
+    SUPPORTED_ROBOTS = ["panda"]
+    SUPPORTED_REWARD_MODES = ("dense", "normalized_dense", "sparse", "none")
+
+    def __init__(self, *args, robot_uids=None, control_mode=None, **kwargs):
+        task_keys = set(task_defaults(self.ENV_ID, {}))
+        overrides = {k: kwargs.pop(k) for k in list(kwargs) if k in task_keys}
+        if robot_uids is not None:
+            overrides["robot_uids"] = robot_uids
+        if control_mode is not None:
+            overrides["control_mode"] = control_mode
+        self.cfg = task_defaults(self.ENV_ID, overrides)
+        self._check_cfg()
+        super().__init__(
+            *args, robot_uids=self.cfg["robot_uids"], control_mode=self.cfg["control_mode"], **kwargs
+        )
+
+    # ------------------------------------------------------------------ config
+    def _check_cfg(self):
+        robot = self.cfg["robot_uids"]
+        if robot not in self.SUPPORTED_ROBOTS:
+            raise ValueError(f"{self.ENV_ID}: robot_uids={robot!r} is not supported; allowed: {self.SUPPORTED_ROBOTS}")
+        size = self.cfg["table_size"]
+        if len(size) != 2 or min(size) <= 0:
+            raise ValueError(f"{self.ENV_ID}: table_size={size!r} must be two positive lengths (x, y) in metres")
+
+    @property
+    def _default_sim_config(self):
+        # Clutter means many contacts per sub-scene: the GPU buffers are raised well above
+        # ManiSkill's defaults (stack-notes.md).
+        return SimConfig(
+            gpu_memory_config=GPUMemoryConfig(
+                max_rigid_contact_count=2**21, max_rigid_patch_count=2**19, found_lost_pairs_capacity=2**25
+            )
+        )
+
+    @property
+    def _default_sensor_configs(self):
+        pose = sapien_utils.look_at(eye=[0.35, 0.0, 0.55], target=[-0.1, 0.0, 0.05])
+        return [CameraConfig("base_camera", pose=pose, width=128, height=128, fov=np.pi / 2, near=0.01, far=100)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at(eye=[0.45, 0.55, 0.55], target=[-0.1, 0.0, 0.05])
+        return CameraConfig("render_camera", pose=pose, width=512, height=512, fov=1.0, near=0.01, far=100)
+
+    # ------------------------------------------------------------------ scene building
+    def _reconfigure(self, options=dict()):
+        # Building the scene is where SAPIEN first needs Vulkan: explain a missing driver.
+        with vulkan_errors_explained():
+            super()._reconfigure(options)
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, PANDA_BASE_POSE)
+
+    @abc.abstractmethod
+    def _slot_specs(self) -> list[SlotSpec]:
+        """The object slots every sub-scene gets (slot order is the scene state's order)."""
+
+    def _load_scene(self, options: dict):
+        self.table_scene = TableSceneBuilder(env=self, robot_init_qpos_noise=self.cfg["robot_init_qpos_noise"])
+        self.table_scene.build()
+        specs = self._slot_specs()
+        parks = [self._park_position(i, s.half_size[2]) for i, s in enumerate(specs)]
+        self.objects: list[Actor] = [self._build_box(s, p) for s, p in zip(specs, parks)]
+        self.object_half_sizes = torch.tensor([s.half_size for s in specs], dtype=torch.float32, device=self.device)
+        self.num_slots = len(specs)
+        self._park_positions = torch.stack(parks).to(self.device)
+        if self.scene.can_render():
+            self._build_footprint_mat()
+        n = self.num_envs
+        self.object_active = torch.zeros((n, self.num_slots), dtype=torch.bool, device=self.device)
+        self.target_index = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.level = torch.zeros(n, dtype=torch.long, device=self.device)
+
+    def _build_box(self, spec: SlotSpec, park: torch.Tensor) -> Actor:
+        builder = self.scene.create_actor_builder()
+        builder.add_box_collision(half_size=spec.half_size)
+        if self.scene.can_render():  # visuals need a render device; physics-only runs skip them
+            builder.add_box_visual(half_size=spec.half_size, material=sapien.render.RenderMaterial(base_color=spec.color))
+        builder.initial_pose = sapien.Pose(p=park.tolist())
+        return builder.build(name=spec.name)
+
+    def _build_footprint_mat(self):
+        sx, sy = self.cfg["table_size"]
+        builder = self.scene.create_actor_builder()
+        builder.add_box_visual(
+            half_size=[sx / 2, sy / 2, 5e-4],
+            material=sapien.render.RenderMaterial(base_color=[0.55, 0.62, 0.70, 1.0]),
+        )
+        cx, cy = self.cfg["table_center"]
+        builder.initial_pose = sapien.Pose(p=[cx, cy, -4e-4])
+        self.footprint_mat = builder.build_kinematic(name="o3f_table_top")
+
+    def _park_position(self, slot: int, half_height: float) -> torch.Tensor:
+        """Rest position of an inactive slot: on the floor behind the robot, one spot per slot."""
+        x, y0 = self.cfg["park_xy"]
+        return torch.tensor([x, y0 + slot * self.cfg["park_pitch"], -TABLE_HEIGHT + half_height])
+
+    def _after_reconfigure(self, options: dict):
+        self._cache_link_boxes()
+
+    def _cache_link_boxes(self):
+        """Robot links as oriented boxes: each link's collision meshes bounded in the link frame,
+        computed once (the meshes never change) and posed by the link's pose at query time."""
+        links, centers, halves = [], [], []
+        for link in self.agent.robot.get_links():
+            mesh = get_component_mesh(link._objs[0], to_world_frame=False)
+            if mesh is None:  # links without collision geometry (e.g. the TCP frame)
+                continue
+            lo, hi = mesh.bounds
+            links.append(link)
+            centers.append((lo + hi) / 2)
+            halves.append((hi - lo) / 2)
+        self.box_links = links
+        self.link_names = [link.name for link in links]
+        self.link_box_offsets = torch.tensor(np.array(centers), dtype=torch.float32, device=self.device)
+        self.link_half_sizes = torch.tensor(np.array(halves), dtype=torch.float32, device=self.device)
+        excluded = set(self.cfg["table_collision_exclude"])
+        unknown = excluded - set(l.name for l in self.agent.robot.get_links())
+        if unknown:
+            raise ValueError(f"{self.ENV_ID}: table_collision_exclude names unknown links {sorted(unknown)}")
+        self._collision_links = [link for link in links if link.name not in excluded]
+
+    # ------------------------------------------------------------------ episodes
+    @abc.abstractmethod
+    def _sample_layout(self, env_idx: torch.Tensor, options: dict) -> Layout:
+        """Per-env object placement for the envs in env_idx."""
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            self.table_scene.initialize(env_idx)
+            layout = self._sample_layout(env_idx, options)
+            b = len(env_idx)
+            zeros = torch.zeros((b, 3))
+            for i, obj in enumerate(self.objects):
+                active = layout.active[:, i]
+                p = torch.where(active[:, None], layout.positions[:, i], self._park_positions[i].expand(b, 3))
+                q = torch.where(active[:, None], layout.quats[:, i], torch.tensor([1.0, 0, 0, 0]).expand(b, 4))
+                obj.set_pose(Pose.create_from_pq(p=p, q=q))
+                obj.set_linear_velocity(zeros)
+                obj.set_angular_velocity(zeros)
+            self.object_active[env_idx] = layout.active
+            self.target_index[env_idx] = layout.target_index
+            self.level[env_idx] = layout.level
+
+    def _batched_uniform(self, env_idx: torch.Tensor, count: int) -> torch.Tensor:
+        """(b, count) uniforms in [0, 1) from each env's own seeded RNG (one call per reset)."""
+        u = self._batched_episode_rng[env_idx].random_sample(count)
+        return torch.as_tensor(np.asarray(u, dtype=np.float32).reshape(len(env_idx), count), device=self.device)
+
+    # ------------------------------------------------------------------ state
+    def object_poses(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, N, 3) centres and (B, N, 4) wxyz quaternions of all slots."""
+        p = torch.stack([o.pose.p for o in self.objects], dim=1)
+        q = torch.stack([o.pose.q for o in self.objects], dim=1)
+        return p, q
+
+    def link_boxes(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Robot links as oriented boxes: centres (B, L, 3), quats (B, L, 4), half sizes (B, L, 3)."""
+        p = torch.stack([link.pose.p for link in self.box_links], dim=1)
+        q = torch.stack([link.pose.q for link in self.box_links], dim=1)
+        centers = p + quaternion_apply(q, self.link_box_offsets.expand_as(p))
+        return centers, q, self.link_half_sizes.expand_as(p)
+
+    def table_box(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The table-top footprint as a box whose top face is the table surface: centre (3,), half size (3,)."""
+        (cx, cy), (sx, sy) = self.cfg["table_center"], self.cfg["table_size"]
+        half_t = 0.025  # nominal slab thickness; only the top face matters
+        return (torch.tensor([cx, cy, -half_t], device=self.device),
+                torch.tensor([sx / 2, sy / 2, half_t], device=self.device))
+
+    def get_scene_state(self) -> dict[str, torch.Tensor]:
+        """Batched scene state for the O3F layer (voxelisation, options, rewards): no voxels here."""
+        centers, quats = self.object_poses()
+        link_c, link_q, link_h = self.link_boxes()
+        table_c, table_h = self.table_box()
+        return dict(
+            object_centers=centers,
+            object_quats=quats,
+            object_half_sizes=self.object_half_sizes.expand(self.num_envs, -1, -1),
+            object_active=self.object_active.clone(),
+            target_index=self.target_index.clone(),
+            link_centers=link_c,
+            link_quats=link_q,
+            link_half_sizes=link_h,
+            table_center=table_c.expand(self.num_envs, 3),
+            table_half_size=table_h.expand(self.num_envs, 3),
+            qpos=self.agent.robot.get_qpos(),
+            qvel=self.agent.robot.get_qvel(),
+            tcp_pos=self.agent.tcp.pose.p,
+        )
+
+    # ------------------------------------------------------------------ failure
+    def objects_dropped(self, centers: torch.Tensor) -> torch.Tensor:
+        """(B, N) bool: active objects off the table-top footprint or under its surface."""
+        (cx, cy), (sx, sy) = self.cfg["table_center"], self.cfg["table_size"]
+        off_x = (centers[..., 0] - cx).abs() > sx / 2
+        off_y = (centers[..., 1] - cy).abs() > sy / 2
+        sunk = centers[..., 2] < -self.cfg["drop_below"]
+        return (off_x | off_y | sunk) & self.object_active
+
+    def robot_table_contact_force(self) -> torch.Tensor:
+        """(B,) the largest contact force between a robot link (not excluded) and the table."""
+        table = self.table_scene.table
+        forces = [self.scene.get_pairwise_contact_forces(link, table).norm(dim=-1) for link in self._collision_links]
+        return torch.stack(forces, dim=1).max(dim=1).values
+
+    def _failure_checks(self, centers: torch.Tensor) -> dict[str, torch.Tensor]:
+        dropped = self.objects_dropped(centers).any(dim=1)
+        collision = self.robot_table_contact_force() > self.cfg["table_collision_force"]
+        return dict(fail=dropped | collision, fail_dropped=dropped, fail_table_collision=collision)
+
