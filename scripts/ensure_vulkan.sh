@@ -46,7 +46,11 @@ case "$codename" in
     list=/etc/apt/sources.list.d/o3f-bookworm-backports.sources
     mirror=$(grep -hE '^(URIs:|deb )' /etc/apt/sources.list.d/*.sources /etc/apt/sources.list 2>/dev/null \
              | grep -m1 -oE 'https?://[^ ]+/debian/?$' || true)
-    [ -n "$mirror" ] || mirror="http://deb.debian.org/debian"
+    if [ -z "$mirror" ]; then
+      echo "vulkan: no Debian mirror found in /etc/apt/sources.list*; add bookworm-backports to apt yourself," >&2
+      echo "        then run: apt-get install -t bookworm-backports mesa-vulkan-drivers libvulkan1" >&2
+      exit 1
+    fi
     prep="printf 'Types: deb\nURIs: $mirror\nSuites: bookworm-backports\nComponents: main\nSigned-By: /usr/share/keyrings/debian-archive-keyring.gpg\n' > $list && apt-get update"
     install="apt-get install -y -t bookworm-backports mesa-vulkan-drivers libvulkan1"
     ;;

@@ -133,6 +133,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         self.object_half_sizes = torch.tensor([s.half_size for s in specs], dtype=torch.float32, device=self.device)
         self.num_slots = len(specs)
         self._park_positions = torch.stack(parks).to(self.device)
+        # One view over every slot in every sub-scene: one pose read per step instead of N.
+        self._slots_view = Actor.merge(self.objects, name="o3f_object_slots")
         if self.scene.can_render():
             self._build_footprint_mat()
         n = self.num_envs
@@ -219,9 +221,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     # ------------------------------------------------------------------ state
     def object_poses(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, N, 3) centres and (B, N, 4) wxyz quaternions of all slots."""
-        p = torch.stack([o.pose.p for o in self.objects], dim=1)
-        q = torch.stack([o.pose.q for o in self.objects], dim=1)
-        return p, q
+        raw = self._slots_view.pose.raw_pose.view(self.num_slots, -1, 7).transpose(0, 1)  # merged: slot-major
+        return raw[..., :3], raw[..., 3:]
 
     def link_boxes(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Robot links as oriented boxes: centres (B, L, 3), quats (B, L, 4), half sizes (B, L, 3)."""

@@ -1,0 +1,57 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import o3f_maniskill  # noqa: F401  (registers the env IDs)
+
+
+def make_grasp_env(**kwargs):
+    """A physx_cpu O3FGrasp-v0; physics only unless the test asks for rendering."""
+    kwargs.setdefault("obs_mode", "state")
+    kwargs.setdefault("render_backend", "none")
+    return gym.make("O3FGrasp-v0", num_envs=1, sim_backend="physx_cpu", **kwargs)
+
+
+@pytest.fixture
+def grasp_env():
+    env = make_grasp_env()
+    yield env
+    env.close()
+
+
+def hold_action(env):
+    """A zero action that keeps a pd_ee_delta_pos Panda where it is, gripper open."""
+    a = torch.zeros(env.action_space.shape)
+    a[..., -1] = 1.0
+    return a
+
+
+def move_tcp(env, goal, gripper, steps, tol=0.004):
+    """Drive the TCP toward `goal` (xyz) with pd_ee_delta_pos; stops early once within tol."""
+    u = env.unwrapped
+    goal = torch.as_tensor(goal, dtype=torch.float32)
+    info = None
+    for _ in range(steps):
+        delta = goal - u.agent.tcp.pose.p[0]
+        a = torch.zeros(env.action_space.shape)
+        a[..., :3] = (delta / 0.1).clamp(-1, 1) * 1.0
+        a[..., 3] = gripper
+        _, _, _, _, info = env.step(a)
+        if delta.norm() < tol:
+            break
+    return info
+
+
+def cube_positions(env):
+    p, _ = env.unwrapped.object_poses()
+    return p[0].numpy(), env.unwrapped.object_active[0].numpy()
+
+
+def settle(env, steps=5):
+    for _ in range(steps):
+        env.step(hold_action(env))
+
+
+def as_np(x):
+    return np.asarray(x.detach().cpu() if isinstance(x, torch.Tensor) else x)

@@ -1,0 +1,76 @@
+"""The wheel: installed non-editable into a fresh venv it registers the IDs from any directory and
+puts nothing but o3f_maniskill into site-packages; the entry points refuse what is not built."""
+
+import shutil
+import subprocess
+import sys
+import sysconfig
+import venv
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dist")
+    src = tmp_path_factory.mktemp("src") / "o3f-maniskill"
+    # a copy, so setuptools' in-tree build/ and egg-info never land in (or come from) the checkout
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "runs", "__pycache__"))
+    # --no-isolation: build with this venv's setuptools, no registry access needed
+    subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(out), str(src)],
+                   check=True, capture_output=True)
+    (path,) = out.glob("o3f_maniskill-*.whl")
+    return path
+
+
+def test_wheel_holds_only_the_o3f_maniskill_package(wheel):
+    names = zipfile.ZipFile(wheel).namelist()
+    tops = {n.split("/")[0] for n in names}
+    assert tops == {"o3f_maniskill", next(t for t in tops if t.endswith(".dist-info"))}
+    for needed in ("o3f_maniskill/tasks/grasp.py", "o3f_maniskill/tasks/table.py", "o3f_maniskill/agents/__init__.py",
+                   "o3f_maniskill/configs/env/O3FGrasp-v0.yaml", "o3f_maniskill/configs/train.yaml"):
+        assert needed in names, needed
+
+
+def test_wheel_in_a_fresh_venv_registers_and_runs_from_tmp(wheel, tmp_path):
+    target = tmp_path / "venv"
+    venv.EnvBuilder(with_pip=True).create(target)
+    py = target / "bin" / "python"
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)], check=True)
+    # The heavy dependencies (torch, ManiSkill, SAPIEN) come from this test venv's site-packages
+    # through a .pth line: reinstalling them would test pip, not our wheel. .pth files inside that
+    # directory (our editable install's finder among them) are not processed from there.
+    site = Path(subprocess.check_output([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                                        text=True).strip())
+    (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    code = (
+        "import gymnasium as gym, o3f_maniskill, importlib.util\n"
+        f"assert o3f_maniskill.__file__.startswith({str(site)!r}), o3f_maniskill.__file__\n"
+        "assert importlib.util.find_spec('tasks') is None and importlib.util.find_spec('agents') is None\n"
+        "env = gym.make('O3FGrasp-v0', sim_backend='physx_cpu', render_backend='none')\n"
+        "obs, _ = env.reset(seed=0)\n"
+        "print('OK', tuple(obs.shape))\n"
+    )
+    res = subprocess.run([str(py), "-c", code], cwd="/tmp", capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("OK")
+    top = {p.name.split("-")[0].split(".")[0] for p in site.iterdir()}
+    assert "tasks" not in top and "agents" not in top
+
+
+@pytest.mark.parametrize("script", ["train.py", "eval.py"])
+def test_entry_points_refuse_with_one_line_until_built(script):
+    res = subprocess.run([sys.executable, str(REPO / script), "env=O3FGrasp-v0"], capture_output=True, text=True, cwd=REPO)
+    assert res.returncode != 0
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "not implemented yet" in lines[0]
+
+
+def test_unknown_env_id_lists_the_known_ones():
+    res = subprocess.run([sys.executable, str(REPO / "train.py"), "env=Nope-v0"], capture_output=True, text=True, cwd=REPO)
+    assert res.returncode != 0
+    assert "Nope-v0" in res.stderr and "O3FGrasp-v0" in res.stderr
