@@ -1,0 +1,115 @@
+"""OET voxelisation throughput: grids/s and bytes per grid at B = 1, 64, 1024 for 1 cm and 2 cm
+voxels, against a reference that does what the authors' code did (a Python loop over boxes
+writing axis-aligned index-range slices into a numpy array, rotation ignored), measured side by
+side in one run; and the OET's share of an O3FGrasp-v0 env step. JSON out.
+
+    python benchmarks/oet_throughput.py [--device cpu|cuda] [--batches 1 64 1024]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import o3f_maniskill  # noqa: F401
+from o3f_maniskill.oet import Code, OETGrid, voxelize
+
+
+def scene_boxes(num_scenes: int = 8):
+    """Boxes of real O3FGrasp-v0 hard-level scenes (objects + robot links), and the env's step time."""
+    env = gym.make("O3FGrasp-v0", num_envs=1, sim_backend="physx_cpu", render_backend="none", level="hard")
+    u = env.unwrapped
+    rows = []
+    for seed in range(num_scenes):
+        env.reset(seed=seed)
+        s = u.get_scene_state()
+        codes_obj = torch.where(s["object_active"], Code.OTHER_OBJECT, Code.AIR)
+        finger = torch.tensor([["finger" in n for n in u.link_names]])
+        codes_link = torch.where(finger, Code.FINGER, Code.ARM)
+        rows.append((torch.cat([s["object_centers"], s["link_centers"]], 1),
+                     torch.cat([s["object_quats"], s["link_quats"]], 1),
+                     torch.cat([s["object_half_sizes"], s["link_half_sizes"]], 1),
+                     torch.cat([codes_obj, codes_link], 1)))
+    action = torch.zeros(env.action_space.shape)
+    for _ in range(10):
+        env.step(action)
+    t = time.perf_counter()
+    n = 200
+    for _ in range(n):
+        env.step(action)
+    step_s = (time.perf_counter() - t) / n
+    env.close()
+    return [torch.cat(parts, 0) for parts in zip(*rows)], step_s
+
+
+def tile(boxes, b):
+    reps = -(-b // boxes[0].shape[0])
+    return [t.repeat(reps, *([1] * (t.ndim - 1)))[:b] for t in boxes]
+
+
+def authors_reference(centers, half_sizes, codes, grid: OETGrid) -> np.ndarray:
+    """The authors' scheme: per env, per box, an axis-aligned slice write; later writes win."""
+    c, h, k = centers.numpy(), half_sizes.numpy(), codes.numpy()
+    lower, v = np.array(grid.lower), grid.voxel_size
+    out = np.zeros((c.shape[0], *grid.shape), dtype=np.uint8)
+    for e in range(c.shape[0]):
+        for i in np.argsort(k[e], kind="stable"):  # write in code order so the highest code wins
+            if k[e, i] == 0:
+                continue
+            lo = np.floor((c[e, i] - h[e, i] - lower) / v).astype(int).clip(0)
+            hi = np.ceil((c[e, i] + h[e, i] - lower) / v).astype(int)
+            out[e, lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = k[e, i]
+    return out
+
+
+def rate(fn, min_seconds=0.5, sync=lambda: None):
+    fn()
+    sync()
+    n, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        n += 1
+        sync()
+        if time.perf_counter() - t0 >= min_seconds:
+            return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])
+    p.add_argument("--reference-max-batch", type=int, default=1024, help="skip the slow reference above this B")
+    p.add_argument("--out", type=Path, default=Path("benchmarks/results/oet_throughput.json"))
+    args = p.parse_args()
+    boxes, step_s = scene_boxes()
+    sync = torch.cuda.synchronize if args.device == "cuda" else (lambda: None)
+    results = []
+    for voxel in (0.01, 0.02):
+        grid = OETGrid.above_table((-0.10, 0.0), (0.50, 0.70), 0.34, voxel)
+        for b in args.batches:
+            c, q, h, k = tile(boxes, b)
+            dev = [t.to(args.device) for t in (c, q, h, k)]
+            ours = rate(lambda: voxelize(*dev, grid), sync=sync)
+            row = dict(voxel_size=voxel, batch=b, grid=list(grid.shape), bytes_per_grid=int(np.prod(grid.shape)),
+                       device=args.device, grids_per_s=ours * b)
+            if b <= args.reference_max_batch:
+                ref = rate(lambda: authors_reference(c, h, k, grid))
+                row.update(reference_cpu_grids_per_s=ref * b, speedup=ours / ref)
+            if b == 1:
+                row.update(env_step_s=step_s, oet_share_of_env_step=(1 / ours) / step_s)
+            results.append(row)
+            print(json.dumps(row))
+    out = dict(benchmark="oet_throughput", device=args.device, torch=torch.__version__,
+               cuda=torch.cuda.get_device_name() if args.device == "cuda" else None, results=results)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,147 @@
+"""The OET voxeliser against a brute-force reference: every voxel centre against every box."""
+
+import math
+
+import pytest
+import torch
+
+from o3f_maniskill.oet import BOUNDARY_TOLERANCE, Code, OETGrid, voxelize
+
+TABLE = OETGrid.above_table((-0.1, 0.0), (0.50, 0.70), 0.34, 0.02)
+
+
+def brute_force(centers, quats, half_sizes, codes, grid):
+    """For each env, voxel and box: is the voxel centre inside the box (box frame)? max code wins.
+    Evaluated in float64, so that only a centre within ~1e-15 m of a face could be in doubt."""
+    from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+
+    centers, quats, half_sizes = centers.double(), quats.double(), half_sizes.double()
+    vc = grid.centers(dtype=torch.float64).reshape(-1, 3)  # (V, 3)
+    out = torch.zeros((centers.shape[0], vc.shape[0]), dtype=torch.uint8)
+    for e in range(centers.shape[0]):
+        for i in range(centers.shape[1]):
+            if codes[e, i] == 0:
+                continue
+            r = quaternion_to_matrix(quats[e, i])
+            local = (vc - centers[e, i]) @ r  # rows: R^T (c - p)
+            inside = (local.abs() <= half_sizes[e, i] + BOUNDARY_TOLERANCE).all(dim=1)
+            out[e] = torch.where(inside, torch.maximum(out[e], codes[e, i].to(torch.uint8)), out[e])
+    return out.view(centers.shape[0], *grid.shape)
+
+
+def random_boxes(b, n, seed, lower, upper, max_half=0.08):
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = torch.tensor(lower), torch.tensor(upper)
+    span = hi - lo
+    # centres over a region larger than the grid: some boxes partly or wholly outside it
+    centers = lo - 0.1 * span + torch.rand((b, n, 3), generator=g) * 1.2 * span
+    quats = torch.randn((b, n, 4), generator=g)
+    quats = quats / quats.norm(dim=-1, keepdim=True)
+    half = 0.005 + torch.rand((b, n, 3), generator=g) * max_half
+    codes = torch.randint(0, len(Code), (b, n), generator=g)
+    return centers, quats, half, codes
+
+
+@pytest.mark.parametrize("voxel", [0.01, 0.02])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_matches_brute_force_on_random_rotated_overlapping_boxes(voxel, seed):
+    grid = OETGrid.above_table((-0.1, 0.0), (0.50, 0.70), 0.34, voxel)
+    boxes = random_boxes(3, 12, seed, grid.lower, grid.upper)
+    got = voxelize(*boxes, grid)
+    assert got.dtype == torch.uint8 and got.shape == (3, *grid.shape)
+    want = brute_force(*boxes, grid)
+    assert torch.equal(got, want)
+    assert (got > 0).any() and len(got.unique()) > 3  # the case is not trivially empty
+
+
+def test_grid_shapes_match_the_authors_and_the_paper():
+    assert OETGrid.above_table((0, 0), (0.50, 0.70), 0.34, 0.02).shape == (25, 35, 17)
+    assert OETGrid.above_table((0, 0), (0.50, 0.70), 0.34, 0.01).shape == (50, 70, 34)
+    g = OETGrid((0, 0, 0), (0.1, 0.2, 0.3), 0.1)
+    c = g.centers()
+    assert c.shape == (1, 2, 3, 3) and torch.allclose(c[0, 1, 2], torch.tensor([0.05, 0.15, 0.25]))
+
+
+def test_axis_aligned_cube_fills_exactly_its_voxels():
+    grid = OETGrid((0, 0, 0), (0.1, 0.1, 0.1), 0.01)
+    centers = torch.tensor([[[0.05, 0.05, 0.05]]])
+    quat = torch.tensor([[[1.0, 0, 0, 0]]])
+    half = torch.full((1, 1, 3), 0.02)  # faces at 0.03 and 0.07: voxel centres 0.035..0.065 inside
+    out = voxelize(centers, quat, half, torch.tensor([[Code.OTHER_OBJECT]]), grid)
+    assert out.sum() == 4**3 * Code.OTHER_OBJECT
+    assert out[0, 3:7, 3:7, 3:7].eq(Code.OTHER_OBJECT).all()
+
+
+def test_rotation_is_respected():
+    grid = OETGrid((-0.1, -0.1, -0.1), (0.1, 0.1, 0.1), 0.005)
+    half = torch.tensor([[[0.08, 0.01, 0.01]]])  # a long thin bar along x
+    centers = torch.zeros((1, 1, 3))
+    yaw = math.pi / 2
+    quat = torch.tensor([[[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]]])  # bar now along y
+    out = voxelize(centers, quat, half, torch.tensor([[Code.ARM]]), grid)[0]
+    occ = out.nonzero().float() * 0.005 - 0.1 + 0.0025
+    assert occ[:, 1].abs().max() > 0.07 and occ[:, 0].abs().max() < 0.011
+
+
+def test_higher_code_wins_where_boxes_overlap_and_code_zero_is_ignored():
+    grid = OETGrid((0, 0, 0), (0.1, 0.1, 0.1), 0.01)
+    centers = torch.tensor([[[0.05, 0.05, 0.05], [0.05, 0.05, 0.05], [0.02, 0.02, 0.02]]])
+    quats = torch.tensor([[[1.0, 0, 0, 0]] * 3])
+    half = torch.tensor([[[0.03] * 3, [0.01] * 3, [0.05] * 3]])
+    codes = torch.tensor([[Code.OPTION_OBJECT, Code.OTHER_OBJECT, Code.AIR]])
+    out = voxelize(centers, quats, half, codes, grid)[0]
+    assert out[5, 5, 5] == Code.OTHER_OBJECT and out[3, 3, 3] == Code.OPTION_OBJECT and out[0, 0, 0] == Code.AIR
+    codes = torch.tensor([[Code.OTHER_OBJECT, Code.OPTION_OBJECT, Code.AIR]])
+    assert voxelize(centers, quats, half, codes, grid)[0, 5, 5, 5] == Code.OTHER_OBJECT
+
+
+def test_boxes_outside_the_grid_are_clipped_not_errors():
+    grid = OETGrid((0, 0, 0), (0.1, 0.1, 0.1), 0.01)
+    centers = torch.tensor([[[5.0, 5.0, 5.0], [0.1, 0.05, 0.05]]])
+    quats = torch.tensor([[[1.0, 0, 0, 0]] * 2])
+    half = torch.full((1, 2, 3), 0.02)
+    out = voxelize(centers, quats, half, torch.tensor([[Code.TABLE, Code.TABLE]]), grid)[0]
+    assert out[8:, 3:7, 3:7].eq(Code.TABLE).all() and out[:8].eq(0).all()
+
+
+def test_large_batches_split_into_chunks_give_the_same_grid(monkeypatch):
+    import o3f_maniskill.oet as oet
+
+    boxes = random_boxes(6, 8, 7, TABLE.lower, TABLE.upper)
+    whole = voxelize(*boxes, TABLE)
+    monkeypatch.setattr(oet, "MAX_COLUMNS_PER_CHUNK", 50)  # several chunks, one env alone too big for one
+    assert torch.equal(voxelize(*boxes, TABLE), whole)
+
+
+def test_bad_shapes_and_codes_are_named():
+    c = torch.zeros((2, 3, 3))
+    q = torch.zeros((2, 3, 4))
+    h = torch.ones((2, 3, 3))
+    with pytest.raises(ValueError, match=r"quats must be \(2, 3, 4\)"):
+        voxelize(c, q[:, :2], h, torch.zeros((2, 3), dtype=torch.long), TABLE)
+    with pytest.raises(ValueError, match="codes must be in 0..6"):
+        voxelize(c, q, h, torch.full((2, 3), 9), TABLE)
+    with pytest.raises(ValueError, match="voxel_size"):
+        OETGrid((0, 0, 0), (1, 1, 1), 0.0)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_gives_the_same_grid_as_cpu():
+    for voxel in (0.01, 0.02):
+        grid = OETGrid.above_table((-0.1, 0.0), (0.50, 0.70), 0.34, voxel)
+        boxes = random_boxes(16, 20, 3, grid.lower, grid.upper)
+        cpu = voxelize(*boxes, grid)
+        cuda = voxelize(*(t.cuda() for t in boxes), grid)
+        assert torch.equal(cuda.cpu(), cpu)
+
+
+def test_rotation_matrices_match_maniskill():
+    from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+
+    from o3f_maniskill.oet import _rotation_matrices
+
+    q = torch.randn(50, 4, dtype=torch.float64)
+    want = quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True))
+    assert torch.allclose(_rotation_matrices(q), want, atol=1e-12)
+    assert torch.allclose(_rotation_matrices(3.0 * q), want, atol=1e-12)  # any norm
