@@ -25,6 +25,14 @@ def load_env_config(env_id: str) -> dict:
     return copy.deepcopy(_read_env_yaml(env_id))
 
 
+def load_o3f_config(name: str = "default") -> dict:
+    """The O3F layer's config (configs/o3f/<name>.yaml) as a dict (a fresh copy)."""
+    path = resources.files("o3f_maniskill.configs").joinpath("o3f", f"{name}.yaml")
+    if not path.is_file():
+        raise ValueError(f"unknown O3F config {name!r}: no configs/o3f/{name}.yaml")
+    return yaml.safe_load(path.read_text())
+
+
 def task_defaults(env_id: str, overrides: dict) -> dict:
     """The env's `task` block with `overrides` applied; unknown override keys are an error."""
     cfg = load_env_config(env_id)["task"]

@@ -197,6 +197,29 @@ class O3FGraspEnv(ClutterTableEnv):
         info.update(success=grasped & lifted & ~info["fail"], grasped=grasped, lifted=lifted, level=self.level.clone())
         return info
 
+    # ------------------------------------------------------------------ O3F task hooks
+    def o3f_task_info(self) -> torch.Tensor:
+        """Target position (3), its height above its start (1), active objects / slots (1), highest
+        object top above the table (1), target grasped (1)."""
+        centers, _ = self.object_poses()
+        target = centers[:, 0]
+        h = self.object_half_sizes[:, 2]
+        tops = torch.where(self.object_active, centers[..., 2] + h, torch.zeros_like(centers[..., 2]))
+        grasped = self.agent.is_grasping(self.target).float()
+        return torch.cat([target, (target[:, 2] - self.target_start_z)[:, None],
+                          self.object_active.float().mean(dim=1, keepdim=True), tops.amax(dim=1, keepdim=True),
+                          grasped[:, None]], dim=1)
+
+    def o3f_task_goal(self) -> torch.Tensor:
+        """The lift goal: above the target, its bottom `lift_height` (+1 cm) over the table."""
+        goal = self.target.pose.p.clone()
+        goal[:, 2] = self.cfg["cube_half_size"] + self.cfg["lift_height"] + 0.01
+        return goal
+
+    def o3f_task_progress(self, info: dict) -> torch.Tensor:
+        """Paper IV-C: in blocked-object grasping r_task indicates whether the target is grasped."""
+        return info["grasped"].float()
+
     def _get_obs_extra(self, info: dict):
         obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
         if self.obs_mode_struct.use_state:

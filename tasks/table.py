@@ -238,6 +238,10 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         return (torch.tensor([cx, cy, -half_t], device=self.device),
                 torch.tensor([sx / 2, sy / 2, half_t], device=self.device))
 
+    def object_velocities(self) -> torch.Tensor:
+        """(B, N, 3) linear velocities of all slots."""
+        return self._slots_view.linear_velocity.view(self.num_slots, -1, 3).transpose(0, 1)
+
     def get_scene_state(self) -> dict[str, torch.Tensor]:
         """Batched scene state for the O3F layer (voxelisation, options, rewards): no voxels here."""
         centers, quats = self.object_poses()
@@ -247,6 +251,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             object_centers=centers,
             object_quats=quats,
             object_half_sizes=self.object_half_sizes.expand(self.num_envs, -1, -1),
+            object_velocities=self.object_velocities(),
             object_active=self.object_active.clone(),
             target_index=self.target_index.clone(),
             link_centers=link_c,
@@ -258,6 +263,26 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             qvel=self.agent.robot.get_qvel(),
             tcp_pos=self.agent.tcp.pose.p,
         )
+
+    # ------------------------------------------------------------------ O3F task hooks
+    @abc.abstractmethod
+    def o3f_task_info(self) -> torch.Tensor:
+        """(B, T) the task information of the paper's IV-B (what the planner needs of the task)."""
+
+    @abc.abstractmethod
+    def o3f_task_goal(self) -> torch.Tensor:
+        """(B, 3) where the task wants its target: marked in the planner's OET as the goal."""
+
+    @abc.abstractmethod
+    def o3f_task_progress(self, info: dict) -> torch.Tensor:
+        """(B,) float, the quantity behind the planner's r_task (paper IV-C)."""
+
+    def o3f_observation(self, info: dict) -> dict[str, torch.Tensor]:
+        """Everything the O3F layer reads each step, as one flat dict of batched tensors."""
+        obs = self.get_scene_state()
+        obs.update(task_info=self.o3f_task_info(), task_goal=self.o3f_task_goal(),
+                   task_progress=self.o3f_task_progress(info))
+        return obs
 
     # ------------------------------------------------------------------ failure
     def objects_dropped(self, centers: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,45 @@
+# The O3F state and option layer (o3f_maniskill/{oet,states,options,rewards,sampling}.py).
+# Sources per key; "ours" = our choice where the paper and the authors' code are silent.
+oet:
+  voxel_size: 0.02        # authors' code: 2 cm (25 x 35 x 17); the paper: 0.01 (1 cm). Both work.
+  height: 0.34            # authors' code: the grid covers 34 cm above the table top
+  include_robot: true     # paper IV-B lists robot joints as an item type; the authors' code left them out
+  include_table: false    # the grid starts at the table top, so the table fills no voxel centre; kept as a switch
+
+states:
+  joint_velocities: false # paper IV-B: "higher-order information ... can also be involved" (optional)
+  velocity_scale: 0.5     # qvel (rad/s) * this, clipped to [-1, 1], when joint_velocities is on (ours)
+
+options:
+  tolerance_train: 0.02   # authors' code: option success within 0.02 m of the goal in training
+  tolerance_deploy: 0.05  # authors' code: 0.05 m at deployment
+  rest_speed: 0.05        # m/s: the option object must also be at rest to end the option (ours)
+  displaced_train: 0.05   # authors' code: another object displaced > 0.05 m fails the option (training)
+  displaced_deploy: 0.10  # authors' code: 0.10 m at deployment
+  workspace_margin: 0.0   # shrink the option-target box inside the table footprint (ours)
+
+rewards:
+  executor:               # paper IV-D: r = r_success + 0.001 r_time + 0.1 r_handnear + 0.1 r_objnear
+    variant: paper        # paper | authors (official-code-notes "Executor")
+    success: 1.0
+    time: 0.001
+    handnear: 0.1
+    objnear: 0.1
+  executor_authors:       # authors' code: 100 * (d hand + d obj) + 10 first grasp + 100 success - 20 per violation, clip +-10
+    progress: 100.0
+    first_grasp: 10.0
+    success: 100.0
+    violation: -20.0
+    clip: 10.0
+  planner:                # paper IV-C: r = r_success + 0.1 r_time + 0.1 r_task
+    success: 1.0
+    time: 0.1
+    task: 0.1
+
+sampler:                  # executor training without a planner (authors' code, official-code-notes "Executor")
+  modes: [stack, dismantle, random]   # one per episode, uniformly
+  options_per_episode: 3  # several options chained in one episode (ours: the authors' 50-step episodes held a few)
+  in_air_probability: 0.5 # the last option of an episode may have an in-air goal (ours: probability)
+  in_air_max_height: 0.30 # authors' code: in-air goals up to 0.30 m above the table
+  placement_trials: 32    # rejection-sampling tries for a free table spot
+  spot_clearance: 0.02    # a free spot keeps this gap to every other object's bounding circle (ours)

@@ -1,0 +1,93 @@
+"""The object-oriented option space (paper IV-A, IV-C): an option o in R^6 = (select xyz, target xyz).
+
+`OptionSpace.map(o, obs)` turns the planner's 6 numbers into (which object, where to): the active
+object whose centre is nearest the select point, and the target point clipped to the workspace.
+Choosing the task's target object means "bring the target to the task goal" (for grasping: the
+lift goal), as the authors' code did. `terminated` is the paper's beta(s, o).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+OPTION_DIM = 6
+
+
+@dataclass
+class Option:
+    """A mapped option per env: object slot, its goal position, whether it is the task's own move."""
+
+    object_index: torch.Tensor  # (B,) long
+    goal: torch.Tensor  # (B, 3)
+    is_task: torch.Tensor  # (B,) bool
+
+    def where(self, mask: torch.Tensor, other: "Option") -> "Option":
+        """This option where mask, `other` elsewhere (per env)."""
+        return Option(torch.where(mask, self.object_index, other.object_index),
+                      torch.where(mask[:, None], self.goal, other.goal),
+                      torch.where(mask, self.is_task, other.is_task))
+
+
+@dataclass
+class OptionSpace:
+    """Bounds of the 6-D option: both points live in the workspace box [lower, upper]."""
+
+    lower: torch.Tensor  # (3,)
+    upper: torch.Tensor  # (3,)
+
+    @classmethod
+    def above_table(cls, center_xy, size_xy, height, margin=0.0, device=None):
+        (cx, cy), (sx, sy) = center_xy, size_xy
+        lower = torch.tensor([cx - sx / 2 + margin, cy - sy / 2 + margin, 0.0], device=device)
+        upper = torch.tensor([cx + sx / 2 - margin, cy + sy / 2 - margin, height], device=device)
+        return cls(lower, upper)
+
+    @property
+    def low(self) -> torch.Tensor:
+        """(6,) lower bound of an option."""
+        return torch.cat([self.lower, self.lower])
+
+    @property
+    def high(self) -> torch.Tensor:
+        return torch.cat([self.upper, self.upper])
+
+    def check(self, options: torch.Tensor, num_envs: int) -> None:
+        if options.shape != (num_envs, OPTION_DIM):
+            raise ValueError(f"options must have shape ({num_envs}, {OPTION_DIM}), got {tuple(options.shape)}")
+        if not torch.isfinite(options).all():
+            bad = (~torch.isfinite(options)).any(dim=1).nonzero().flatten().tolist()
+            raise ValueError(f"options must be finite; NaN or inf in envs {bad}")
+
+    def map(self, options: torch.Tensor, obs: dict) -> Option:
+        """Planner output (B, 6) -> Option. Inactive slots are never chosen."""
+        self.check(options, obs["object_centers"].shape[0])
+        select, target = options[:, :3], options[:, 3:]
+        dist = (obs["object_centers"] - select[:, None, :]).norm(dim=-1)
+        dist = torch.where(obs["object_active"], dist, torch.full_like(dist, torch.inf))
+        index = dist.argmin(dim=1)
+        is_task = index == obs["target_index"]
+        goal = torch.where(is_task[:, None], obs["task_goal"], target.clamp(self.lower, self.upper))
+        return Option(index, goal, is_task)
+
+
+def gather_slot(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """values (B, N, ...) at slot index (B,) -> (B, ...)."""
+    return values[torch.arange(values.shape[0], device=values.device), index]
+
+
+def terminated(obs: dict, option: Option, tolerance: float, rest_speed: float) -> torch.Tensor:
+    """beta(s, o) (paper IV-A): the option object within `tolerance` of its goal and at rest."""
+    centre = gather_slot(obs["object_centers"], option.object_index)
+    speed = gather_slot(obs["object_velocities"], option.object_index).norm(dim=-1)
+    return ((centre - option.goal).norm(dim=-1) <= tolerance) & (speed <= rest_speed)
+
+
+def others_displaced(obs: dict, start_centers: torch.Tensor, option: Option, limit: float) -> torch.Tensor:
+    """(B,) bool: an active object other than the option's moved more than `limit` since the option
+    began (the authors' option failure)."""
+    moved = (obs["object_centers"] - start_centers).norm(dim=-1) > limit
+    n = moved.shape[1]
+    not_option = torch.arange(n, device=moved.device)[None, :] != option.object_index[:, None]
+    return (moved & obs["object_active"] & not_option).any(dim=1)

@@ -1,0 +1,113 @@
+"""Options for training the executor without a planner (the authors' scheme, official-code-notes
+"Executor"): each episode draws one mode, and several options are chained in it.
+
+- stack: a free object (nothing on it) goes on top of the highest other object;
+- dismantle: the highest object goes to a free spot on the table;
+- random: a random active object goes to a free spot on the table;
+- the last option of an episode may instead have an in-air goal (up to 0.30 m above the table).
+
+Works for any clutter task (it only reads the O3F observation dict). Batched: each call fills the
+envs in `mask`, every env from its own draw; free spots by rejection sampling against every
+object's bounding circle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from o3f_maniskill.options import Option, OptionSpace
+
+MODES = ("stack", "dismantle", "random")
+
+
+class OptionSampler:
+    def __init__(self, cfg: dict, space: OptionSpace, num_envs: int, device, seed: int = 0):
+        unknown = sorted(set(cfg["modes"]) - set(MODES))
+        if unknown or not cfg["modes"]:
+            raise ValueError(f"sampler.modes={cfg['modes']!r}: allowed modes are {list(MODES)} (at least one)")
+        self.cfg, self.space = cfg, space
+        self.modes = torch.tensor([MODES.index(m) for m in cfg["modes"]], device=device)
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+        self.device = device
+        self.episode_mode = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.options_done = torch.zeros(num_envs, dtype=torch.long, device=device)
+
+    def _rand(self, *shape) -> torch.Tensor:
+        return torch.rand(shape, generator=self.generator, device=self.device)
+
+    def new_episodes(self, mask: torch.Tensor) -> None:
+        """Draw a mode for the envs starting an episode."""
+        pick = (self._rand(mask.shape[0]) * len(self.modes)).long().clamp(max=len(self.modes) - 1)
+        self.episode_mode = torch.where(mask, self.modes[pick], self.episode_mode)
+        self.options_done = torch.where(mask, 0, self.options_done)
+
+    def sample(self, obs: dict, mask: torch.Tensor, current: Option | None = None) -> Option:
+        """The next option for the envs in `mask` (others keep `current`)."""
+        b = mask.shape[0]
+        centers, active = obs["object_centers"], obs["object_active"]
+        half = obs["object_half_sizes"][..., 2]
+        tops = centers[..., 2] + half
+        covered = self._covered(centers, active, half)
+        free = active & ~covered
+        neg = torch.full_like(tops, -torch.inf)
+        highest = torch.where(active, tops, neg).argmax(dim=1)
+
+        random_obj = self._pick(active)
+        free_obj = self._pick(free & (torch.arange(active.shape[1], device=self.device) != highest[:, None]))
+        can_stack = free_obj >= 0
+        spot, spot_found = self._free_spot(centers, active, half)
+
+        mode = self.episode_mode
+        rows = torch.arange(b, device=self.device)
+        stack_goal = centers[rows, highest].clone()
+        stack_goal[:, 2] = tops[rows, highest] + half[rows, free_obj.clamp(min=0)] + 0.002
+        # no free table spot (a packed table): stack instead, which needs none
+        stack = ((mode == MODES.index("stack")) | ~spot_found) & can_stack
+        dismantle = mode == MODES.index("dismantle")
+        obj = torch.where(stack, free_obj, torch.where(dismantle, highest, random_obj))
+        goal = torch.where(stack[:, None], stack_goal, spot)
+        goal[:, 2] = torch.where(stack, goal[:, 2], half[rows, obj])
+
+        # the episode's last option may go in the air
+        last = self.options_done >= self.cfg["options_per_episode"] - 1
+        in_air = last & (self._rand(b) < self.cfg["in_air_probability"])
+        z_low = half[rows, obj] + 0.05
+        z_air = z_low + self._rand(b) * (self.cfg["in_air_max_height"] - z_low).clamp(min=0)
+        goal[:, 2] = torch.where(in_air, z_air, goal[:, 2])
+        goal = goal.clamp(self.space.lower, self.space.upper)
+
+        # plain relocations, also of the task's target: only a planner's choice is the task's own move
+        option = Option(obj, goal, torch.zeros_like(obj, dtype=torch.bool))
+        self.options_done = self.options_done + mask.long()
+        return option if current is None else option.where(mask, current)
+
+    def _pick(self, allowed: torch.Tensor) -> torch.Tensor:
+        """A uniformly random allowed slot per env (-1 where none is)."""
+        score = torch.where(allowed, self._rand(*allowed.shape), torch.full(allowed.shape, -1.0, device=self.device))
+        best = score.argmax(dim=1)
+        return torch.where(allowed.any(dim=1), best, -1)
+
+    @staticmethod
+    def _covered(centers, active, half) -> torch.Tensor:
+        """(B, N) an active object rests on this one (xy overlap, higher)."""
+        d_xy = (centers[:, :, None, :2] - centers[:, None, :, :2]).norm(dim=-1)  # (B, i, j)
+        above = centers[:, None, :, 2] > centers[:, :, None, 2] + half[:, :, None]
+        on = (d_xy < 2 * half[:, :, None]) & above & active[:, None, :] & active[:, :, None]
+        return on.any(dim=2)
+
+    def _free_spot(self, centers, active, half) -> torch.Tensor:
+        """(B, 3) a table spot clear of every active object (z filled in by the caller), and (B,)
+        whether one was found."""
+        b, trials = centers.shape[0], self.cfg["placement_trials"]
+        radius = half.amax(dim=1) * math.sqrt(2)  # (B,) bounding circle of the largest object
+        lo, hi = self.space.lower[:2], self.space.upper[:2]
+        margin = radius[:, None, None]
+        cand = lo + margin + self._rand(b, trials, 2) * (hi - lo - 2 * margin)
+        d = (cand[:, :, None] - centers[:, None, :, :2]).norm(dim=-1)  # (B, T, N)
+        clear = (d > 2 * radius[:, None, None] + self.cfg["spot_clearance"]) | ~active[:, None, :]
+        clear = clear.all(dim=-1)
+        pick = clear.int().argmax(dim=1)  # the first clear trial
+        xy = cand[torch.arange(b, device=self.device), pick]
+        return torch.cat([xy, torch.zeros((b, 1), device=self.device)], dim=1), clear.any(dim=1)

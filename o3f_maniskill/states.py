@@ -1,0 +1,108 @@
+"""The processed states of the paper (IV-B) and the planner / executor observations built on them.
+
+From one O3F observation dict (`ClutterTableEnv.o3f_observation`, batched tensors):
+- OET: the workspace voxelised (oet.py), objects, robot links, and a box marking a goal;
+- joint state: qpos min-max normalised to [-1, 1] with the robot's joint limits (velocities optional);
+- task info: the task's own vector;
+- option info: the option object's centre, its goal, and the gripper-object distance.
+
+Observations are rsl-rl TensorDicts of named groups; the OET group stays uint8 and 5-D
+(B, 1, X, Y, Z): the model turns it into floats.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict
+
+from o3f_maniskill.oet import Code, OETGrid, voxelize
+from o3f_maniskill.options import Option, gather_slot
+
+OPTION_INFO_DIM = 7
+
+
+@dataclass
+class StateBuilder:
+    grid: OETGrid
+    joint_low: torch.Tensor  # (J,)
+    joint_high: torch.Tensor  # (J,)
+    finger_links: torch.Tensor  # (L,) bool: which robot link boxes are fingers
+    include_robot: bool = True
+    include_table: bool = False
+    joint_velocities: bool = False
+    velocity_scale: float = 0.5
+
+    @classmethod
+    def from_config(cls, o3f_cfg: dict, task_cfg: dict, joint_limits: torch.Tensor, link_names: list[str], device):
+        oet = o3f_cfg["oet"]
+        grid = OETGrid.above_table(task_cfg["table_center"], task_cfg["table_size"], oet["height"], oet["voxel_size"])
+        limits = torch.as_tensor(joint_limits, dtype=torch.float32, device=device)
+        fingers = torch.tensor(["finger" in n for n in link_names], device=device)
+        return cls(grid, limits[:, 0], limits[:, 1], fingers, oet["include_robot"], oet["include_table"],
+                   o3f_cfg["states"]["joint_velocities"], o3f_cfg["states"]["velocity_scale"])
+
+    # ------------------------------------------------------------------ the four processed states
+    def oet(self, obs: dict, marked_object: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """(B, 1, X, Y, Z) uint8. `marked_object` (B,) slot drawn as the option object (-1: none);
+        `goal` (B, 3) a box of that object's size drawn as the option goal (NaN rows: none)."""
+        b, n = obs["object_active"].shape
+        slots = torch.arange(n, device=marked_object.device)[None, :]
+        object_codes = torch.where(slots == marked_object[:, None], Code.OPTION_OBJECT, Code.OTHER_OBJECT)
+        object_codes = torch.where(obs["object_active"], object_codes, Code.AIR)
+        goal_half = gather_slot(obs["object_half_sizes"], marked_object.clamp(min=0))
+        has_goal = torch.isfinite(goal).all(dim=1)
+        parts = [
+            (obs["object_centers"], obs["object_quats"], obs["object_half_sizes"], object_codes),
+            (torch.nan_to_num(goal)[:, None], _identity(b, 1, goal.device), goal_half[:, None],
+             torch.where(has_goal, Code.OPTION_GOAL, Code.AIR)[:, None]),
+        ]
+        if self.include_robot:
+            link_codes = torch.where(self.finger_links, Code.FINGER, Code.ARM).expand(b, -1)
+            parts.append((obs["link_centers"], obs["link_quats"], obs["link_half_sizes"], link_codes))
+        if self.include_table:
+            parts.append((obs["table_center"][:, None], _identity(b, 1, goal.device), obs["table_half_size"][:, None],
+                          torch.full((b, 1), Code.TABLE, device=goal.device)))
+        centers, quats, halves, codes = (torch.cat(p, dim=1) for p in zip(*parts))
+        return voxelize(centers, quats, halves, codes, self.grid)[:, None]
+
+    def joints(self, obs: dict) -> torch.Tensor:
+        """qpos min-max normalised to [-1, 1] (paper IV-B), optionally with scaled velocities."""
+        q = 2 * (obs["qpos"] - self.joint_low) / (self.joint_high - self.joint_low) - 1
+        if self.joint_velocities:
+            q = torch.cat([q, (obs["qvel"] * self.velocity_scale).clamp(-1, 1)], dim=1)
+        return q
+
+    @staticmethod
+    def option_info(obs: dict, option: Option) -> torch.Tensor:
+        """(B, 7): option object centre, option goal, gripper-object distance (paper IV-B)."""
+        centre = gather_slot(obs["object_centers"], option.object_index)
+        return torch.cat([centre, option.goal, (obs["tcp_pos"] - centre).norm(dim=-1, keepdim=True)], dim=1)
+
+    # ------------------------------------------------------------------ observations
+    def executor_obs(self, obs: dict, option: Option) -> TensorDict:
+        """Executor (paper IV-D): OET with the option object and goal marked, joints, option info."""
+        b = option.goal.shape[0]
+        return TensorDict(
+            oet=self.oet(obs, option.object_index, option.goal),
+            joints=self.joints(obs),
+            option=self.option_info(obs, option),
+            batch_size=[b],
+        )
+
+    def planner_obs(self, obs: dict) -> TensorDict:
+        """Planner (paper IV-C): OET with the task's target and goal marked, joints, task info."""
+        b = obs["qpos"].shape[0]
+        return TensorDict(
+            oet=self.oet(obs, obs["target_index"], obs["task_goal"]),
+            joints=self.joints(obs),
+            task=obs["task_info"],
+            batch_size=[b],
+        )
+
+
+def _identity(b: int, n: int, device) -> torch.Tensor:
+    q = torch.zeros((b, n, 4), device=device)
+    q[..., 0] = 1
+    return q

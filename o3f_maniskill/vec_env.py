@@ -1,0 +1,294 @@
+"""One batched torch interface over ManiSkill's two simulation backends, and the executor-level
+rsl-rl VecEnv on top of it.
+
+- physx_cuda: one ManiSkill env with num_envs sub-scenes, tensors on the GPU, partial resets.
+- physx_cpu: gymnasium AsyncVectorEnv workers, one env each, numpy through the pipes, batched
+  into torch here.
+
+Both give the same thing: the task's O3F observation dict (`ClutterTableEnv.o3f_observation`,
+batched tensors), auto-reset of finished envs inside `step` with the true final observation of
+the step returned beside the post-reset one. Env i is seeded with seed + i on both backends.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from rsl_rl.env import VecEnv
+
+import o3f_maniskill  # noqa: F401  (registers the env IDs)
+from o3f_maniskill.config import ENV_IDS, load_o3f_config, task_defaults
+from o3f_maniskill.options import Option, OptionSpace, others_displaced, terminated
+from o3f_maniskill.rewards import distances, executor_reward, executor_reward_authors
+from o3f_maniskill.sampling import OptionSampler
+from o3f_maniskill.states import StateBuilder
+
+BACKENDS = ("auto", "gpu", "cpu")
+_BOOL_KEYS = ("object_active",)
+
+
+class SceneObservation(gym.Wrapper):
+    """Observations become the task's O3F observation dict (batched torch tensors)."""
+
+    def reset(self, **kwargs):
+        _, info = self.env.reset(**kwargs)
+        return self.env.unwrapped.o3f_observation(info), info
+
+    def step(self, action):
+        _, reward, terminated_, truncated, info = self.env.step(action)
+        return self.env.unwrapped.o3f_observation(info), reward, terminated_, truncated, info
+
+    def o3f_static(self) -> dict:
+        """What never changes during a run: joint limits, robot link names, the task's config."""
+        u = self.env.unwrapped
+        return dict(joint_limits=u.agent.robot.get_qlimits()[0].cpu().numpy(), link_names=list(u.link_names),
+                    task_cfg=u.cfg, action_dim=int(u.single_action_space.shape[0]),
+                    max_episode_steps=int(self.env.spec.max_episode_steps or 0))
+
+
+def _to_numpy_unbatched(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, torch.Tensor):
+            v = v.cpu().numpy()[0]
+            out[k] = v.astype(np.uint8) if v.dtype == np.bool_ else v
+    return out
+
+
+class _CPUWorker(gym.Wrapper):
+    """Inside an AsyncVectorEnv worker: numpy, unbatched, and its own auto-reset, so that every
+    step returns the post-reset observation and, in info, the step's true final one."""
+
+    def __init__(self, env):
+        super().__init__(SceneObservation(env))
+        sample, _ = self.env.reset(seed=0)
+        sample = _to_numpy_unbatched(sample)
+        self.observation_space = gym.spaces.Dict(
+            {k: gym.spaces.Box(-np.inf, np.inf, v.shape, v.dtype) if v.dtype.kind == "f"
+             else gym.spaces.Box(np.iinfo(v.dtype).min, np.iinfo(v.dtype).max, v.shape, v.dtype)
+             for k, v in sample.items()})
+        self.action_space = self.env.unwrapped.single_action_space
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return _to_numpy_unbatched(obs), _to_numpy_unbatched(info)
+
+    def step(self, action):
+        obs, reward, term, trunc, info = self.env.step(torch.as_tensor(action)[None])
+        final = _to_numpy_unbatched(obs)
+        term, trunc = bool(term[0]), bool(trunc[0])
+        out = final
+        if term or trunc:
+            out, _ = self.reset()
+        info = dict(_to_numpy_unbatched(info), o3f_final_obs=final)  # not "final_obs": gymnasium special-cases that key
+        return out, float(reward[0]), term, trunc, info
+
+
+def _make_cpu_worker(env_id: str, kwargs: dict) -> _CPUWorker:
+    return _CPUWorker(gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs))
+
+
+def _to_torch(d: dict, device) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) or (isinstance(v, np.ndarray) and v.dtype == object) or k.startswith("_"):
+            continue
+        t = torch.as_tensor(np.asarray(v), device=device)
+        out[k] = t.bool() if k in _BOOL_KEYS else t
+    return out
+
+
+class BatchedEnv:
+    """num_envs O3F task envs as one batched torch env (see module docstring)."""
+
+    def __init__(self, env_id: str, num_envs: int, backend: str = "auto", device=None, **env_kwargs):
+        if env_id not in ENV_IDS:
+            raise ValueError(f"unknown env id {env_id!r}; known: {', '.join(ENV_IDS)}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend={backend!r}; allowed: {BACKENDS}")
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs={num_envs!r} must be a positive int")
+        if backend == "auto":
+            backend = "gpu" if torch.cuda.is_available() else "cpu"
+        if backend == "gpu" and not torch.cuda.is_available():
+            raise ValueError("backend='gpu' needs CUDA, which torch does not see; use backend='cpu'")
+        env_kwargs.setdefault("obs_mode", "state")
+        env_kwargs.setdefault("render_backend", "none")
+        self.env_id, self.num_envs, self.backend = env_id, num_envs, backend
+        if backend == "gpu":
+            self.device = torch.device(device or "cuda")
+            self._env = SceneObservation(gym.make(env_id, num_envs=num_envs, sim_backend="physx_cuda", **env_kwargs))
+            static = self._env.o3f_static()
+        else:
+            self.device = torch.device(device or "cpu")
+            self._env = gym.vector.AsyncVectorEnv([partial(_make_cpu_worker, env_id, env_kwargs)] * num_envs, shared_memory=False,
+                                                  autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+                                                  context="spawn")  # fork after torch/SAPIEN init deadlocks
+            static = self._env.call("o3f_static")[0]
+        self.task_cfg = static["task_cfg"]
+        self.joint_limits = torch.as_tensor(static["joint_limits"], device=self.device)
+        self.link_names = static["link_names"]
+        self.action_dim = static["action_dim"]
+        self.max_episode_steps = static["max_episode_steps"]
+        self._last_obs: dict | None = None
+
+    def reset(self, seed: int | None = None, mask: torch.Tensor | None = None) -> dict:
+        """Reset all envs (env i seeded with seed + i) or only those in `mask`; returns all obs."""
+        seeds = None if seed is None else [seed + i for i in range(self.num_envs)]
+        if mask is None:
+            if self.backend == "gpu":
+                obs, _ = self._env.reset(seed=seeds)
+            else:
+                obs, _ = self._env.reset(seed=seeds)
+                obs = _to_torch(obs, self.device)
+        else:
+            mask = mask.to(self.device)
+            if not mask.any():
+                return self._last_obs
+            if self.backend == "gpu":
+                obs, _ = self._env.reset(options=dict(env_idx=mask.nonzero().flatten()))
+            else:
+                fresh, _ = self._env.reset(options=dict(reset_mask=mask.cpu().numpy()))
+                fresh = _to_torch(fresh, self.device)
+                obs = {k: torch.where(_expand(mask, v), fresh[k], v) for k, v in self._last_obs.items()}
+        self._last_obs = obs
+        return obs
+
+    def step(self, actions: torch.Tensor):
+        """-> obs (post-reset for finished envs), reward, terminated, truncated, info, final_obs."""
+        if self.backend == "gpu":
+            final, reward, term, trunc, info = self._env.step(actions)
+            done = term | trunc
+            obs = self._env.reset(options=dict(env_idx=done.nonzero().flatten()))[0] if done.any() else final
+        else:
+            obs, reward, term, trunc, info = self._env.step(actions.cpu().numpy())
+            final = _to_torch(info["o3f_final_obs"], self.device)
+            obs, info = _to_torch(obs, self.device), _to_torch(info, self.device)
+            reward, term, trunc = (torch.as_tensor(x, device=self.device) for x in (reward, term, trunc))
+        self._last_obs = obs
+        return obs, reward.float(), term.bool(), trunc.bool(), info, final
+
+    def close(self):
+        self._env.close()
+
+
+def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    return mask.view(-1, *([1] * (like.ndim - 1)))
+
+
+def make_vec_env(env_id: str, num_envs: int, backend: str = "auto", device=None, **env_kwargs) -> BatchedEnv:
+    """num_envs envs of env_id on physx_cuda (one process) or physx_cpu (one worker process each)."""
+    return BatchedEnv(env_id, num_envs, backend, device, **env_kwargs)
+
+
+@dataclass
+class _OptionState:
+    option: Option
+    start_centers: torch.Tensor  # (B, N, 3) object centres when the option began
+    prev_dist: tuple  # (hand, obj) distances after the last step
+    first_grasp_done: torch.Tensor  # (B,) bool, for the authors' reward
+
+
+class ExecutorVecEnv(VecEnv):
+    """The executor's MDP (paper IV-D) as an rsl-rl VecEnv: options from the sampler, executor
+    observations and rewards, `dones` at option and episode ends, `time_outs` where an option hit
+    T_max (or the episode its limit) so PPO bootstraps them; `log` holds option statistics."""
+
+    def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, deploy: bool = False):
+        self.env = env
+        self.cfg = o3f_cfg or load_o3f_config()
+        task = env.task_cfg
+        self.num_envs, self.num_actions, self.device = env.num_envs, env.action_dim, env.device
+        self.max_episode_length = int(task["option_steps"])  # T_max (paper VI-A)
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        opt = self.cfg["options"]
+        self.tolerance = opt["tolerance_deploy" if deploy else "tolerance_train"]
+        self.displaced = opt["displaced_deploy" if deploy else "displaced_train"]
+        self.space = OptionSpace.above_table(task["table_center"], task["table_size"], self.cfg["oet"]["height"],
+                                             opt["workspace_margin"], device=self.device)
+        self.states = StateBuilder.from_config(self.cfg, task, env.joint_limits, env.link_names, self.device)
+        self.sampler = OptionSampler(self.cfg["sampler"], self.space, self.num_envs, self.device, seed)
+        self.options_per_episode = int(self.cfg["sampler"]["options_per_episode"])
+        self.reward_cfg = self.cfg["rewards"]
+        obs = env.reset(seed=seed)
+        everyone = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        self.sampler.new_episodes(everyone)
+        self._state = self._begin(obs, self.sampler.sample(obs, everyone), everyone, None)
+        self._obs = obs
+
+    def _begin(self, obs: dict, option: Option, mask: torch.Tensor, state: _OptionState | None) -> _OptionState:
+        dist = distances(obs, option.object_index, option.goal)
+        fresh = _OptionState(option, obs["object_centers"].clone(), dist, torch.zeros_like(mask))
+        self.episode_length_buf = torch.where(mask, 0, self.episode_length_buf)
+        if state is None:
+            return fresh
+        return _OptionState(option, torch.where(_expand(mask, fresh.start_centers), fresh.start_centers,
+                                                state.start_centers),
+                            tuple(torch.where(mask, f, s) for f, s in zip(dist, state.prev_dist)),
+                            torch.where(mask, False, state.first_grasp_done))
+
+    @property
+    def option(self) -> Option:
+        return self._state.option
+
+    def get_observations(self) -> TensorDict:
+        return self.states.executor_obs(self._obs, self.option)
+
+    def step(self, actions: torch.Tensor):
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+        if not torch.isfinite(actions).all():
+            bad = (~torch.isfinite(actions)).any(dim=1).nonzero().flatten().tolist()
+            raise ValueError(f"actions must be finite; NaN or inf in envs {bad}")
+        obs, _, term, trunc, info, final = self.env.step(actions.clamp(-1, 1))
+        st = self._state
+        self.episode_length_buf += 1
+        dist = distances(final, st.option.object_index, st.option.goal)
+        reached = terminated(final, st.option, self.tolerance, self.cfg["options"]["rest_speed"])
+        reached = reached | (st.option.is_task & info["success"].bool())
+        failed = (info["fail"].bool() | others_displaced(final, st.start_centers, st.option, self.displaced)) & ~reached
+        out_of_time = (self.episode_length_buf >= self.max_episode_length) & ~reached & ~failed
+        episode_over = term | trunc
+        if self.reward_cfg["executor"]["variant"] == "authors":
+            grasp_now = info["grasped"].bool() & st.option.is_task
+            first = grasp_now & ~st.first_grasp_done
+            st.first_grasp_done = st.first_grasp_done | grasp_now
+            reward = executor_reward_authors(self.reward_cfg["executor_authors"], st.prev_dist, dist, reached, failed,
+                                             first)
+        else:
+            reward = executor_reward(self.reward_cfg["executor"], st.prev_dist, dist, reached, failed)
+        option_over = reached | failed | out_of_time | episode_over
+        time_outs = (out_of_time | (trunc & ~term)) & ~reached & ~failed
+
+        # Episodes end after their chain of options (the authors' scheme) or when the task ends.
+        chain_done = option_over & ~episode_over & (self.sampler.options_done >= self.options_per_episode)
+        if chain_done.any():
+            obs = self.env.reset(mask=chain_done)
+        new_episode = episode_over | chain_done
+        self.sampler.new_episodes(new_episode)
+        lengths = self.episode_length_buf[option_over].float()
+        option = self.sampler.sample(obs, option_over, current=st.option)
+        st.prev_dist = dist
+        self._state = self._begin(obs, option, option_over, st)
+        self._obs = obs
+
+        n_over = option_over.sum().clamp(min=1).float()
+        log = {
+            "/option/success_rate": (reached.sum() / n_over) if option_over.any() else torch.tensor(float("nan")),
+            "/option/failure_rate": (failed.sum() / n_over) if option_over.any() else torch.tensor(float("nan")),
+            "/option/timeout_rate": (out_of_time.sum() / n_over) if option_over.any() else torch.tensor(float("nan")),
+            "/option/ended": option_over.float().mean(),
+        }
+        if option_over.any():
+            log["/option/length"] = lengths.mean()
+        for key in ("fail_dropped", "fail_table_collision"):
+            if key in info:
+                log[f"/episode/{key}"] = info[key].float().mean()
+        extras = {"time_outs": time_outs, "log": {k: v for k, v in log.items() if not torch.isnan(v)}}
+        return self.get_observations(), reward, option_over, extras
