@@ -1,0 +1,112 @@
+"""Option map/beta, the paper's rewards on constructed states, and the processed states."""
+
+import math
+
+import pytest
+import torch
+
+from o3f_maniskill.oet import Code
+from o3f_maniskill.options import Option, OptionSpace, others_displaced, terminated
+from o3f_maniskill.rewards import distances, executor_reward, executor_reward_authors, planner_reward
+from o3f_maniskill.config import load_o3f_config
+
+W = load_o3f_config()["rewards"]
+SPACE = OptionSpace.above_table((-0.1, 0.0), (0.5, 0.7), 0.34)
+
+
+def scene(centers, active, target_index=0, tcp=(0.0, 0.0, 0.3), goal=(0.0, 0.0, 0.2)):
+    centers = torch.tensor(centers, dtype=torch.float32)[None]
+    n = centers.shape[1]
+    return dict(
+        object_centers=centers,
+        object_quats=torch.tensor([[1.0, 0, 0, 0]]).expand(1, n, 4),
+        object_half_sizes=torch.full((1, n, 3), 0.025),
+        object_velocities=torch.zeros((1, n, 3)),
+        object_active=torch.tensor([active]),
+        target_index=torch.tensor([target_index]),
+        task_goal=torch.tensor([goal]),
+        tcp_pos=torch.tensor([tcp]),
+    )
+
+
+def test_map_picks_the_nearest_active_object_never_an_inactive_one():
+    obs = scene([[0.0, 0.0, 0.025], [0.1, 0.1, 0.025], [0.02, 0.0, 0.025]], [True, True, False])
+    # the inactive slot 2 is nearest the select point, yet slot 0 is chosen
+    opt = SPACE.map(torch.tensor([[0.02, 0.0, 0.025, 0.0, 0.2, 0.1]]), obs)
+    assert opt.object_index.tolist() == [0]
+    opt = SPACE.map(torch.tensor([[0.09, 0.09, 0.0, -0.2, 0.1, 0.05]]), obs)
+    assert opt.object_index.tolist() == [1] and not opt.is_task.item()
+    assert torch.allclose(opt.goal, torch.tensor([[-0.2, 0.1, 0.05]]))
+
+
+def test_choosing_the_target_means_the_task_goal_and_goals_are_clipped():
+    obs = scene([[0.0, 0.0, 0.025], [0.1, 0.1, 0.025]], [True, True], target_index=0, goal=(0.0, 0.0, 0.135))
+    opt = SPACE.map(torch.tensor([[0.0, 0.0, 0.0, 5.0, 5.0, 5.0]]), obs)
+    assert opt.is_task.item() and torch.allclose(opt.goal, torch.tensor([[0.0, 0.0, 0.135]]))
+    opt = SPACE.map(torch.tensor([[0.1, 0.1, 0.0, 5.0, -5.0, -1.0]]), obs)
+    assert torch.allclose(opt.goal, torch.tensor([[0.15, -0.35, 0.0]]))
+
+
+@pytest.mark.parametrize("bad,match", [(torch.zeros((1, 5)), r"shape \(1, 6\)"),
+                                       (torch.tensor([[0.0, 0, 0, math.nan, 0, 0]]), "NaN or inf in envs \\[0\\]")])
+def test_bad_options_raise_clear_errors(bad, match):
+    obs = scene([[0.0, 0.0, 0.025]], [True])
+    with pytest.raises(ValueError, match=match):
+        SPACE.map(bad, obs)
+
+
+def test_beta_needs_the_object_within_tolerance_and_at_rest():
+    obs = scene([[0.0, 0.0, 0.025]], [True])
+    opt = Option(torch.tensor([0]), torch.tensor([[0.015, 0.0, 0.025]]), torch.tensor([False]))
+    assert terminated(obs, opt, tolerance=0.02, rest_speed=0.05).item()
+    assert not terminated(obs, opt, tolerance=0.01, rest_speed=0.05).item()
+    obs["object_velocities"][0, 0, 2] = 0.2
+    assert not terminated(obs, opt, tolerance=0.02, rest_speed=0.05).item()
+
+
+def test_others_displaced_ignores_the_option_object_and_inactive_slots():
+    obs = scene([[0.3, 0.0, 0.025], [0.0, 0.3, 0.025], [0.0, 0.0, -0.9]], [True, True, False])
+    start = torch.zeros((1, 3, 3))
+    start[0, :, 2] = 0.025
+    start[0, 1] = torch.tensor([0.0, 0.3, 0.025])
+    opt = Option(torch.tensor([0]), torch.zeros((1, 3)), torch.tensor([False]))
+    assert not others_displaced(obs, start, opt, 0.05).item()  # slot 0 moved, but it is the option's
+    obs["object_centers"][0, 1, 0] = 0.06
+    assert others_displaced(obs, start, opt, 0.05).item()
+
+
+def test_executor_reward_matches_the_paper_by_hand():
+    before = scene([[0.0, 0.0, 0.025]], [True], tcp=(0.0, 0.0, 0.225))
+    after = scene([[0.0, 0.0, 0.025]], [True], tcp=(0.0, 0.0, 0.125))
+    goal = torch.tensor([[0.3, 0.0, 0.025]])
+    d0 = distances(before, torch.tensor([0]), goal)
+    d1 = distances(after, torch.tensor([0]), goal)
+    assert torch.allclose(d0[0], torch.tensor([0.2])) and torch.allclose(d1[0], torch.tensor([0.1]))
+    no = torch.tensor([False])
+    r = executor_reward(W["executor"], d0, d1, no, no)
+    assert torch.allclose(r, torch.tensor([0.1 * 0.1 - 0.001]))  # handnear 0.1 m closer, time -1
+    r = executor_reward(W["executor"], d0, d1, torch.tensor([True]), no)
+    assert torch.allclose(r, torch.tensor([1.0 + 0.01 - 0.001]))
+    r = executor_reward(W["executor"], d0, d1, no, torch.tensor([True]))
+    assert torch.allclose(r, torch.tensor([-1.0 + 0.01 - 0.001]))
+
+
+def test_executor_reward_authors_variant_by_hand():
+    w = W["executor_authors"]
+    d0 = (torch.tensor([0.20]), torch.tensor([0.30]))
+    d1 = (torch.tensor([0.19]), torch.tensor([0.30]))
+    no = torch.tensor([False])
+    r = executor_reward_authors(w, d0, d1, no, no, no)
+    assert torch.allclose(r, torch.tensor([1.0]))  # 100 * 0.01
+    assert executor_reward_authors(w, d0, d1, torch.tensor([True]), no, no).item() == 10.0  # clipped
+    assert executor_reward_authors(w, d0, d1, no, torch.tensor([True]), no).item() == -10.0
+
+
+def test_planner_reward_matches_the_paper_by_hand():
+    w = W["planner"]
+    t, f = torch.tensor([True]), torch.tensor([False])
+    assert torch.allclose(planner_reward(w, f, f, f, torch.tensor([0.0])), torch.tensor([-0.1]))
+    assert torch.allclose(planner_reward(w, f, f, f, torch.tensor([1.0])), torch.tensor([0.0]))
+    assert torch.allclose(planner_reward(w, t, f, f, torch.tensor([1.0])), torch.tensor([1.0]))
+    assert torch.allclose(planner_reward(w, f, t, f, torch.tensor([0.0])), torch.tensor([-1.1]))
+    assert torch.allclose(planner_reward(w, f, f, t, torch.tensor([0.0])), torch.tensor([-1.1]))  # decision limit

@@ -1,0 +1,103 @@
+"""Processed states and the executor-training option sampler, on real O3FGrasp-v0 scenes."""
+
+import math
+
+import torch
+
+from conftest import make_grasp_env
+from o3f_maniskill.config import load_o3f_config
+from o3f_maniskill.oet import Code
+from o3f_maniskill.options import Option, OptionSpace
+from o3f_maniskill.sampling import OptionSampler
+from o3f_maniskill.states import StateBuilder
+
+CFG = load_o3f_config()
+
+
+def _env_and_builder(**kwargs):
+    env = make_grasp_env(**kwargs)
+    env.reset(seed=0)
+    u = env.unwrapped
+    states = StateBuilder.from_config(CFG, u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+    return env, u, states
+
+
+def _voxel_of(states, point):
+    idx = ((torch.as_tensor(point) - torch.tensor(states.grid.lower)) / states.grid.voxel_size).long()
+    return tuple(idx.tolist())
+
+
+def test_executor_oet_marks_the_option_object_and_goal():
+    env, u, states = _env_and_builder(layout=1)  # target (slot 0) with one cube on top, a tower away
+    try:
+        obs = u.o3f_observation(u.evaluate())
+        goal = torch.tensor([[0.05, 0.25, 0.025]])
+        opt = Option(torch.tensor([3]), goal, torch.tensor([False]))  # slot 3: top of the 2-cube tower
+        td = states.executor_obs(obs, opt)
+        assert td["oet"].shape == (1, 1, *states.grid.shape) and td["oet"].dtype == torch.uint8
+        grid = td["oet"][0, 0]
+        assert grid[_voxel_of(states, obs["object_centers"][0, 3])] == Code.OPTION_OBJECT
+        assert grid[_voxel_of(states, goal[0])] == Code.OPTION_GOAL
+        assert grid[_voxel_of(states, obs["object_centers"][0, 0])] == Code.OTHER_OBJECT
+        assert (grid == Code.FINGER).any() and (grid == Code.ARM).any()  # the robot is drawn (default on)
+        assert td["option"].shape == (1, 7)
+        assert torch.allclose(td["option"][0, 6], (obs["tcp_pos"][0] - obs["object_centers"][0, 3]).norm())
+    finally:
+        env.close()
+
+
+def test_planner_oet_marks_the_task_target_and_goal_and_robot_switch():
+    env, u, states = _env_and_builder(layout=1)  # one cube on the target: the lift goal is clear above it
+    try:
+        obs = u.o3f_observation(u.evaluate())
+        td = states.planner_obs(obs)
+        grid = td["oet"][0, 0]
+        assert grid[_voxel_of(states, obs["object_centers"][0, 0])] == Code.OPTION_OBJECT
+        assert grid[_voxel_of(states, obs["task_goal"][0])] == Code.OPTION_GOAL
+        assert td["task"].shape == (1, 7) and td["joints"].shape == (1, 9)
+        states.include_robot = False
+        grid = states.planner_obs(obs)["oet"][0, 0]
+        assert not (grid == Code.ARM).any() and not (grid == Code.FINGER).any()
+    finally:
+        env.close()
+
+
+def test_joint_state_is_min_max_normalised():
+    states = StateBuilder(None, torch.tensor([-2.0, 0.0]), torch.tensor([2.0, 0.04]), torch.tensor([]))
+    q = states.joints(dict(qpos=torch.tensor([[-2.0, 0.04], [1.0, 0.01]]), qvel=torch.zeros(2, 2)))
+    assert torch.allclose(q, torch.tensor([[-1.0, 1.0], [0.5, -0.5]]))
+    states.joint_velocities = True
+    q = states.joints(dict(qpos=torch.zeros(1, 2), qvel=torch.tensor([[10.0, -1.0]])))
+    assert q.shape == (1, 4) and torch.allclose(q[0, 2:], torch.tensor([1.0, -0.5]))
+
+
+def test_sampler_options_are_feasible_on_real_scenes():
+    env = make_grasp_env()
+    u = env.unwrapped
+    space = OptionSpace.above_table(u.cfg["table_center"], u.cfg["table_size"], CFG["oet"]["height"])
+    sampler = OptionSampler(CFG["sampler"], space, 1, "cpu", seed=0)
+    seen_modes, seen_air = set(), 0
+    try:
+        for seed in range(24):
+            env.reset(seed=seed)
+            obs = u.o3f_observation(u.evaluate())
+            everyone = torch.ones(1, dtype=torch.bool)
+            sampler.new_episodes(everyone)
+            seen_modes.add(int(sampler.episode_mode))
+            for _ in range(CFG["sampler"]["options_per_episode"]):
+                opt = sampler.sample(obs, everyone)
+                idx, goal = int(opt.object_index), opt.goal[0]
+                assert obs["object_active"][0, idx]
+                assert (goal >= space.lower - 1e-6).all() and (goal <= space.upper + 1e-6).all()
+                h = 0.025
+                for j in torch.nonzero(obs["object_active"][0]).flatten().tolist():
+                    if j == idx:
+                        continue
+                    c = obs["object_centers"][0, j]
+                    gap = (goal[:2] - c[:2]).norm() - 2 * h * math.sqrt(2)
+                    overlap_z = abs(goal[2] - c[2]) < 2 * h - 1e-3
+                    assert not (overlap_z and gap < 0), (seed, idx, j)  # never inside another cube
+                seen_air += int(goal[2] > 0.05)
+        assert seen_modes == {0, 1, 2} and seen_air > 0
+    finally:
+        env.close()

@@ -1,0 +1,91 @@
+"""The batched env over CPU workers and the executor-level rsl-rl VecEnv (real simulator)."""
+
+import math
+
+import pytest
+import torch
+from rsl_rl.env import VecEnv
+
+from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+
+
+@pytest.fixture(scope="module")
+def two_workers():
+    env = make_vec_env("O3FGrasp-v0", 2, backend="cpu")
+    yield env
+    env.close()
+
+
+def test_first_observations_match_for_one_and_two_workers(two_workers):
+    one = make_vec_env("O3FGrasp-v0", 1, backend="cpu")
+    try:
+        a = one.reset(seed=7)
+        b = two_workers.reset(seed=7)
+        for key in ("object_centers", "object_active", "link_centers", "qpos", "task_info"):
+            assert torch.equal(a[key][0], b[key][0]), key
+        assert not torch.equal(b["object_centers"][0], b["object_centers"][1])  # env 1 has seed 8
+        assert b["object_active"].dtype == torch.bool and b["object_centers"].shape[:1] == (2,)
+    finally:
+        one.close()
+
+
+def test_auto_reset_returns_the_true_final_observation():
+    env = make_vec_env("O3FGrasp-v0", 2, backend="cpu", max_episode_steps=3)
+    try:
+        start = env.reset(seed=0)
+        zero = torch.zeros(2, env.action_dim)
+        for _ in range(2):
+            obs, _, term, trunc, _, final = env.step(zero)
+            assert not (term | trunc).any() and torch.equal(obs["object_centers"], final["object_centers"])
+        obs, _, term, trunc, info, final = env.step(zero)
+        assert trunc.all() and not term.any()
+        # the final observation is the old scene, the returned one a fresh episode's
+        assert torch.allclose(final["object_centers"], start["object_centers"], atol=2e-3)
+        assert not torch.allclose(obs["object_centers"], final["object_centers"], atol=1e-3)
+        assert info["success"].shape == (2,)
+    finally:
+        env.close()
+
+
+def test_partial_reset_touches_only_the_masked_envs(two_workers):
+    before = two_workers.reset(seed=3)
+    after = two_workers.reset(mask=torch.tensor([False, True]))
+    assert torch.equal(after["object_centers"][0], before["object_centers"][0])
+    assert not torch.equal(after["object_centers"][1], before["object_centers"][1])
+
+
+def test_executor_vec_env_follows_rsl_rl_and_ends_options(two_workers):
+    ex = ExecutorVecEnv(two_workers, seed=0)
+    assert isinstance(ex, VecEnv) and ex.num_envs == 2 and ex.num_actions == 4 and ex.max_episode_length == 100
+    obs = ex.get_observations()
+    grid = tuple(ex.states.grid.shape)
+    assert obs["oet"].shape == (2, 1, *grid) and obs["oet"].dtype == torch.uint8
+    assert obs["joints"].shape == (2, 9) and obs["option"].shape == (2, 7)
+    assert obs["joints"].abs().max() <= 1.0 + 1e-5
+    ended = torch.zeros(2, dtype=torch.bool)
+    for step in range(101):  # a do-nothing executor: every option runs out of time at T_max
+        obs, rew, dones, extras = ex.step(torch.zeros(2, 4))
+        assert rew.shape == (2,) and dones.dtype == torch.bool and extras["time_outs"].shape == (2,)
+        assert torch.isfinite(rew).all()
+        ended |= dones
+        if step == 99:
+            assert dones.all() and extras["time_outs"].all()
+            assert math.isclose(float(extras["log"]["/option/length"]), 100.0)
+    assert ended.all() and (ex.episode_length_buf <= 1).all()  # fresh options started
+
+
+def test_bad_actions_raise_clear_errors(two_workers):
+    ex = ExecutorVecEnv(two_workers, seed=1)
+    with pytest.raises(ValueError, match=r"shape \(2, 4\)"):
+        ex.step(torch.zeros(2, 3))
+    bad = torch.zeros(2, 4)
+    bad[1, 0] = math.nan
+    with pytest.raises(ValueError, match=r"NaN or inf in envs \[1\]"):
+        ex.step(bad)
+
+
+def test_bad_backend_and_env_id_are_named():
+    with pytest.raises(ValueError, match="backend='tpu'"):
+        make_vec_env("O3FGrasp-v0", 1, backend="tpu")
+    with pytest.raises(ValueError, match="Nope-v0"):
+        make_vec_env("Nope-v0", 1, backend="cpu")
