@@ -28,6 +28,7 @@ train: install vulkan
 
 bench: install vulkan
 	$(PY) benchmarks/sim_throughput.py
+	$(PY) benchmarks/oet_throughput.py
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info
