@@ -26,11 +26,27 @@ def load_env_config(env_id: str) -> dict:
 
 
 def load_o3f_config(name: str = "default") -> dict:
-    """The O3F layer's config (configs/o3f/<name>.yaml) as a dict (a fresh copy)."""
-    path = resources.files("o3f_maniskill.configs").joinpath("o3f", f"{name}.yaml")
+    """The O3F layer's config (configs/o3f/<name>.yaml) as a dict (a fresh copy). A file's Hydra
+    `defaults` list (other files of configs/o3f, then `_self_`) is honoured as Hydra would."""
+    folder = resources.files("o3f_maniskill.configs").joinpath("o3f")
+    path = folder.joinpath(f"{name}.yaml")
     if not path.is_file():
-        raise ValueError(f"unknown O3F config {name!r}: no configs/o3f/{name}.yaml")
-    return yaml.safe_load(path.read_text())
+        known = sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
+        raise ValueError(f"unknown O3F config {name!r}; known: {known}")
+    own = yaml.safe_load(path.read_text())
+    merged: dict = {}
+    for entry in own.pop("defaults", ["_self_"]):
+        _deep_update(merged, own if entry == "_self_" else load_o3f_config(entry))
+    return merged
+
+
+def _deep_update(into: dict, new: dict) -> dict:
+    for k, v in new.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            _deep_update(into[k], v)
+        else:
+            into[k] = copy.deepcopy(v)
+    return into
 
 
 def task_defaults(env_id: str, overrides: dict) -> dict:

@@ -202,7 +202,8 @@ class ExecutorVecEnv(VecEnv):
 
     def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, deploy: bool = False):
         self.env = env
-        self.cfg = o3f_cfg or load_o3f_config()
+        # presets (DESIGN.md "Hardware"): 2 cm voxels on CPU workers, the paper's 1 cm on the GPU
+        self.cfg = o3f_cfg or load_o3f_config("cpu" if env.backend == "cpu" else "default")
         task = env.task_cfg
         self.num_envs, self.num_actions, self.device = env.num_envs, env.action_dim, env.device
         self.max_episode_length = int(task["option_steps"])  # T_max (paper VI-A)

@@ -110,3 +110,11 @@ def test_planner_reward_matches_the_paper_by_hand():
     assert torch.allclose(planner_reward(w, t, f, f, torch.tensor([1.0])), torch.tensor([1.0]))
     assert torch.allclose(planner_reward(w, f, t, f, torch.tensor([0.0])), torch.tensor([-1.1]))
     assert torch.allclose(planner_reward(w, f, f, t, torch.tensor([0.0])), torch.tensor([-1.1]))  # decision limit
+
+
+def test_o3f_presets_compose_like_hydra():
+    default, cpu = load_o3f_config(), load_o3f_config("cpu")
+    assert default["oet"]["voxel_size"] == 0.01 and cpu["oet"]["voxel_size"] == 0.02  # paper / authors
+    assert cpu["rewards"] == default["rewards"] and cpu["oet"]["height"] == default["oet"]["height"]
+    with pytest.raises(ValueError, match="'gpu2'.*cpu"):
+        load_o3f_config("gpu2")

@@ -1,7 +1,7 @@
 # The O3F state and option layer (o3f_maniskill/{oet,states,options,rewards,sampling}.py).
 # Sources per key; "ours" = our choice where the paper and the authors' code are silent.
 oet:
-  voxel_size: 0.02        # authors' code: 2 cm (25 x 35 x 17); the paper: 0.01 (1 cm). Both work.
+  voxel_size: 0.01        # paper V: 1 cm (50 x 70 x 34); the authors' code: 0.02 (configs/o3f/cpu.yaml)
   height: 0.34            # authors' code: the grid covers 34 cm above the table top
   include_robot: true     # paper IV-B lists robot joints as an item type; the authors' code left them out
   include_table: false    # the grid starts at the table top, so the table fills no voxel centre; kept as a switch
