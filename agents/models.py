@@ -1,0 +1,165 @@
+"""VoxelMLPModel: rsl-rl's MLPModel with a Conv3d encoder for the 5-D uint8 OET groups (Fig. 3).
+
+Each 5-D observation group (B, 1, X, Y, Z) of voxel codes is turned into floats here (scalar
+codes / 6 as the authors' code, or one-hot channels), encoded by a Conv3d stack, and concatenated
+with the 1-D groups (normalised and, as the authors did, passed through their own linear layer)
+before rsl-rl's MLP head. Default sizes: the authors' networks (official-code-notes "Networks").
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Sequence
+
+import torch
+import torch.nn as nn
+from tensordict import TensorDict
+
+from rsl_rl.models import MLPModel
+
+from o3f_maniskill.oet import NUM_CODES
+
+ENCODINGS = ("scalar", "onehot")
+
+
+def voxel_codes_to_float(voxels: torch.Tensor, encoding: str, num_codes: int = NUM_CODES) -> torch.Tensor:
+    """(B, 1, X, Y, Z) integer codes -> (B, C, X, Y, Z) float: codes / 6 (C = 1) or one-hot (C = 7)."""
+    if encoding == "scalar":
+        return voxels.float() / (num_codes - 1)  # the authors' linspace(0, 1, 7)
+    return nn.functional.one_hot(voxels[:, 0].long(), num_codes).permute(0, 4, 1, 2, 3).float()
+
+
+def _input_channels(encoding: str) -> int:
+    return 1 if encoding == "scalar" else NUM_CODES
+
+
+class VoxelEncoder(nn.Module):
+    """Conv3d (+ BatchNorm) + ReLU + MaxPool3d blocks, flattened, then Linear + ReLU."""
+
+    def __init__(self, grid_shape: Sequence[int], encoding: str = "scalar", channels=(32, 64, 64),
+                 kernels=(3, 3, (3, 3, 2)), pools=((1, 2, 2), 2, 2), padding: int = 1, batch_norm: bool = True,
+                 latent_dim: int = 64):
+        super().__init__()
+        if encoding not in ENCODINGS:
+            raise ValueError(f"voxel encoding={encoding!r}; allowed: {ENCODINGS}")
+        if not len(channels) == len(kernels) == len(pools):
+            raise ValueError(f"channels, kernels and pools need one entry per block, got {channels}, {kernels}, {pools}")
+        self.encoding = encoding
+        self.num_codes = NUM_CODES
+        layers, c_in = [], _input_channels(encoding)
+        for c_out, k, p in zip(channels, kernels, pools):
+            layers += [nn.Conv3d(c_in, c_out, tuple(k) if isinstance(k, (list, tuple)) else k, padding=padding)]
+            layers += [nn.BatchNorm3d(c_out)] if batch_norm else []
+            layers += [nn.ReLU(), nn.MaxPool3d(tuple(p) if isinstance(p, (list, tuple)) else p)]
+            c_in = c_out
+        self.conv = nn.Sequential(*layers, nn.Flatten())
+        try:
+            with torch.no_grad():
+                flat = self.conv(torch.zeros(1, _input_channels(encoding), *grid_shape)).shape[-1]
+        except RuntimeError as err:  # a kernel larger than what is left of the grid
+            raise ValueError(f"grid {tuple(grid_shape)} is too small for the Conv3d blocks: {err}") from None
+        if flat == 0:
+            raise ValueError(f"grid {tuple(grid_shape)} is too small for the Conv3d blocks (nothing left to flatten)")
+        self.head = nn.Sequential(nn.Linear(flat, latent_dim), nn.ReLU())
+        self.latent_dim = latent_dim
+
+    def forward(self, voxels: torch.Tensor) -> torch.Tensor:
+        return self.head(self.conv(voxel_codes_to_float(voxels, self.encoding, self.num_codes)))
+
+
+class VoxelMLPModel(MLPModel):
+    """rsl-rl model: Conv3d encoders for 5-D groups, a linear layer for the 1-D groups, MLP head."""
+
+    def __init__(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str, output_dim: int,
+                 hidden_dims=(64, 64), activation: str = "tanh", obs_normalization: bool = False,
+                 distribution_cfg: dict | None = None, encoder_cfg: dict | None = None, vector_latent_dim: int = 64):
+        self._get_obs_dim(obs, obs_groups, obs_set)  # sets the 5-D group attributes first
+        encoder_cfg = dict(encoder_cfg or {})
+        encoders = {g: VoxelEncoder(shape, **encoder_cfg) for g, shape in zip(self.obs_groups_3d, self.grid_shapes)}
+        self._voxel_latent = sum(e.latent_dim for e in encoders.values())
+        self._vector_latent = vector_latent_dim
+        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
+                         distribution_cfg)
+        self.encoders = nn.ModuleDict(encoders)
+        self.vector_encoder = nn.Sequential(nn.Linear(self.obs_dim, vector_latent_dim), nn.ReLU())
+
+    def _get_obs_dim(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str):
+        groups_1d, dim_1d, self.obs_groups_3d, self.grid_shapes = [], 0, [], []
+        for group in obs_groups[obs_set]:
+            shape = obs[group].shape
+            if len(shape) == 5:
+                if shape[1] != 1:
+                    raise ValueError(f"voxel group {group!r} must be (B, 1, X, Y, Z), got {tuple(shape)}")
+                self.obs_groups_3d.append(group)
+                self.grid_shapes.append(tuple(shape[2:]))
+            elif len(shape) == 2:
+                groups_1d.append(group)
+                dim_1d += shape[-1]
+            else:
+                raise ValueError(f"observation group {group!r}: need (B, D) or (B, 1, X, Y, Z), got {tuple(shape)}")
+        if not self.obs_groups_3d:
+            raise ValueError("VoxelMLPModel needs at least one 5-D voxel group; use rsl-rl's MLPModel otherwise")
+        if not groups_1d:
+            raise ValueError("VoxelMLPModel needs at least one 1-D group besides the voxels")
+        return groups_1d, dim_1d
+
+    def _get_latent_dim(self) -> int:
+        return self._voxel_latent + self._vector_latent
+
+    def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
+        vector = self.vector_encoder(super().get_latent(obs))
+        voxels = [self.encoders[g](obs[g]) for g in self.obs_groups_3d]
+        return torch.cat([vector, *voxels], dim=-1)
+
+    def as_jit(self) -> nn.Module:
+        return _JitVoxelModel(self)
+
+    def as_onnx(self, verbose: bool = False) -> nn.Module:
+        return _OnnxVoxelModel(self, verbose)
+
+
+class _JitVoxelModel(nn.Module):
+    """Deterministic inference for TorchScript: (1-D obs concatenated, [voxel groups]) -> output."""
+
+    is_recurrent: bool = False
+
+    def __init__(self, model: VoxelMLPModel, verbose: bool = False):
+        super().__init__()
+        self.verbose = verbose
+        self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
+        self.vector_encoder = copy.deepcopy(model.vector_encoder)
+        self.encoders = nn.ModuleList([copy.deepcopy(model.encoders[g]) for g in model.obs_groups_3d])
+        self.mlp = copy.deepcopy(model.mlp)
+        self.deterministic_output = (model.distribution.as_deterministic_output_module()
+                                     if model.distribution is not None else nn.Identity())
+        self.obs_dim = model.obs_dim
+        self.groups_3d = list(model.obs_groups_3d)
+        self.grid_shapes = list(model.grid_shapes)
+
+    def forward(self, obs_1d: torch.Tensor, voxels: list[torch.Tensor]) -> torch.Tensor:
+        latent = [self.vector_encoder(self.obs_normalizer(obs_1d))]
+        for i, encoder in enumerate(self.encoders):
+            latent.append(encoder(voxels[i]))
+        return self.deterministic_output(self.mlp(torch.cat(latent, dim=-1)))
+
+    @torch.jit.export
+    def reset(self) -> None:
+        pass
+
+
+class _OnnxVoxelModel(_JitVoxelModel):
+    """Deterministic inference for ONNX: inputs (obs, <voxel group>...), uint8 voxels."""
+
+    def forward(self, obs_1d: torch.Tensor, *voxels: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        return super().forward(obs_1d, list(voxels))
+
+    def get_dummy_inputs(self):
+        return (torch.zeros(1, self.obs_dim), *[torch.zeros(1, 1, *s, dtype=torch.uint8) for s in self.grid_shapes])
+
+    @property
+    def input_names(self) -> list[str]:
+        return ["obs", *self.groups_3d]
+
+    @property
+    def output_names(self) -> list[str]:
+        return ["actions"]

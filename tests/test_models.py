@@ -1,0 +1,88 @@
+"""VoxelMLPModel: shapes, encodings, gradients into the encoder, JIT and ONNX export."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from o3f_maniskill.agents.models import VoxelEncoder, VoxelMLPModel, voxel_codes_to_float
+
+GRID = (25, 35, 17)
+GROUPS = {"actor": ["oet", "joints", "option"], "critic": ["oet", "joints", "option"]}
+GAUSSIAN = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": 1.0}
+
+
+def obs(b=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(oet=torch.randint(0, 7, (b, 1, *GRID), generator=g, dtype=torch.uint8),
+                      joints=torch.rand((b, 9), generator=g) * 2 - 1, option=torch.rand((b, 7), generator=g),
+                      batch_size=[b])
+
+
+def test_actor_outputs_and_stochastic_sampling():
+    model = VoxelMLPModel(obs(), GROUPS, "actor", 4, distribution_cfg=GAUSSIAN)
+    out = model(obs())
+    assert out.shape == (3, 4)
+    sample = model(obs(), stochastic_output=True)
+    assert sample.shape == (3, 4) and not torch.equal(sample, out)
+    assert model.get_output_log_prob(sample).shape[0] == 3
+
+
+def test_the_voxels_matter_and_gradients_reach_the_encoder():
+    model = VoxelMLPModel(obs(), GROUPS, "critic", 1)
+    model.eval()
+    a, b = obs(seed=1), obs(seed=1)
+    b["oet"] = torch.zeros_like(b["oet"])
+    assert not torch.allclose(model(a), model(b))
+    model.train()
+    model(obs()).sum().backward()
+    conv = model.encoders["oet"].conv[0]
+    assert conv.weight.grad is not None and conv.weight.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("encoding,channels", [("scalar", 1), ("onehot", 7)])
+def test_code_encodings(encoding, channels):
+    v = torch.tensor([0, 3, 6], dtype=torch.uint8).view(1, 1, 3, 1, 1)
+    f = voxel_codes_to_float(v, encoding)
+    assert f.shape == (1, channels, 3, 1, 1)
+    if encoding == "scalar":
+        assert torch.allclose(f.flatten(), torch.tensor([0.0, 0.5, 1.0]))
+    else:
+        assert f[0, :, 1, 0, 0].argmax() == 3 and f.sum() == 3
+    enc = VoxelEncoder(GRID, encoding=encoding)
+    assert enc(obs()["oet"]).shape == (3, 64)
+
+
+def test_one_centimetre_grid_builds_too():
+    big = TensorDict(oet=torch.zeros((2, 1, 50, 70, 34), dtype=torch.uint8), joints=torch.zeros(2, 9),
+                     option=torch.zeros(2, 7), batch_size=[2])
+    assert VoxelMLPModel(big, GROUPS, "actor", 4)(big).shape == (2, 4)
+
+
+def test_bad_inputs_are_named():
+    bad = obs()
+    bad["oet"] = torch.zeros((3, 2, *GRID), dtype=torch.uint8)
+    with pytest.raises(ValueError, match="must be \\(B, 1, X, Y, Z\\)"):
+        VoxelMLPModel(bad, GROUPS, "actor", 4)
+    with pytest.raises(ValueError, match="at least one 5-D"):
+        VoxelMLPModel(obs(), {"actor": ["joints"]}, "actor", 4)
+    with pytest.raises(ValueError, match="encoding='bits'"):
+        VoxelEncoder(GRID, encoding="bits")
+    with pytest.raises(ValueError, match="too small"):
+        VoxelEncoder((2, 2, 2), padding=0)
+
+
+def test_jit_and_onnx_exports_include_the_encoder(tmp_path):
+    model = VoxelMLPModel(obs(), GROUPS, "actor", 4, distribution_cfg=GAUSSIAN)
+    model.eval()
+    x = obs(b=2, seed=5)
+    want = model(x)
+    flat = torch.cat([x["joints"], x["option"]], dim=-1)
+    jit = torch.jit.script(model.as_jit())
+    assert torch.allclose(jit(flat, [x["oet"]]), want, atol=1e-5)
+    onnx_model = model.as_onnx()
+    onnx_model.eval()
+    assert torch.allclose(onnx_model(flat, x["oet"]), want, atol=1e-5)
+    path = tmp_path / "actor.onnx"
+    torch.onnx.export(onnx_model, onnx_model.get_dummy_inputs(), str(path), input_names=onnx_model.input_names,
+                      output_names=onnx_model.output_names, opset_version=18)
+    assert path.stat().st_size > 10_000  # the Conv3d weights are in the file
