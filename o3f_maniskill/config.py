@@ -35,7 +35,10 @@ def load_o3f_config(name: str = "default") -> dict:
         raise ValueError(f"unknown O3F config {name!r}; known: {known}")
     own = yaml.safe_load(path.read_text())
     merged: dict = {}
-    for entry in own.pop("defaults", ["_self_"]):
+    entries = own.pop("defaults", [])
+    if "_self_" not in entries:
+        entries = [*entries, "_self_"]  # as Hydra: the file's own keys win
+    for entry in entries:
         _deep_update(merged, own if entry == "_self_" else load_o3f_config(entry))
     return merged
 

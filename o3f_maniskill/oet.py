@@ -85,8 +85,8 @@ def _check_inputs(centers, quats, half_sizes, codes):
             raise ValueError(f"voxelize: {name} must be ({b}, {n}, {last}) to match centers, got {tuple(t.shape)}")
     if tuple(codes.shape) != (b, n):
         raise ValueError(f"voxelize: codes must be ({b}, {n}), got {tuple(codes.shape)}")
-    if codes.numel() and int(codes.max()) >= NUM_CODES:
-        raise ValueError(f"voxelize: codes must be in 0..{NUM_CODES - 1}, got max {int(codes.max())}")
+    if codes.numel() and (int(codes.max()) >= NUM_CODES or int(codes.min()) < 0):
+        raise ValueError(f"voxelize: codes must be in 0..{NUM_CODES - 1}, got {int(codes.min())}..{int(codes.max())}")
 
 
 def voxelize(centers: torch.Tensor, quats: torch.Tensor, half_sizes: torch.Tensor, codes: torch.Tensor,

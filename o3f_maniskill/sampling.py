@@ -33,6 +33,7 @@ class OptionSampler:
         self.device = device
         self.episode_mode = torch.zeros(num_envs, dtype=torch.long, device=device)
         self.options_done = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.last_unplaced = torch.zeros(num_envs, dtype=torch.bool, device=device)
 
     def _rand(self, *shape) -> torch.Tensor:
         return torch.rand(shape, generator=self.generator, device=self.device)
@@ -54,7 +55,9 @@ class OptionSampler:
         neg = torch.full_like(tops, -torch.inf)
         highest = torch.where(active, tops, neg).argmax(dim=1)
 
-        random_obj = self._pick(active)
+        # random mode moves a free object (nothing resting on it) where there is one: moving a
+        # covered one drags the cubes on top along, which fails the option by construction
+        random_obj = torch.where(free.any(dim=1), self._pick(free), self._pick(active))
         free_obj = self._pick(free & (torch.arange(active.shape[1], device=self.device) != highest[:, None]))
         can_stack = free_obj >= 0
         spot, spot_found = self._free_spot(centers, active, half)
@@ -70,9 +73,9 @@ class OptionSampler:
         goal = torch.where(stack[:, None], stack_goal, spot)
         goal[:, 2] = torch.where(stack, goal[:, 2], half[rows, obj])
 
-        # the episode's last option may go in the air
+        # the episode's last option may go in the air (table-spot goals only: a stack goal's height is set)
         last = self.options_done >= self.cfg["options_per_episode"] - 1
-        in_air = last & (self._rand(b) < self.cfg["in_air_probability"])
+        in_air = last & ~stack & (self._rand(b) < self.cfg["in_air_probability"])
         z_low = half[rows, obj] + 0.05
         z_air = z_low + self._rand(b) * (self.cfg["in_air_max_height"] - z_low).clamp(min=0)
         goal[:, 2] = torch.where(in_air, z_air, goal[:, 2])
@@ -80,6 +83,9 @@ class OptionSampler:
 
         # plain relocations, also of the task's target: only a planner's choice is the task's own move
         option = Option(obj, goal, torch.zeros_like(obj, dtype=torch.bool))
+        # a packed table with nothing to stack on: the goal is the best of the tries, not a clear
+        # spot; counted so the executor env can log it
+        self.last_unplaced = mask & ~spot_found & ~stack
         self.options_done = self.options_done + mask.long()
         return option if current is None else option.where(mask, current)
 
@@ -94,7 +100,8 @@ class OptionSampler:
         """(B, N) an active object rests on this one (xy overlap, higher)."""
         d_xy = (centers[:, :, None, :2] - centers[:, None, :, :2]).norm(dim=-1)  # (B, i, j)
         above = centers[:, None, :, 2] > centers[:, :, None, 2] + half[:, :, None]
-        on = (d_xy < 2 * half[:, :, None]) & above & active[:, None, :] & active[:, :, None]
+        reach = 2 * math.sqrt(2) * half[:, :, None]  # yawed cubes can rest on a corner this far off
+        on = (d_xy < reach) & above & active[:, None, :] & active[:, :, None]
         return on.any(dim=2)
 
     def _free_spot(self, centers, active, half) -> torch.Tensor:

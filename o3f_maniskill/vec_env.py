@@ -257,7 +257,11 @@ class ExecutorVecEnv(VecEnv):
         out_of_time = (self.episode_length_buf >= self.max_episode_length) & ~reached & ~failed
         episode_over = term | trunc
         if self.reward_cfg["executor"]["variant"] == "authors":
-            grasp_now = info["grasped"].bool() & st.option.is_task
+            if "object_grasped" not in final:
+                raise ValueError("rewards.executor.variant=authors needs per-object grasp flags: "
+                                 "make the env with report_object_grasps=True")
+            rows = torch.arange(self.num_envs, device=self.device)
+            grasp_now = final["object_grasped"][rows, st.option.object_index].bool()
             first = grasp_now & ~st.first_grasp_done
             st.first_grasp_done = st.first_grasp_done | grasp_now
             reward = executor_reward_authors(self.reward_cfg["executor_authors"], st.prev_dist, dist, reached, failed,
@@ -265,7 +269,9 @@ class ExecutorVecEnv(VecEnv):
         else:
             reward = executor_reward(self.reward_cfg["executor"], st.prev_dist, dist, reached, failed)
         option_over = reached | failed | out_of_time | episode_over
-        time_outs = (out_of_time | (trunc & ~term)) & ~reached & ~failed
+        # Cut-offs the executor did not cause are bootstrapped: T_max, the episode's step limit, and
+        # the task ending in success mid-option (the grasp task ends once its target is lifted).
+        time_outs = (out_of_time | trunc | term) & ~reached & ~failed
 
         # Episodes end after their chain of options (the authors' scheme) or when the task ends.
         chain_done = option_over & ~episode_over & (self.sampler.options_done >= self.options_per_episode)
@@ -288,6 +294,7 @@ class ExecutorVecEnv(VecEnv):
         }
         if option_over.any():
             log["/option/length"] = lengths.mean()
+            log["/option/no_free_spot"] = self.sampler.last_unplaced.sum() / n_over
         for key in ("fail_dropped", "fail_table_collision"):
             if key in info:
                 log[f"/episode/{key}"] = info[key].float().mean()

@@ -68,6 +68,11 @@ class O3FGraspEnv(ClutterTableEnv):
         n_layouts = len(self.cfg["layouts"])
         if layout is not None and (not isinstance(layout, int) or not 0 <= layout < n_layouts):
             raise ValueError(f"O3FGrasp-v0: layout={layout!r}; allowed: None or an int in 0..{n_layouts - 1}")
+        for lv in LEVELS:
+            r = self.cfg["levels"][lv]
+            if r["under"][1] > 0 and r["sides"][1] > 0:
+                raise ValueError(f"O3FGrasp-v0: levels.{lv} has both 'under' and 'sides' > 0; side cubes stand on the "
+                                 "table, so they would not touch a target raised on a cube (allowed: one of the two)")
         most = max(sum(self.cfg["levels"][lv][k][1] for k in _KINDS) for lv in LEVELS)
         most = max([most] + [len(lay["obstacles"]) for lay in self.cfg["layouts"]])
         if most + 1 > self.cfg["max_objects"]:
@@ -191,7 +196,7 @@ class O3FGraspEnv(ClutterTableEnv):
         centers, _ = self.object_poses()
         target_z = centers[:, 0, 2]
         h = self.cfg["cube_half_size"]
-        grasped = self.agent.is_grasping(self.target)
+        grasped = self.agent.is_grasping(self.target) & self.fresh_contacts()
         lifted = (target_z - h >= self.cfg["lift_height"]) & (target_z - self.target_start_z >= self.cfg["lift_min_rise"])
         info = self._failure_checks(centers)
         info.update(success=grasped & lifted & ~info["fail"], grasped=grasped, lifted=lifted, level=self.level.clone())
@@ -205,7 +210,7 @@ class O3FGraspEnv(ClutterTableEnv):
         target = centers[:, 0]
         h = self.object_half_sizes[:, 2]
         tops = torch.where(self.object_active, centers[..., 2] + h, torch.zeros_like(centers[..., 2]))
-        grasped = self.agent.is_grasping(self.target).float()
+        grasped = (self.agent.is_grasping(self.target) & self.fresh_contacts()).float()
         return torch.cat([target, (target[:, 2] - self.target_start_z)[:, None],
                           self.object_active.float().mean(dim=1, keepdim=True), tops.amax(dim=1, keepdim=True),
                           grasped[:, None]], dim=1)

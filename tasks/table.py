@@ -78,6 +78,9 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             overrides["control_mode"] = control_mode
         self.cfg = task_defaults(self.ENV_ID, overrides)
         self._check_cfg()
+        # Per-env RNG streams for everything, the robot's start noise included (TableSceneBuilder
+        # otherwise draws it for all envs from env 0's stream): same seed, same scene, any backend.
+        kwargs.setdefault("enhanced_determinism", True)
         super().__init__(
             *args, robot_uids=self.cfg["robot_uids"], control_mode=self.cfg["control_mode"], **kwargs
         )
@@ -277,11 +280,19 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     def o3f_task_progress(self, info: dict) -> torch.Tensor:
         """(B,) float, the quantity behind the planner's r_task (paper IV-C)."""
 
+    def object_grasps(self) -> torch.Tensor:
+        """(B, N) bool: the gripper holds slot i (ManiSkill's is_grasping, one query per slot)."""
+        held = torch.stack([self.agent.is_grasping(obj) for obj in self.objects], dim=1)
+        return held & self.fresh_contacts()[:, None]
+
     def o3f_observation(self, info: dict) -> dict[str, torch.Tensor]:
-        """Everything the O3F layer reads each step, as one flat dict of batched tensors."""
+        """Everything the O3F layer reads each step, as one flat dict of batched tensors.
+        `object_grasped` (B, N) only with report_object_grasps (it costs a contact query per slot)."""
         obs = self.get_scene_state()
         obs.update(task_info=self.o3f_task_info(), task_goal=self.o3f_task_goal(),
                    task_progress=self.o3f_task_progress(info))
+        if self.cfg["report_object_grasps"]:
+            obs["object_grasped"] = self.object_grasps()
         return obs
 
     # ------------------------------------------------------------------ failure
@@ -299,8 +310,13 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         forces = [self.scene.get_pairwise_contact_forces(link, table).norm(dim=-1) for link in self._collision_links]
         return torch.stack(forces, dim=1).max(dim=1).values
 
+    def fresh_contacts(self) -> torch.Tensor:
+        """(B,) bool: contact queries describe this episode. Right after a reset they still hold the
+        previous episode's last physics step, so contact-based flags are masked until a step ran."""
+        return self.elapsed_steps > 0
+
     def _failure_checks(self, centers: torch.Tensor) -> dict[str, torch.Tensor]:
         dropped = self.objects_dropped(centers).any(dim=1)
-        collision = self.robot_table_contact_force() > self.cfg["table_collision_force"]
+        collision = (self.robot_table_contact_force() > self.cfg["table_collision_force"]) & self.fresh_contacts()
         return dict(fail=dropped | collision, fail_dropped=dropped, fail_table_collision=collision)
 

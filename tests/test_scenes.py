@@ -17,9 +17,12 @@ H = CFG["cube_half_size"]
 def test_same_seed_same_scene_other_seed_other_scene(grasp_env):
     grasp_env.reset(seed=11)
     a, act_a = cube_positions(grasp_env)
+    qpos_a = grasp_env.unwrapped.agent.robot.get_qpos().clone()
     grasp_env.reset(seed=12)
     grasp_env.reset(seed=11)
     b, act_b = cube_positions(grasp_env)
+    # the robot's start noise comes from the env's own seeded stream too (enhanced determinism)
+    assert torch.equal(grasp_env.unwrapped.agent.robot.get_qpos(), qpos_a)
     np.testing.assert_array_equal(act_a, act_b)
     np.testing.assert_allclose(a, b, atol=1e-6)
     grasp_env.reset(seed=13)

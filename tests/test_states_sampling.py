@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 
 from conftest import make_grasp_env
@@ -71,11 +72,12 @@ def test_joint_state_is_min_max_normalised():
     assert q.shape == (1, 4) and torch.allclose(q[0, 2:], torch.tensor([1.0, -0.5]))
 
 
-def test_sampler_options_are_feasible_on_real_scenes():
+@pytest.mark.parametrize("in_air", [0.5, 1.0])
+def test_sampler_options_are_feasible_on_real_scenes(in_air):
     env = make_grasp_env()
     u = env.unwrapped
     space = OptionSpace.above_table(u.cfg["table_center"], u.cfg["table_size"], CFG["oet"]["height"])
-    sampler = OptionSampler(CFG["sampler"], space, 1, "cpu", seed=0)
+    sampler = OptionSampler(dict(CFG["sampler"], in_air_probability=in_air), space, 1, "cpu", seed=0)
     seen_modes, seen_air = set(), 0
     try:
         for seed in range(24):
@@ -88,6 +90,8 @@ def test_sampler_options_are_feasible_on_real_scenes():
                 opt = sampler.sample(obs, everyone)
                 idx, goal = int(opt.object_index), opt.goal[0]
                 assert obs["object_active"][0, idx]
+                if int(sampler.episode_mode) == 2:  # random mode moves an object with nothing on it
+                    assert not _covered(obs, idx), (seed, idx)
                 assert (goal >= space.lower - 1e-6).all() and (goal <= space.upper + 1e-6).all()
                 h = 0.025
                 for j in torch.nonzero(obs["object_active"][0]).flatten().tolist():
@@ -101,3 +105,9 @@ def test_sampler_options_are_feasible_on_real_scenes():
         assert seen_modes == {0, 1, 2} and seen_air > 0
     finally:
         env.close()
+
+
+def _covered(obs, i):
+    c, active = obs["object_centers"][0], obs["object_active"][0]
+    d = (c[:, :2] - c[i, :2]).norm(dim=-1)
+    return bool(((d < 0.05) & (c[:, 2] > c[i, 2] + 0.025) & active).any())

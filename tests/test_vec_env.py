@@ -89,3 +89,24 @@ def test_bad_backend_and_env_id_are_named():
         make_vec_env("O3FGrasp-v0", 1, backend="tpu")
     with pytest.raises(ValueError, match="Nope-v0"):
         make_vec_env("Nope-v0", 1, backend="cpu")
+
+
+def test_authors_reward_needs_and_uses_per_object_grasp_flags():
+    from o3f_maniskill.config import load_o3f_config
+
+    cfg = load_o3f_config("cpu")
+    cfg["rewards"]["executor"]["variant"] = "authors"
+    plain = make_vec_env("O3FGrasp-v0", 1, backend="cpu")
+    try:
+        with pytest.raises(ValueError, match="report_object_grasps=True"):
+            ExecutorVecEnv(plain, cfg).step(torch.zeros(1, 4))
+    finally:
+        plain.close()
+    flagged = make_vec_env("O3FGrasp-v0", 1, backend="cpu", report_object_grasps=True)
+    try:
+        ex = ExecutorVecEnv(flagged, cfg)
+        _, rew, _, _ = ex.step(torch.zeros(1, 4))
+        assert rew.abs().item() <= cfg["rewards"]["executor_authors"]["clip"]
+        assert ex.env.reset(seed=0)["object_grasped"].shape == (1, flagged.task_cfg["max_objects"])
+    finally:
+        flagged.close()

@@ -47,6 +47,10 @@ task:
   table_collision_force: 20.0       # N; robot link <-> table contact force above this is a collision (ours)
   table_collision_exclude: [panda_link0]   # the Panda's base is mounted on the table by design
 
+  # O3F observation extras: per-slot is_grasping flags (one contact query per slot and step), needed
+  # by the authors'-code executor reward's first-grasp bonus (ours: off unless asked for).
+  report_object_grasps: false
+
   # Parking for inactive slots: at rest on the floor behind the robot, inside each sub-scene (ours).
   park_xy: [-1.05, -0.48]
   park_pitch: 0.12
