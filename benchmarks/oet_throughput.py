@@ -68,16 +68,27 @@ def authors_reference(centers, half_sizes, codes, grid: OETGrid) -> np.ndarray:
     return out
 
 
-def rate(fn, min_seconds=0.5, sync=lambda: None):
-    fn()
-    sync()
+def calls_per_s(fn, seconds, sync):
     n, t0 = 0, time.perf_counter()
     while True:
         fn()
         n += 1
         sync()
-        if time.perf_counter() - t0 >= min_seconds:
+        if time.perf_counter() - t0 >= seconds:
             return n / (time.perf_counter() - t0)
+
+
+def side_by_side(fns: dict, rounds=5, seconds=0.2, sync=lambda: None) -> dict:
+    """Calls/s of each fn, measured in alternating rounds (median): a shared, noisy machine then
+    slows every contender alike instead of whichever happened to run during a busy spell."""
+    for fn in fns.values():
+        fn()
+        sync()
+    samples = {k: [] for k in fns}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            samples[k].append(calls_per_s(fn, seconds, sync))
+    return {k: float(np.median(v)) for k, v in samples.items()}
 
 
 def main() -> None:
@@ -95,11 +106,15 @@ def main() -> None:
         for b in args.batches:
             c, q, h, k = tile(boxes, b)
             dev = [t.to(args.device) for t in (c, q, h, k)]
-            ours = rate(lambda: voxelize(*dev, grid), sync=sync)
+            fns = {"ours": lambda: voxelize(*dev, grid)}
+            if b <= args.reference_max_batch:
+                fns["reference"] = lambda: authors_reference(c, h, k, grid)
+            rates = side_by_side(fns, sync=sync)
+            ours = rates["ours"]
             row = dict(voxel_size=voxel, batch=b, grid=list(grid.shape), bytes_per_grid=int(np.prod(grid.shape)),
                        device=args.device, grids_per_s=ours * b)
-            if b <= args.reference_max_batch:
-                ref = rate(lambda: authors_reference(c, h, k, grid))
+            if "reference" in rates:
+                ref = rates["reference"]
                 row.update(reference_cpu_grids_per_s=ref * b, speedup=ours / ref)
             if b == 1:
                 row.update(env_step_s=step_s, oet_share_of_env_step=(1 / ours) / step_s)

@@ -14,11 +14,11 @@ writes them. No Python loop over envs or boxes.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Sequence
 
+import numpy as np
 import torch
 
 
@@ -40,6 +40,9 @@ NUM_CODES = len(Code)
 BOUNDARY_TOLERANCE = 1e-6  # metres: a centre on a box face counts as inside despite float rounding
 # Voxel columns processed per pass; bigger batches are split over envs to bound memory.
 MAX_COLUMNS_PER_CHUNK = 1 << 20
+# CPU batches of at most this many boxes run on numpy arrays: lower per-operation overhead,
+# measured faster than torch at up to ~16 envs of ~20 boxes (benchmarks/oet_throughput.py).
+NUMPY_MAX_BOXES = 320
 
 
 @dataclass(frozen=True)
@@ -96,72 +99,116 @@ def voxelize(centers: torch.Tensor, quats: torch.Tensor, half_sizes: torch.Tenso
     centers (B, N, 3), quats (B, N, 4) wxyz, half_sizes (B, N, 3), codes (B, N) integer (0 = skip).
     """
     _check_inputs(centers, quats, half_sizes, codes)
-    b = centers.shape[0]
-    out = torch.zeros((b, *grid.shape), dtype=torch.uint8, device=centers.device)
-    if b == 0 or centers.shape[1] == 0:
+    b, n = codes.shape
+    if centers.device.type == "cpu" and b * n <= NUMPY_MAX_BOXES:
+        # Small CPU batches are bound by per-operation overhead, ~5x lower in numpy than in torch:
+        # the same algorithm, run on numpy arrays.
+        arrays = [t.detach().numpy() for t in (centers, quats, half_sizes, codes)]
+        return torch.from_numpy(_voxelize(_NUMPY, *arrays, grid))
+    return _voxelize(_TORCH, centers, quats, half_sizes, codes, grid)
+
+
+def _voxelize(xp, centers, quats, half_sizes, codes, grid: OETGrid):
+    b, n = codes.shape
+    out = xp.zeros((b, *grid.shape), like=centers)
+    if b == 0 or n == 0:
         return out
-    boxes = _Boxes.build(centers, quats, half_sizes, codes, grid)
+    boxes = _boxes(xp, centers, quats, half_sizes, codes, grid)
+    if int(boxes["columns"].sum()) <= MAX_COLUMNS_PER_CHUNK:
+        _scatter(xp, out, boxes, n)
+        return out
     # Split over envs only when one pass would hold too many columns (memory bound).
-    per_env = boxes.columns.view(b, -1).sum(dim=1).cumsum(dim=0)
+    per_env = xp.cumsum(boxes["columns"].reshape(b, n).sum(-1))
     start = 0
     while start < b:
-        base = per_env[start - 1] if start > 0 else per_env.new_zeros(())
-        stop = int(torch.searchsorted(per_env, base + MAX_COLUMNS_PER_CHUNK, right=True).clamp(min=start + 1))
-        _scatter(out[start:stop], boxes.envs(start, stop))
+        base = int(per_env[start - 1]) if start > 0 else 0
+        stop = max(int(xp.searchsorted(per_env, base + MAX_COLUMNS_PER_CHUNK)), start + 1)
+        _scatter(xp, out[start:stop], {k: v[start * n:stop * n] for k, v in boxes.items()}, n)
         start = stop
     return out
 
 
-@dataclass
-class _Boxes:
-    """Per box, in voxel units, what the column pass needs (float64, so the slab bounds agree with
-    the definition to ~1e-15 m rather than float32's ~1e-7 m).
+def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> dict:
+    """Per box (flattened over envs), in voxel units, what the column pass needs; float64, so the
+    slab bounds agree with the definition to ~1e-15 m rather than float32's ~1e-7 m.
 
     For box axis a_k (world) and the voxel column (i, j), the box-frame coordinate along the
     column's vertical line is  s_k + (z - c_z) a_kz  with  s_k = s0_k + i gx_k + j gy_k. The line is
-    inside slab k where |s_k + (z - c_z) a_kz| <= h_k, i.e. in voxel index space
-    k in [m_k - r_k, m_k + r_k] + offset with m_k = s_k * neg_inv_az_v, r_k = |h_k / (a_kz v)|.
+    inside slab k where |s_k + (z - c_z) a_kz| <= h_k, i.e. for voxel index k in
+    [m_k - r_k, m_k + r_k] + offset with m_k = s_k * neg_inv_az_v and r_k = |h_k / (a_kz v)|.
     """
-
-    slope: torch.Tensor  # (B, N, 9) float64: s0 (3), gx (3), gy (3)
-    neg_inv_az_v: torch.Tensor  # (B, N, 3) float64
-    reach: torch.Tensor  # (B, N, 3) float64: r_k
-    offset: torch.Tensor  # (B, N) float64: (c_z - z_lower) / v - 0.5
-    ints: torch.Tensor  # (B, N, 4) long: first column x, first column y, columns along x, code
-    columns: torch.Tensor  # (B, N) long: columns under the box's AABB (0 = nothing to draw)
-
-    @classmethod
-    def build(cls, centers, quats, half_sizes, codes, grid: OETGrid):
-        centers, half = centers.double(), half_sizes.double() + BOUNDARY_TOLERANCE
-        rot = _rotation_matrices(quats.double())  # rot[..., r, k]: world axis r of box axis k
-        extent = (rot.abs() @ half[..., None])[..., 0]  # world AABB half extents
-        lower = torch.tensor(grid.lower, device=centers.device, dtype=torch.float64)
-        dims = torch.tensor(grid.shape, device=centers.device)
-        v = grid.voxel_size
-        # voxel indices whose centres lower + (i + 0.5) v lie in [c - e, c + e]
-        first = torch.ceil((centers - extent - lower) / v - 0.5).long().clamp(min=0)
-        last = torch.floor((centers + extent - lower) / v - 0.5).long().minimum(dims - 1)
-        count = (last - first + 1).clamp(min=0)
-        columns = torch.where(codes == 0, 0, count.prod(dim=-1).clamp(max=1) * count[..., 0] * count[..., 1])
-        d0 = lower[:2] + 0.5 * v - centers[..., :2]  # column (0, 0) relative to the centre
-        s0 = d0[..., 0:1] * rot[..., 0, :] + d0[..., 1:2] * rot[..., 1, :]
-        slope = torch.cat([s0, v * rot[..., 0, :], v * rot[..., 1, :]], dim=-1)
-        az = rot[..., 2, :]
-        # A box axis level with the table makes a slab the vertical line is wholly in or out of:
-        # a tiny az turns that into an interval of +-1e12 voxels (in) or one far off the grid (out).
-        az = torch.where(az.abs() < 1e-9, torch.full_like(az, 1e-12), az)
-        inv = 1.0 / (az * v)
-        return cls(slope, -inv, (half * inv).abs(), (centers[..., 2] - grid.lower[2]) / v - 0.5,
-                   torch.cat([first[..., :2], count[..., :1], codes[..., None].long()], dim=-1), columns)
-
-    def envs(self, start: int, stop: int) -> "_Boxes":
-        return _Boxes(*(getattr(self, f)[start:stop] for f in self.__dataclass_fields__))
+    centers, half = xp.f64(centers).reshape(-1, 3), xp.f64(half_sizes).reshape(-1, 3) + BOUNDARY_TOLERANCE
+    rot = _rotation_matrices(xp, xp.f64(quats).reshape(-1, 4))  # rot[:, r, k]: world axis r of box axis k
+    extent = (xp.abs(rot) @ half[..., None])[..., 0]  # world AABB half extents
+    lo_w, hi_w = centers - extent, centers + extent
+    lower = xp.const(grid.lower, like=centers)
+    v = grid.voxel_size
+    # voxel indices whose centres lower + (i + 0.5) v lie in the bounds
+    dims = xp.const(grid.shape, like=centers)
+    first = xp.minimum(xp.maximum(xp.ceil((lo_w - lower) / v - 0.5), 0.0), dims)
+    last = xp.maximum(xp.minimum(xp.floor((hi_w - lower) / v - 0.5), dims - 1), -1.0)
+    count = xp.i64(xp.maximum(last - first + 1, 0.0))
+    codes = xp.i64(codes).reshape(-1)
+    nonempty = (count[:, 0] > 0) & (count[:, 1] > 0) & (count[:, 2] > 0) & (codes != 0)
+    columns = xp.where(nonempty, count[:, 0] * count[:, 1], 0)
+    d0 = lower[:2] + 0.5 * v - centers[:, :2]  # column (0, 0) relative to the centre
+    s0 = d0[:, 0:1] * rot[:, 0, :] + d0[:, 1:2] * rot[:, 1, :]
+    az = rot[:, 2, :]
+    # A box axis level with the table makes a slab the vertical line is wholly in or out of:
+    # a tiny az turns that into an interval of +-1e12 voxels (in) or one far off the grid (out).
+    az = xp.where(xp.abs(az) < 1e-9, 1e-12, az)
+    inv = 1.0 / (az * v)
+    offset = (centers[:, 2:3] - grid.lower[2]) / v - 0.5
+    floats = xp.cat([s0, v * rot[:, 0, :], v * rot[:, 1, :], -inv, xp.abs(half * inv), offset])
+    ints = xp.cat([xp.i64(first[:, :2]), count[:, :1], codes[:, None]])
+    return dict(floats=floats, ints=ints, columns=columns)
 
 
-@lru_cache(maxsize=None)
-def _quat_to_matrix_map(device) -> torch.Tensor:
+def _ragged_arange(xp, lengths):
+    """For lengths (K,): (owner (M,), position within owner (M,)) with M = lengths.sum()."""
+    owner = xp.repeat(lengths)
+    start = xp.cumsum(lengths) - lengths
+    return owner, xp.arange_like(owner) - xp.take(start, owner)
+
+
+def _scatter(xp, out, boxes: dict, n: int):
+    X, Y, Z = out.shape[1:]
+    # 1. every voxel column (i, j) under every box's AABB
+    col_box, pos = _ragged_arange(xp, boxes["columns"])
+    if col_box.shape[0] == 0:
+        return
+    f = xp.take(boxes["floats"], col_box)
+    ints = xp.take(boxes["ints"], col_box)
+    count_x, code = ints[:, 2], ints[:, 3]
+    i = ints[:, 0] + pos % count_x
+    j = ints[:, 1] + pos // count_x
+    s = f[:, 0:3] + i[:, None] * f[:, 3:6] + j[:, None] * f[:, 6:9]
+    # 2. the z-run of the column inside all three slabs: the box is convex, so one interval
+    m, r, off = s * f[:, 9:12], f[:, 12:15], f[:, 15]
+    lo, hi = m - r, m + r  # elementwise over the 3 slabs: cheaper than a reduction over a short axis
+    k0 = xp.i64(xp.clip(xp.ceil(xp.maximum(xp.maximum(lo[:, 0], lo[:, 1]), lo[:, 2]) + off), 0, Z))
+    k1 = xp.i64(xp.clip(xp.floor(xp.minimum(xp.minimum(hi[:, 0], hi[:, 1]), hi[:, 2]) + off), -1, Z - 1))
+    run = xp.maximum(k1 - k0 + 1, 0)
+    # 3. write the runs: one scatter, the highest code wins
+    vox_col, dk = _ragged_arange(xp, run)
+    if vox_col.shape[0] == 0:
+        return
+    base = (((col_box // n) * X + i) * Y + j) * Z + k0
+    xp.scatter_max(out.reshape(-1), xp.take(base, vox_col) + dk, xp.take(xp.u8(code), vox_col))
+
+
+def _rotation_matrices(xp, quats):
+    """(K, 4) wxyz, any norm -> (K, 3, 3): one outer product and one matmul (few small ops matter:
+    at small batches the voxeliser is bound by per-operation overhead)."""
+    outer = (quats[:, :, None] * quats[:, None, :]).reshape(-1, 16)
+    m = xp.const(_QUAT_TO_MATRIX, like=quats)
+    norm2 = outer[:, 0] + outer[:, 5] + outer[:, 10] + outer[:, 15]
+    return (outer @ m / norm2[:, None]).reshape(-1, 3, 3)
+
+
+def _quat_to_matrix_map() -> list:
     """(16, 9): the rotation matrix of a unit quaternion q (wxyz) is a linear map of q q^T."""
-    m = torch.zeros(4, 4, 3, 3, dtype=torch.float64)
+    m = [[0.0] * 9 for _ in range(16)]
     w, x, y, z = range(4)
     entries = {  # R[r][c] = sum of coef * q_a q_b
         (0, 0): [(w, w, 1), (x, x, 1), (y, y, -1), (z, z, -1)],
@@ -173,48 +220,82 @@ def _quat_to_matrix_map(device) -> torch.Tensor:
     }
     for (r, c), terms in entries.items():
         for a, b, coef in terms:
-            m[a, b, r, c] = coef
-    return m.view(16, 9).to(device)
+            m[a * 4 + b][r * 3 + c] = float(coef)
+    return m
 
 
-def _rotation_matrices(quats: torch.Tensor) -> torch.Tensor:
-    """(..., 4) wxyz, any norm -> (..., 3, 3); one outer product and one matmul (few small ops
-    matter: at B = 1 the voxeliser is bound by per-op overhead)."""
-    outer = (quats[..., :, None] * quats[..., None, :]).flatten(-2)
-    return (outer @ _quat_to_matrix_map(quats.device) / outer[..., ::5].sum(-1, keepdim=True)).unflatten(-1, (3, 3))
+_QUAT_TO_MATRIX = _quat_to_matrix_map()
 
 
-def _ragged_arange(lengths: torch.Tensor):
-    """For lengths (K,): (owner (M,), position within owner (M,)) with M = lengths.sum()."""
-    total = int(lengths.sum())
-    owner = torch.repeat_interleave(torch.arange(len(lengths), device=lengths.device), lengths, output_size=total)
-    start = torch.cumsum(lengths, 0) - lengths
-    return owner, torch.arange(total, device=lengths.device) - start.index_select(0, owner)
+class _TorchOps:
+    """The array operations the voxeliser uses, on torch tensors (any device)."""
+
+    f64 = staticmethod(lambda t: t.double())
+    i64 = staticmethod(lambda t: t.long())
+    u8 = staticmethod(lambda t: t.to(torch.uint8))
+    abs, ceil, floor = staticmethod(torch.abs), staticmethod(torch.ceil), staticmethod(torch.floor)
+    cumsum = staticmethod(lambda t: torch.cumsum(t, 0))
+    maximum = staticmethod(lambda a, b: torch.clamp(a, min=b) if not isinstance(b, torch.Tensor) else torch.maximum(a, b))
+    minimum = staticmethod(lambda a, b: torch.clamp(a, max=b) if not isinstance(b, torch.Tensor) else torch.minimum(a, b))
+    clip = staticmethod(lambda t, lo, hi: t.clamp(lo, hi))
+    where = staticmethod(lambda c, a, b: torch.where(c, a, b))
+    cat = staticmethod(lambda ts: torch.cat(ts, dim=-1))
+    take = staticmethod(lambda t, idx: t.index_select(0, idx))
+    searchsorted = staticmethod(lambda s, v: torch.searchsorted(s, torch.tensor(v, device=s.device), right=True))
+
+    @staticmethod
+    def zeros(shape, like):
+        return torch.zeros(shape, dtype=torch.uint8, device=like.device)
+
+    @staticmethod
+    def const(values, like):
+        return torch.tensor(values, dtype=torch.float64, device=like.device)
+
+    @staticmethod
+    def repeat(lengths):
+        total = int(lengths.sum())
+        return torch.repeat_interleave(torch.arange(len(lengths), device=lengths.device), lengths, output_size=total)
+
+    @staticmethod
+    def arange_like(t):
+        return torch.arange(t.shape[0], device=t.device)
+
+    @staticmethod
+    def scatter_max(flat_out, index, values):
+        flat_out.scatter_reduce_(0, index, values, reduce="amax")
 
 
-def _scatter(out: torch.Tensor, boxes: _Boxes):
-    X, Y, Z = out.shape[1:]
-    n = boxes.columns.shape[1]
-    # 1. every voxel column (i, j) under every box's AABB
-    col_box, pos = _ragged_arange(boxes.columns.flatten())
-    if col_box.numel() == 0:
-        return
-    take = lambda t: t.flatten(0, 1).index_select(0, col_box)  # noqa: E731  per-column gather
-    first_x, first_y, count_x, code = take(boxes.ints).unbind(dim=1)
-    i = first_x + pos % count_x
-    j = first_y + pos // count_x
-    slope = take(boxes.slope)
-    s = slope[:, 0:3] + i[:, None] * slope[:, 3:6] + j[:, None] * slope[:, 6:9]
-    # 2. the z-run of the column inside all three slabs: the box is convex, so one interval
-    m, r, off = s * take(boxes.neg_inv_az_v), take(boxes.reach), take(boxes.offset)
-    k0 = torch.ceil((m - r).amax(dim=1) + off).clamp(0, Z).long()
-    k1 = torch.floor((m + r).amin(dim=1) + off).clamp(-1, Z - 1).long()
-    run = (k1 - k0 + 1).clamp(min=0)
-    # 3. write the runs: one scatter, the highest code wins
-    vox_col, dk = _ragged_arange(run)
-    if vox_col.numel() == 0:
-        return
-    base = (((col_box // n) * X + i) * Y + j) * Z + k0
-    flat = base.index_select(0, vox_col) + dk
-    values = code.to(torch.uint8).index_select(0, vox_col)
-    out.view(-1).scatter_reduce_(0, flat, values, reduce="amax")
+class _NumpyOps:
+    """The same operations on numpy arrays (CPU, small batches)."""
+
+    f64 = staticmethod(lambda a: a.astype(np.float64))
+    i64 = staticmethod(lambda a: a.astype(np.int64))
+    u8 = staticmethod(lambda a: a.astype(np.uint8))
+    abs, ceil, floor, cumsum = staticmethod(np.abs), staticmethod(np.ceil), staticmethod(np.floor), staticmethod(np.cumsum)
+    maximum, minimum, clip, where = (staticmethod(f) for f in (np.maximum, np.minimum, np.clip, np.where))
+    cat = staticmethod(lambda arrays: np.concatenate(arrays, axis=-1))
+    take = staticmethod(lambda a, idx: np.take(a, idx, axis=0))
+    searchsorted = staticmethod(lambda s, v: np.searchsorted(s, v, side="right"))
+
+    @staticmethod
+    def zeros(shape, like):
+        return np.zeros(shape, dtype=np.uint8)
+
+    @staticmethod
+    def const(values, like):
+        return np.asarray(values, dtype=np.float64)
+
+    @staticmethod
+    def repeat(lengths):
+        return np.repeat(np.arange(len(lengths)), lengths)
+
+    @staticmethod
+    def arange_like(a):
+        return np.arange(a.shape[0])
+
+    @staticmethod
+    def scatter_max(flat_out, index, values):
+        np.maximum.at(flat_out, index, values)
+
+
+_TORCH, _NUMPY = _TorchOps(), _NumpyOps()

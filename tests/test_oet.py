@@ -10,6 +10,16 @@ from o3f_maniskill.oet import BOUNDARY_TOLERANCE, Code, OETGrid, voxelize
 TABLE = OETGrid.above_table((-0.1, 0.0), (0.50, 0.70), 0.34, 0.02)
 
 
+@pytest.fixture(autouse=True, params=["torch", "numpy"])
+def implementation(request, monkeypatch):
+    """Every test runs on both array back ends of the one algorithm (CPU batches up to
+    NUMPY_MAX_BOXES boxes take numpy; larger ones, and CUDA, take torch)."""
+    import o3f_maniskill.oet as oet
+
+    monkeypatch.setattr(oet, "NUMPY_MAX_BOXES", 10**9 if request.param == "numpy" else -1)
+    return request.param
+
+
 def brute_force(centers, quats, half_sizes, codes, grid):
     """For each env, voxel and box: is the voxel centre inside the box (box frame)? max code wins.
     Evaluated in float64, so that only a centre within ~1e-15 m of a face could be in doubt."""
@@ -139,9 +149,10 @@ def test_cuda_gives_the_same_grid_as_cpu():
 def test_rotation_matrices_match_maniskill():
     from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 
-    from o3f_maniskill.oet import _rotation_matrices
+    from o3f_maniskill.oet import _NUMPY, _TORCH, _rotation_matrices
 
     q = torch.randn(50, 4, dtype=torch.float64)
     want = quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True))
-    assert torch.allclose(_rotation_matrices(q), want, atol=1e-12)
-    assert torch.allclose(_rotation_matrices(3.0 * q), want, atol=1e-12)  # any norm
+    assert torch.allclose(_rotation_matrices(_TORCH, q), want, atol=1e-12)
+    assert torch.allclose(_rotation_matrices(_TORCH, 3.0 * q), want, atol=1e-12)  # any norm
+    assert torch.allclose(torch.from_numpy(_rotation_matrices(_NUMPY, q.numpy())), want, atol=1e-12)
