@@ -8,7 +8,9 @@ How: every box gets a tight region: the voxel columns under its world-frame boun
 column exactly the run of voxels where the column's vertical line is inside the box (the box is
 convex: three slabs, solved for z, in float64). All runs of all boxes of all envs are laid out in
 one flat ragged list (no padding to the largest box) and one scatter with an `amax` reduction
-writes them. No Python loop over envs or boxes.
+writes them. No Python loop over envs or boxes. The algorithm is written once against a dozen
+array operations and runs on torch (CUDA, large CPU batches) or on numpy (small CPU batches,
+where eager torch's per-operation overhead would dominate); both give the same voxels.
 """
 
 from __future__ import annotations
