@@ -91,6 +91,17 @@ def side_by_side(fns: dict, rounds=5, seconds=0.2, sync=lambda: None) -> dict:
     return {k: float(np.median(v)) for k, v in samples.items()}
 
 
+def _targets(results: list, device: str) -> dict:
+    """The issue's targets, checked on this run's figures (None where this run cannot tell)."""
+    row = {(r["voxel_size"], r["batch"]): r for r in results}
+    cpu64 = row.get((0.02, 64), {}).get("speedup") if device == "cpu" else None
+    cuda1024 = row.get((0.01, 1024), {}).get("speedup") if device == "cuda" else None
+    shares = {f"{v}": row[(v, 1)]["oet_share_of_env_step"] for v in (0.01, 0.02) if (v, 1) in row}
+    return dict(cpu_b64_2cm_speedup_at_least_4=None if cpu64 is None else cpu64 >= 4,
+                cuda_b1024_speedup_over_cpu_reference_at_least_50=None if cuda1024 is None else cuda1024 >= 50,
+                oet_share_of_step_at_most_5pct={k: v <= 0.05 for k, v in shares.items()})
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -121,7 +132,9 @@ def main() -> None:
             results.append(row)
             print(json.dumps(row))
     out = dict(benchmark="oet_throughput", device=args.device, torch=torch.__version__,
-               cuda=torch.cuda.get_device_name() if args.device == "cuda" else None, results=results)
+               cuda=torch.cuda.get_device_name() if args.device == "cuda" else None, results=results,
+               targets=_targets(results, args.device))
+    print(json.dumps(out["targets"]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))
 

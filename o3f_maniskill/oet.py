@@ -9,8 +9,8 @@ column exactly the run of voxels where the column's vertical line is inside the 
 convex: three slabs, solved for z, in float64). All runs of all boxes of all envs are laid out in
 one flat ragged list (no padding to the largest box) and one scatter with an `amax` reduction
 writes them. No Python loop over envs or boxes. The algorithm is written once against a dozen
-array operations and runs on torch (CUDA, large CPU batches) or on numpy (small CPU batches,
-where eager torch's per-operation overhead would dominate); both give the same voxels.
+array operations and runs on torch (CUDA) or numpy (CPU, where eager torch's per-operation
+overhead dominates at the sizes of one step); both give the same voxels.
 """
 
 from __future__ import annotations
@@ -42,9 +42,9 @@ NUM_CODES = len(Code)
 BOUNDARY_TOLERANCE = 1e-6  # metres: a centre on a box face counts as inside despite float rounding
 # Voxel columns processed per pass; bigger batches are split over envs to bound memory.
 MAX_COLUMNS_PER_CHUNK = 1 << 20
-# CPU batches of at most this many boxes run on numpy arrays: lower per-operation overhead,
-# measured faster than torch at up to ~16 envs of ~20 boxes (benchmarks/oet_throughput.py).
-NUMPY_MAX_BOXES = 320
+# Array back end for CPU tensors: numpy's lower per-operation overhead made it faster than eager
+# torch at every batch size measured (1 to 1024 envs, benchmarks/oet_throughput.py); CUDA uses torch.
+CPU_ARRAYS = "numpy"
 
 
 @dataclass(frozen=True)
@@ -101,10 +101,7 @@ def voxelize(centers: torch.Tensor, quats: torch.Tensor, half_sizes: torch.Tenso
     centers (B, N, 3), quats (B, N, 4) wxyz, half_sizes (B, N, 3), codes (B, N) integer (0 = skip).
     """
     _check_inputs(centers, quats, half_sizes, codes)
-    b, n = codes.shape
-    if centers.device.type == "cpu" and b * n <= NUMPY_MAX_BOXES:
-        # Small CPU batches are bound by per-operation overhead, ~5x lower in numpy than in torch:
-        # the same algorithm, run on numpy arrays.
+    if centers.device.type == "cpu" and CPU_ARRAYS == "numpy":  # the same algorithm on numpy arrays
         arrays = [t.detach().numpy() for t in (centers, quats, half_sizes, codes)]
         return torch.from_numpy(_voxelize(_NUMPY, *arrays, grid))
     return _voxelize(_TORCH, centers, quats, half_sizes, codes, grid)
@@ -125,7 +122,9 @@ def _voxelize(xp, centers, quats, half_sizes, codes, grid: OETGrid):
     while start < b:
         base = int(per_env[start - 1]) if start > 0 else 0
         stop = max(int(xp.searchsorted(per_env, base + MAX_COLUMNS_PER_CHUNK)), start + 1)
-        _scatter(xp, out[start:stop], {k: v[start * n:stop * n] for k, v in boxes.items()}, n)
+        chunk = dict(floats=boxes["floats"][:, start * n:stop * n], ints=boxes["ints"][:, start * n:stop * n],
+                     columns=boxes["columns"][start * n:stop * n])
+        _scatter(xp, out[start:stop], chunk, n)
         start = stop
     return out
 
@@ -161,8 +160,9 @@ def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> dict:
     az = xp.where(xp.abs(az) < 1e-9, 1e-12, az)
     inv = 1.0 / (az * v)
     offset = (centers[:, 2:3] - grid.lower[2]) / v - 0.5
-    floats = xp.cat([s0, v * rot[:, 0, :], v * rot[:, 1, :], -inv, xp.abs(half * inv), offset])
-    ints = xp.cat([xp.i64(first[:, :2]), count[:, :1], codes[:, None]])
+    # one row per quantity (struct of arrays): the column pass then works on contiguous rows
+    floats = xp.rows(xp.cat([s0, v * rot[:, 0, :], v * rot[:, 1, :], -inv, xp.abs(half * inv), offset]))
+    ints = xp.rows(xp.cat([xp.i64(first[:, :2]), count[:, :1], codes[:, None]]))
     return dict(floats=floats, ints=ints, columns=columns)
 
 
@@ -179,17 +179,17 @@ def _scatter(xp, out, boxes: dict, n: int):
     col_box, pos = _ragged_arange(xp, boxes["columns"])
     if col_box.shape[0] == 0:
         return
-    f = xp.take(boxes["floats"], col_box)
-    ints = xp.take(boxes["ints"], col_box)
-    count_x, code = ints[:, 2], ints[:, 3]
-    i = ints[:, 0] + pos % count_x
-    j = ints[:, 1] + pos // count_x
-    s = f[:, 0:3] + i[:, None] * f[:, 3:6] + j[:, None] * f[:, 6:9]
+    f = xp.take_cols(boxes["floats"], col_box)  # (16, C)
+    ints = xp.take_cols(boxes["ints"], col_box)  # (4, C)
+    count_x, code = ints[2], ints[3]
+    di = pos % count_x
+    i, j = ints[0] + di, ints[1] + (pos - di) // count_x
+    s = f[0:3] + xp.f64(i) * f[3:6] + xp.f64(j) * f[6:9]  # (3, C)
     # 2. the z-run of the column inside all three slabs: the box is convex, so one interval
-    m, r, off = s * f[:, 9:12], f[:, 12:15], f[:, 15]
-    lo, hi = m - r, m + r  # elementwise over the 3 slabs: cheaper than a reduction over a short axis
-    k0 = xp.i64(xp.clip(xp.ceil(xp.maximum(xp.maximum(lo[:, 0], lo[:, 1]), lo[:, 2]) + off), 0, Z))
-    k1 = xp.i64(xp.clip(xp.floor(xp.minimum(xp.minimum(hi[:, 0], hi[:, 1]), hi[:, 2]) + off), -1, Z - 1))
+    m, r, off = s * f[9:12], f[12:15], f[15]
+    lo, hi = m - r, m + r
+    k0 = xp.i64(xp.clip(xp.ceil(xp.maximum(xp.maximum(lo[0], lo[1]), lo[2]) + off), 0, Z))
+    k1 = xp.i64(xp.clip(xp.floor(xp.minimum(xp.minimum(hi[0], hi[1]), hi[2]) + off), -1, Z - 1))
     run = xp.maximum(k1 - k0 + 1, 0)
     # 3. write the runs: one scatter, the highest code wins
     vox_col, dk = _ragged_arange(xp, run)
@@ -243,6 +243,8 @@ class _TorchOps:
     where = staticmethod(lambda c, a, b: torch.where(c, a, b))
     cat = staticmethod(lambda ts: torch.cat(ts, dim=-1))
     take = staticmethod(lambda t, idx: t.index_select(0, idx))
+    take_cols = staticmethod(lambda t, idx: t.index_select(1, idx))
+    rows = staticmethod(lambda t: t.T.contiguous())
     searchsorted = staticmethod(lambda s, v: torch.searchsorted(s, torch.tensor(v, device=s.device), right=True))
 
     @staticmethod
@@ -277,6 +279,8 @@ class _NumpyOps:
     maximum, minimum, clip, where = (staticmethod(f) for f in (np.maximum, np.minimum, np.clip, np.where))
     cat = staticmethod(lambda arrays: np.concatenate(arrays, axis=-1))
     take = staticmethod(lambda a, idx: np.take(a, idx, axis=0))
+    take_cols = staticmethod(lambda a, idx: np.take(a, idx, axis=1))
+    rows = staticmethod(lambda a: np.ascontiguousarray(a.T))
     searchsorted = staticmethod(lambda s, v: np.searchsorted(s, v, side="right"))
 
     @staticmethod

@@ -12,11 +12,11 @@ TABLE = OETGrid.above_table((-0.1, 0.0), (0.50, 0.70), 0.34, 0.02)
 
 @pytest.fixture(autouse=True, params=["torch", "numpy"])
 def implementation(request, monkeypatch):
-    """Every test runs on both array back ends of the one algorithm (CPU batches up to
-    NUMPY_MAX_BOXES boxes take numpy; larger ones, and CUDA, take torch)."""
+    """Every test runs on both array back ends of the one algorithm (numpy on CPU by default;
+    torch on CUDA, and here on CPU too)."""
     import o3f_maniskill.oet as oet
 
-    monkeypatch.setattr(oet, "NUMPY_MAX_BOXES", 10**9 if request.param == "numpy" else -1)
+    monkeypatch.setattr(oet, "CPU_ARRAYS", request.param)
     return request.param
 
 
