@@ -21,9 +21,12 @@ import o3f_maniskill  # noqa: F401
 from o3f_maniskill.oet import Code, OETGrid, voxelize
 
 
-def scene_boxes(num_scenes: int = 8):
-    """Boxes of real O3FGrasp-v0 hard-level scenes (objects + robot links), and the env's step time."""
-    env = gym.make("O3FGrasp-v0", num_envs=1, sim_backend="physx_cpu", render_backend="none", level="hard")
+def make_env():
+    return gym.make("O3FGrasp-v0", num_envs=1, sim_backend="physx_cpu", render_backend="none", level="hard")
+
+
+def scene_boxes(env, num_scenes: int = 8):
+    """Boxes of real O3FGrasp-v0 hard-level scenes: objects and robot links."""
     u = env.unwrapped
     rows = []
     for seed in range(num_scenes):
@@ -36,16 +39,7 @@ def scene_boxes(num_scenes: int = 8):
                      torch.cat([s["object_quats"], s["link_quats"]], 1),
                      torch.cat([s["object_half_sizes"], s["link_half_sizes"]], 1),
                      torch.cat([codes_obj, codes_link], 1)))
-    action = torch.zeros(env.action_space.shape)
-    for _ in range(10):
-        env.step(action)
-    t = time.perf_counter()
-    n = 200
-    for _ in range(n):
-        env.step(action)
-    step_s = (time.perf_counter() - t) / n
-    env.close()
-    return [torch.cat(parts, 0) for parts in zip(*rows)], step_s
+    return [torch.cat(parts, 0) for parts in zip(*rows)]
 
 
 def tile(boxes, b):
@@ -107,9 +101,13 @@ def main() -> None:
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])
     p.add_argument("--reference-max-batch", type=int, default=1024, help="skip the slow reference above this B")
+    p.add_argument("--rounds", type=int, default=5, help="alternating measurement rounds (median)")
+    p.add_argument("--seconds", type=float, default=0.2, help="seconds per contender and round")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/oet_throughput.json"))
     args = p.parse_args()
-    boxes, step_s = scene_boxes()
+    env = make_env()
+    boxes = scene_boxes(env)
+    action = torch.zeros(env.action_space.shape)
     sync = torch.cuda.synchronize if args.device == "cuda" else (lambda: None)
     results = []
     for voxel in (0.01, 0.02):
@@ -120,7 +118,9 @@ def main() -> None:
             fns = {"ours": lambda: voxelize(*dev, grid)}
             if b <= args.reference_max_batch:
                 fns["reference"] = lambda: authors_reference(c, h, k, grid)
-            rates = side_by_side(fns, sync=sync)
+            if b == 1:  # the share of a step: env steps timed in the same alternating rounds
+                fns["env_step"] = lambda: env.step(action)
+            rates = side_by_side(fns, rounds=args.rounds, seconds=args.seconds, sync=sync)
             ours = rates["ours"]
             row = dict(voxel_size=voxel, batch=b, grid=list(grid.shape), bytes_per_grid=int(np.prod(grid.shape)),
                        device=args.device, grids_per_s=ours * b)
@@ -128,13 +128,14 @@ def main() -> None:
                 ref = rates["reference"]
                 row.update(reference_cpu_grids_per_s=ref * b, speedup=ours / ref)
             if b == 1:
-                row.update(env_step_s=step_s, oet_share_of_env_step=(1 / ours) / step_s)
+                row.update(env_step_s=1 / rates["env_step"], oet_share_of_env_step=rates["env_step"] / ours)
             results.append(row)
             print(json.dumps(row))
     out = dict(benchmark="oet_throughput", device=args.device, torch=torch.__version__,
                cuda=torch.cuda.get_device_name() if args.device == "cuda" else None, results=results,
                targets=_targets(results, args.device))
     print(json.dumps(out["targets"]))
+    env.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))
 

@@ -1,0 +1,32 @@
+"""The benchmark scripts run and write their JSON (figures are for the note, not asserted here)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _run(script, *args):
+    subprocess.run([sys.executable, str(REPO / "benchmarks" / script), *args], check=True, capture_output=True,
+                   cwd=REPO, timeout=300)
+
+
+def test_sim_throughput_writes_both_envs_and_their_ratio(tmp_path):
+    out = tmp_path / "sim.json"
+    _run("sim_throughput.py", "--steps", "20", "--warmup", "2", "--out", str(out))
+    r = json.loads(out.read_text())
+    assert r["o3f_grasp"]["env_steps_per_s"] > 0 and r["pick_cube"]["env_steps_per_s"] > 0
+    assert r["ratio_o3f_over_pickcube"] == r["o3f_grasp"]["env_steps_per_s"] / r["pick_cube"]["env_steps_per_s"]
+
+
+def test_oet_throughput_writes_rows_for_both_voxel_sizes(tmp_path):
+    out = tmp_path / "oet.json"
+    _run("oet_throughput.py", "--batches", "1", "2", "--rounds", "1", "--seconds", "0.02", "--out", str(out))
+    r = json.loads(out.read_text())
+    rows = {(row["voxel_size"], row["batch"]): row for row in r["results"]}
+    assert set(rows) == {(0.01, 1), (0.01, 2), (0.02, 1), (0.02, 2)}
+    assert rows[(0.02, 1)]["bytes_per_grid"] == 25 * 35 * 17 and rows[(0.01, 2)]["bytes_per_grid"] == 50 * 70 * 34
+    assert 0 < rows[(0.02, 1)]["oet_share_of_env_step"] and "speedup" in rows[(0.02, 2)]
+    assert set(r["targets"]) >= {"cpu_b64_2cm_speedup_at_least_4", "oet_share_of_step_at_most_5pct"}
