@@ -19,7 +19,9 @@ task:
   table_center: [-0.10, 0.0]
   table_size: [0.50, 0.70]
 
-  # Objects: all 5 cm cubes (authors' code, half size 0.025).
+  # Objects: all 5 cm cubes (authors' code, half size 0.025). Mass: ManiSkill's default density
+  # (1000 kg/m^3, 0.125 kg a cube), not the authors' 2 kg, which a Panda's parallel gripper with
+  # PhysX's default friction would struggle to lift (ours).
   cube_half_size: 0.025
   max_objects: 9                    # target + up to 8 obstacles (hard level maximum; layouts need <= 8)
 
