@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import torch
 
+from o3f_maniskill.options import gather_slot
+
 
 def distances(obs: dict, object_index: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(gripper-object, object-goal) distances, (B,) each."""
-    rows = torch.arange(goal.shape[0], device=goal.device)
-    centre = obs["object_centers"][rows, object_index]
+    centre = gather_slot(obs["object_centers"], object_index)
     return (obs["tcp_pos"] - centre).norm(dim=-1), (centre - goal).norm(dim=-1)
 
 

@@ -23,7 +23,7 @@ from tensordict import TensorDict
 from rsl_rl.env import VecEnv
 
 import o3f_maniskill  # noqa: F401  (registers the env IDs)
-from o3f_maniskill.config import ENV_IDS, load_o3f_config, task_defaults
+from o3f_maniskill.config import ENV_IDS, load_o3f_config
 from o3f_maniskill.options import Option, OptionSpace, others_displaced, terminated
 from o3f_maniskill.rewards import distances, executor_reward, executor_reward_authors
 from o3f_maniskill.sampling import OptionSampler

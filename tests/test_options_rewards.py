@@ -5,7 +5,6 @@ import math
 import pytest
 import torch
 
-from o3f_maniskill.oet import Code
 from o3f_maniskill.options import Option, OptionSpace, others_displaced, terminated
 from o3f_maniskill.rewards import distances, executor_reward, executor_reward_authors, planner_reward
 from o3f_maniskill.config import load_o3f_config
