@@ -29,6 +29,10 @@ def voxel_codes_to_float(voxels: torch.Tensor, encoding: str, num_codes: int = N
     return nn.functional.one_hot(voxels[:, 0].long(), num_codes).permute(0, 4, 1, 2, 3).float()
 
 
+def _triple(v):
+    return tuple(v) if isinstance(v, (list, tuple)) else v
+
+
 def _input_channels(encoding: str) -> int:
     return 1 if encoding == "scalar" else NUM_CODES
 
@@ -38,19 +42,21 @@ class VoxelEncoder(nn.Module):
 
     def __init__(self, grid_shape: Sequence[int], encoding: str = "scalar", channels=(32, 64, 64),
                  kernels=(3, 3, (3, 3, 2)), pools=((1, 2, 2), 2, 2), padding: int = 1, batch_norm: bool = True,
-                 latent_dim: int = 64):
+                 latent_dim: int = 64, strides=None):
         super().__init__()
         if encoding not in ENCODINGS:
             raise ValueError(f"voxel encoding={encoding!r}; allowed: {ENCODINGS}")
-        if not len(channels) == len(kernels) == len(pools):
-            raise ValueError(f"channels, kernels and pools need one entry per block, got {channels}, {kernels}, {pools}")
+        strides = [1] * len(channels) if strides is None else list(strides)
+        if not len(channels) == len(kernels) == len(pools) == len(strides):
+            raise ValueError(f"channels, kernels, pools and strides need one entry per block, got {channels}, "
+                             f"{kernels}, {pools}, {strides}")
         self.encoding = encoding
         self.num_codes = NUM_CODES
         layers, c_in = [], _input_channels(encoding)
-        for c_out, k, p in zip(channels, kernels, pools):
-            layers += [nn.Conv3d(c_in, c_out, tuple(k) if isinstance(k, (list, tuple)) else k, padding=padding)]
+        for c_out, k, p, st in zip(channels, kernels, pools, strides):
+            layers += [nn.Conv3d(c_in, c_out, _triple(k), stride=_triple(st), padding=padding)]
             layers += [nn.BatchNorm3d(c_out)] if batch_norm else []
-            layers += [nn.ReLU(), nn.MaxPool3d(tuple(p) if isinstance(p, (list, tuple)) else p)]
+            layers += [nn.ReLU(), nn.MaxPool3d(_triple(p))]
             c_in = c_out
         self.conv = nn.Sequential(*layers, nn.Flatten())
         try:

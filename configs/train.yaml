@@ -1,13 +1,38 @@
-# python train.py env=<ID> [key=value ...]; env/<ID>.yaml holds the task's defaults.
+# python train.py env=<ID> [agent=o3f|o3f_cpu|o3f_authors] [key=value ...]
+# env/<ID>.yaml holds the task's defaults, agent/<name>.yaml the policy and PPO settings.
 defaults:
   - env: O3FGrasp-v0
+  - agent: o3f
   - override hydra/job_logging: disabled
   - override hydra/hydra_logging: disabled
   - _self_
 
 seed: 0
+resume: false               # true: continue the newest run of this env and agent; or a run folder / checkpoint path
+run_dir: null               # null: runs/<env>/<agent>/<timestamp>/
 
-# Hydra writes nothing of its own: run folders (runs/<env>/<agent>/<time>/) come with training.
+train:
+  total_steps: 30000000     # paper VI: 30M env steps (all envs, both levels' stages)
+  num_envs: null            # null: 2048 on physx_cuda, one per CPU core on CPU workers
+  backend: auto             # auto (physx_cuda when torch sees CUDA) | gpu | cpu
+  device: null              # policy device; null: the backend's (cuda or cpu)
+  mode: ${agent.mode}       # executor | planner | joint | sequential
+  executor_checkpoint: null # a trained executor (e.g. from O3FGrasp-v0) to reuse: trains only the planner
+  torch_threads: null       # null: torch's default; CPU runs leave cores to the sim workers with 1
+  time_limit_s: null        # stop (and save) after this many seconds of training, e.g. a cluster job's limit
+  progress: true
+
+# The O3F state layer preset (configs/o3f/): auto = cpu (2 cm voxels) on CPU workers, default (1 cm) on
+# the GPU. Override single keys with +o3f.<section>.<key>=value, e.g. +o3f.rewards.executor.variant=authors.
+o3f_preset: auto
+o3f: {}
+
+# Expected env steps/s, printed at start-up (measured on the machines named; null: not measured yet).
+expected_steps_per_s:
+  cpu_per_worker: 35        # O3FGrasp-v0 executor rollouts incl. the OET and policy, one worker per core (2-core dev machine)
+  gpu: null
+
+# Hydra writes nothing of its own: run folders come with training.
 hydra:
   run:
     dir: .

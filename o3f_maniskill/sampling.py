@@ -4,6 +4,8 @@
 - stack: a free object (nothing on it) goes on top of the highest other object;
 - dismantle: the highest object goes to a free spot on the table;
 - random: a random active object goes to a free spot on the table;
+- nearby: a random free object goes to a table spot `nearby_distance` [min, max] away from it
+  (an easy, push-sized option distribution for short CPU runs; not in the authors' code);
 - the last option of an episode may instead have an in-air goal (up to 0.30 m above the table).
 
 Works for any clutter task (it only reads the O3F observation dict). Batched: each call fills the
@@ -19,7 +21,7 @@ import torch
 
 from o3f_maniskill.options import Option, OptionSpace
 
-MODES = ("stack", "dismantle", "random")
+MODES = ("stack", "dismantle", "random", "nearby")
 
 
 class OptionSampler:
@@ -64,10 +66,13 @@ class OptionSampler:
 
         mode = self.episode_mode
         rows = torch.arange(b, device=self.device)
+        nearby = mode == MODES.index("nearby")
+        if nearby.any():
+            spot = torch.where(nearby[:, None], self._nearby_spot(centers, random_obj, half), spot)
         stack_goal = centers[rows, highest].clone()
         stack_goal[:, 2] = tops[rows, highest] + half[rows, free_obj.clamp(min=0)] + 0.002
         # no free table spot (a packed table): stack instead, which needs none
-        stack = ((mode == MODES.index("stack")) | ~spot_found) & can_stack
+        stack = ((mode == MODES.index("stack")) | (~spot_found & ~nearby)) & can_stack
         dismantle = mode == MODES.index("dismantle")
         obj = torch.where(stack, free_obj, torch.where(dismantle, highest, random_obj))
         goal = torch.where(stack[:, None], stack_goal, spot)
@@ -85,9 +90,23 @@ class OptionSampler:
         option = Option(obj, goal, torch.zeros_like(obj, dtype=torch.bool))
         # a packed table with nothing to stack on: the goal is the best of the tries, not a clear
         # spot; counted so the executor env can log it
-        self.last_unplaced = mask & ~spot_found & ~stack
+        self.last_unplaced = mask & ~spot_found & ~stack & ~nearby
         self.options_done = self.options_done + mask.long()
         return option if current is None else option.where(mask, current)
+
+    def _nearby_spot(self, centers, obj, half) -> torch.Tensor:
+        """(B, 3) a table spot at a distance in `nearby_distance` from object `obj`, in a direction
+        drawn from `nearby_angle` (rad from +x), kept inside the workspace by the object's bounding circle."""
+        b = centers.shape[0]
+        rows = torch.arange(b, device=self.device)
+        lo_d, hi_d = self.cfg["nearby_distance"]
+        dist = lo_d + self._rand(b) * (hi_d - lo_d)
+        lo_a, hi_a = self.cfg["nearby_angle"]
+        angle = lo_a + self._rand(b) * (hi_a - lo_a)
+        xy = centers[rows, obj, :2] + dist[:, None] * torch.stack([angle.cos(), angle.sin()], dim=1)
+        margin = (half[rows, obj] * math.sqrt(2))[:, None]
+        xy = torch.maximum(torch.minimum(xy, self.space.upper[:2] - margin), self.space.lower[:2] + margin)
+        return torch.cat([xy, torch.zeros((b, 1), device=self.device)], dim=1)
 
     def _pick(self, allowed: torch.Tensor) -> torch.Tensor:
         """A uniformly random allowed slot per env (-1 where none is)."""

@@ -4,7 +4,9 @@ From one O3F observation dict (`ClutterTableEnv.o3f_observation`, batched tensor
 - OET: the workspace voxelised (oet.py), objects, robot links, and a box marking a goal;
 - joint state: qpos min-max normalised to [-1, 1] with the robot's joint limits (velocities optional);
 - task info: the task's own vector;
-- option info: the option object's centre, its goal, and the gripper-object distance.
+- option info: the option object's centre, its goal, and the gripper-object distance;
+- gripper (executor only, `states.gripper_state`): the gripper's position and the option object's
+  offset from it, as the authors' executor state had (official-code-notes "Executor").
 
 Observations are rsl-rl TensorDicts of named groups; the OET group stays uint8 and 5-D
 (B, 1, X, Y, Z): the model turns it into floats.
@@ -33,6 +35,7 @@ class StateBuilder:
     include_table: bool = False
     joint_velocities: bool = False
     velocity_scale: float = 0.5
+    gripper_state: bool = True
 
     @classmethod
     def from_config(cls, o3f_cfg: dict, task_cfg: dict, joint_limits: torch.Tensor, link_names: list[str], device):
@@ -40,8 +43,9 @@ class StateBuilder:
         grid = OETGrid.above_table(task_cfg["table_center"], task_cfg["table_size"], oet["height"], oet["voxel_size"])
         limits = torch.as_tensor(joint_limits, dtype=torch.float32, device=device)
         fingers = torch.tensor(["finger" in n for n in link_names], device=device)
+        st = o3f_cfg["states"]
         return cls(grid, limits[:, 0], limits[:, 1], fingers, oet["include_robot"], oet["include_table"],
-                   o3f_cfg["states"]["joint_velocities"], o3f_cfg["states"]["velocity_scale"])
+                   st["joint_velocities"], st["velocity_scale"], st.get("gripper_state", True))
 
     # ------------------------------------------------------------------ the four processed states
     def oet(self, obs: dict, marked_object: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -84,12 +88,12 @@ class StateBuilder:
     def executor_obs(self, obs: dict, option: Option) -> TensorDict:
         """Executor (paper IV-D): OET with the option object and goal marked, joints, option info."""
         b = option.goal.shape[0]
-        return TensorDict(
-            oet=self.oet(obs, option.object_index, option.goal),
-            joints=self.joints(obs),
-            option=self.option_info(obs, option),
-            batch_size=[b],
-        )
+        groups = dict(oet=self.oet(obs, option.object_index, option.goal), joints=self.joints(obs),
+                      option=self.option_info(obs, option))
+        if self.gripper_state:
+            centre = gather_slot(obs["object_centers"], option.object_index)
+            groups["gripper"] = torch.cat([obs["tcp_pos"], centre - obs["tcp_pos"]], dim=1)
+        return TensorDict(groups, batch_size=[b])
 
     def planner_obs(self, obs: dict) -> TensorDict:
         """Planner (paper IV-C): OET with the task's target and goal marked, joints, task info."""

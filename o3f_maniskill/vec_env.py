@@ -195,19 +195,46 @@ class _OptionState:
     first_grasp_done: torch.Tensor  # (B,) bool, for the authors' reward
 
 
-class ExecutorVecEnv(VecEnv):
-    """The executor's MDP (paper IV-D) as an rsl-rl VecEnv: options from the sampler, executor
-    observations and rewards, `dones` at option and episode ends, `time_outs` where an option hit
-    T_max (or the episode its limit) so PPO bootstraps them; `log` holds option statistics."""
+class SampledOptions:
+    """Where the executor's options come from in executor training: the sampler (sampling.py), a
+    chain of `options_per_episode` options per episode (the authors' scheme), then a reset."""
 
-    def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, deploy: bool = False):
+    def __init__(self, sampler: OptionSampler, options_per_episode: int):
+        self.sampler, self.options_per_episode = sampler, int(options_per_episode)
+
+    def episode_done(self, option_over: torch.Tensor) -> torch.Tensor:
+        return option_over & (self.sampler.options_done >= self.options_per_episode)
+
+    def next_options(self, venv: "ExecutorVecEnv", obs: dict, mask: torch.Tensor, new_episode: torch.Tensor,
+                     outcome: dict | None, current: Option | None) -> Option:
+        self.sampler.new_episodes(new_episode)
+        return self.sampler.sample(obs, mask, current=current)
+
+
+class ExecutorVecEnv(VecEnv):
+    """The executor's MDP (paper IV-D) as an rsl-rl VecEnv: executor observations and rewards,
+    `dones` at option and episode ends, `time_outs` where an option hit T_max (or the episode its
+    limit) so PPO bootstraps them; `log` holds option and episode statistics.
+
+    Options come from `source`: `SampledOptions` (the default, executor training) or the runner's
+    planner (agents/runner.py). Every step, the envs whose option ended (beta, failure, T_max,
+    episode end) get their next option from the source in that same step; the others keep theirs.
+    A source answers two calls: `episode_done(option_over)` (envs whose episode it ends, e.g. after
+    a chain of options or the planner's decision limit) and `next_options(venv, obs, mask,
+    new_episode, outcome, current)`; `outcome` says how each ended option went.
+    """
+
+    def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, deploy: bool = False,
+                 source=None):
         self.env = env
         # presets (DESIGN.md "Hardware"): 2 cm voxels on CPU workers, the paper's 1 cm on the GPU
         self.cfg = o3f_cfg or load_o3f_config("cpu" if env.backend == "cpu" else "default")
         task = env.task_cfg
         self.num_envs, self.num_actions, self.device = env.num_envs, env.action_dim, env.device
         self.max_episode_length = int(task["option_steps"])  # T_max (paper VI-A)
+        self.max_options = int(task["max_options"])  # planner decisions per episode (paper VI-A)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self.options_in_episode = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         opt = self.cfg["options"]
         self.tolerance = opt["tolerance_deploy" if deploy else "tolerance_train"]
         self.displaced = opt["displaced_deploy" if deploy else "displaced_train"]
@@ -215,13 +242,22 @@ class ExecutorVecEnv(VecEnv):
                                              opt["workspace_margin"], device=self.device)
         self.states = StateBuilder.from_config(self.cfg, task, env.joint_limits, env.link_names, self.device)
         self.sampler = OptionSampler(self.cfg["sampler"], self.space, self.num_envs, self.device, seed)
-        self.options_per_episode = int(self.cfg["sampler"]["options_per_episode"])
+        self.source = source or SampledOptions(self.sampler, self.cfg["sampler"]["options_per_episode"])
         self.reward_cfg = self.cfg["rewards"]
-        obs = env.reset(seed=seed)
+        self.seed = seed
+        self._obs = env.reset(seed=seed)
+        self._state = None
+        self.restart()
+
+    def restart(self, source=None) -> None:
+        """Begin fresh options in every env (from `source` if given, e.g. after switching from
+        sampled options to the planner); episodes keep running."""
+        self.source = source or self.source
         everyone = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
-        self.sampler.new_episodes(everyone)
-        self._state = self._begin(obs, self.sampler.sample(obs, everyone), everyone, None)
-        self._obs = obs
+        option = self.source.next_options(self, self._obs, everyone, everyone, None, None)
+        # out of place throughout: the runner steps under torch.inference_mode, users may not
+        self.options_in_episode = torch.ones(self.num_envs, dtype=torch.long, device=self.device)
+        self._state = self._begin(self._obs, option, everyone, None)
 
     def _begin(self, obs: dict, option: Option, mask: torch.Tensor, state: _OptionState | None) -> _OptionState:
         dist = distances(obs, option.object_index, option.goal)
@@ -238,6 +274,11 @@ class ExecutorVecEnv(VecEnv):
     def option(self) -> Option:
         return self._state.option
 
+    @property
+    def scene_obs(self) -> dict:
+        """The current O3F observation dict (post-reset for envs that just reset)."""
+        return self._obs
+
     def get_observations(self) -> TensorDict:
         return self.states.executor_obs(self._obs, self.option)
 
@@ -249,7 +290,7 @@ class ExecutorVecEnv(VecEnv):
             raise ValueError(f"actions must be finite; NaN or inf in envs {bad}")
         obs, _, term, trunc, info, final = self.env.step(actions.clamp(-1, 1))
         st = self._state
-        self.episode_length_buf += 1
+        self.episode_length_buf = self.episode_length_buf + 1
         dist = distances(final, st.option.object_index, st.option.goal)
         reached = terminated(final, st.option, self.tolerance, self.cfg["options"]["rest_speed"])
         reached = reached | (st.option.is_task & info["success"].bool())
@@ -273,30 +314,44 @@ class ExecutorVecEnv(VecEnv):
         # the task ending in success mid-option (the grasp task ends once its target is lifted).
         time_outs = (out_of_time | trunc | term) & ~reached & ~failed
 
-        # Episodes end after their chain of options (the authors' scheme) or when the task ends.
-        chain_done = option_over & ~episode_over & (self.sampler.options_done >= self.options_per_episode)
-        if chain_done.any():
-            obs = self.env.reset(mask=chain_done)
-        new_episode = episode_over | chain_done
-        self.sampler.new_episodes(new_episode)
-        lengths = self.episode_length_buf[option_over].float()
-        option = self.sampler.sample(obs, option_over, current=st.option)
+        # Episodes also end where the source says so (a chain of sampled options, the planner's
+        # decision limit); those reset here.
+        source_done = self.source.episode_done(option_over) & ~episode_over
+        if source_done.any():
+            obs = self.env.reset(mask=source_done)
+        new_episode = episode_over | source_done
+        lengths = self.episode_length_buf.clone()
+        outcome = dict(reached=reached, failed=failed, out_of_time=out_of_time, length=lengths,
+                       task_success=info["success"].bool() & episode_over, task_failed=info["fail"].bool() & episode_over,
+                       truncated=trunc & ~term, decision_limit=source_done, episode_over=new_episode,
+                       task_progress=final["task_progress"].float())
+        ended_episode_options = self.options_in_episode.clone()
+        self.options_in_episode = torch.where(new_episode, 0, self.options_in_episode) + option_over.long()
+        option = self.source.next_options(self, obs, option_over, new_episode, outcome, st.option)
         st.prev_dist = dist
         self._state = self._begin(obs, option, option_over, st)
         self._obs = obs
 
-        n_over = option_over.sum().clamp(min=1).float()
-        log = {
-            "/option/success_rate": (reached.sum() / n_over) if option_over.any() else torch.tensor(float("nan")),
-            "/option/failure_rate": (failed.sum() / n_over) if option_over.any() else torch.tensor(float("nan")),
-            "/option/timeout_rate": (out_of_time.sum() / n_over) if option_over.any() else torch.tensor(float("nan")),
-            "/option/ended": option_over.float().mean(),
-        }
+        log = _rates(option_over, success=reached, failure=failed, timeout=out_of_time, prefix="/option/")
+        log["/option/ended"] = option_over.float().mean()
         if option_over.any():
-            log["/option/length"] = lengths.mean()
-            log["/option/no_free_spot"] = self.sampler.last_unplaced.sum() / n_over
-        for key in ("fail_dropped", "fail_table_collision"):
-            if key in info:
-                log[f"/episode/{key}"] = info[key].float().mean()
-        extras = {"time_outs": time_outs, "log": {k: v for k, v in log.items() if not torch.isnan(v)}}
+            log["/option/length"] = lengths[option_over].float().mean()
+            log["/option/no_free_spot"] = self.sampler.last_unplaced.sum() / option_over.sum()
+        if new_episode.any():
+            log.update(_rates(new_episode, success=outcome["task_success"],
+                              fail_dropped=info.get("fail_dropped", torch.zeros_like(term)).bool() & episode_over,
+                              fail_table_collision=info.get("fail_table_collision",
+                                                            torch.zeros_like(term)).bool() & episode_over,
+                              decision_limit=source_done | (trunc & ~term), prefix="/episode/"))
+            log["/episode/options"] = ended_episode_options[new_episode].float().mean()
+        episodes = dict(ended=new_episode, success=outcome["task_success"], options=ended_episode_options)
+        extras = {"time_outs": time_outs, "log": log, "options": outcome, "episodes": episodes}
         return self.get_observations(), reward, option_over, extras
+
+
+def _rates(over: torch.Tensor, prefix: str, **flags: torch.Tensor) -> dict:
+    """Fraction of the `over` envs with each flag, as log entries (none when nothing is over)."""
+    if not over.any():
+        return {}
+    n = over.sum().float()
+    return {f"{prefix}{name}_rate": (flag.bool() & over).sum() / n for name, flag in flags.items()}

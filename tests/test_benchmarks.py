@@ -30,3 +30,17 @@ def test_oet_throughput_writes_rows_for_both_voxel_sizes(tmp_path):
     assert rows[(0.02, 1)]["bytes_per_grid"] == 25 * 35 * 17 and rows[(0.01, 2)]["bytes_per_grid"] == 50 * 70 * 34
     assert 0 < rows[(0.02, 1)]["oet_share_of_env_step"] and "speedup" in rows[(0.02, 2)]
     assert set(r["targets"]) >= {"cpu_b64_2cm_speedup_at_least_4", "oet_share_of_step_at_most_5pct"}
+
+
+def test_learning_smoke_runs_both_phases_and_writes_json_and_png(tmp_path):
+    out = tmp_path / "results"
+    subprocess.run([sys.executable, str(REPO / "benchmarks" / "learning_smoke.py"), "--executor-minutes", "0.01",
+                    "--planner-minutes", "0.01", "--eval-steps", "6", "--out", str(out), "--runs", str(tmp_path / "runs")],
+                   check=True, capture_output=True, cwd=REPO, timeout=900)
+    r = json.loads((out / "learning_smoke.json").read_text())
+    for phase, keys in (("executor", ("untrained", "trained")), ("planner", ("trained", "random"))):
+        for key in keys:
+            assert r[phase][key]["env_steps"] == 12 and 0 <= r[phase][key]["option_success_rate"] <= 1
+        assert r[phase]["train"]["stopped_by"] == "time_limit" and r[phase]["train"]["iterations"] >= 1
+    assert r["planner"]["random"]["options_from"] == "random"
+    assert (out / "learning_smoke.png").stat().st_size > 1000

@@ -86,3 +86,35 @@ def test_jit_and_onnx_exports_include_the_encoder(tmp_path):
     torch.onnx.export(onnx_model, onnx_model.get_dummy_inputs(), str(path), input_names=onnx_model.input_names,
                       output_names=onnx_model.output_names, opset_version=18)
     assert path.stat().st_size > 10_000  # the Conv3d weights are in the file
+
+
+BETA = {"class_name": "rsl_rl.modules.distribution:BetaDistribution", "action_range": [0.0, 1.0]}
+PLANNER_GROUPS = {"actor": ["oet", "joints", "task"], "critic": ["oet", "joints", "task"]}
+
+
+def planner_obs(b=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(oet=torch.randint(0, 7, (b, 1, *GRID), generator=g, dtype=torch.uint8),
+                      joints=torch.rand((b, 9), generator=g), task=torch.rand((b, 7), generator=g), batch_size=[b])
+
+
+def test_planner_option_head_is_bounded_and_trains_through_the_encoder():
+    cpu_encoder = dict(channels=[8, 16, 16], kernels=[3, 3, 3], strides=[2, 2, 1], pools=[1, 1, 2], batch_norm=False)
+    model = VoxelMLPModel(planner_obs(), PLANNER_GROUPS, "actor", 6, distribution_cfg=BETA, encoder_cfg=cpu_encoder)
+    x = planner_obs()
+    mean = model(x)
+    sample = model(x, stochastic_output=True)
+    assert mean.shape == sample.shape == (4, 6)
+    assert ((sample >= 0) & (sample <= 1)).all() and ((mean > 0) & (mean < 1)).all()
+    loss = -model.get_output_log_prob(sample).mean()
+    loss.backward()
+    assert model.encoders["oet"].conv[0].weight.grad.abs().sum() > 0
+    assert len(model.output_distribution_params) == 2  # Beta's alpha and beta: what PPO's KL needs
+
+
+def test_strides_per_block_shrink_the_encoder_input():
+    plain = VoxelEncoder(GRID, channels=(8, 16, 16), kernels=(3, 3, 3), pools=(1, 1, 2))
+    strided = VoxelEncoder(GRID, channels=(8, 16, 16), kernels=(3, 3, 3), pools=(1, 1, 2), strides=(2, 2, 1))
+    assert strided.head[0].in_features < plain.head[0].in_features
+    with pytest.raises(ValueError, match="strides need one entry per block"):
+        VoxelEncoder(GRID, strides=(2, 2))

@@ -62,7 +62,7 @@ def test_wheel_in_a_fresh_venv_registers_and_runs_from_tmp(wheel, tmp_path):
     assert "tasks" not in top and "agents" not in top
 
 
-@pytest.mark.parametrize("script", ["train.py", "eval.py"])
+@pytest.mark.parametrize("script", ["eval.py"])
 def test_entry_points_refuse_with_one_line_until_built(script):
     res = subprocess.run([sys.executable, str(REPO / script), "env=O3FGrasp-v0"], capture_output=True, text=True, cwd=REPO)
     assert res.returncode != 0

@@ -4,7 +4,9 @@ in different envs, a terminal decision, padding after an env's last decision."""
 import pytest
 import torch
 
-from o3f_maniskill.agents.smdp import discounted_option_reward, smdp_advantages
+from tensordict import TensorDict
+
+from o3f_maniskill.agents.smdp import DecisionBuffer, discounted_option_reward, smdp_advantages
 
 
 def test_smdp_advantages_by_hand():
@@ -40,3 +42,57 @@ def test_bad_inputs_are_named():
         smdp_advantages(ones, ones[:1], ones, flags, flags, torch.zeros(2), 0.9, 0.9)
     with pytest.raises(ValueError, match="at least one executor step"):
         smdp_advantages(ones, torch.zeros((2, 2)), ones, ~flags, flags, torch.zeros(2), 0.9, 0.9)
+
+
+def test_decision_buffer_per_env_cursors_give_the_hand_computed_advantages():
+    """The rollout of test_smdp_advantages_by_hand, fed decision by decision as the runner does:
+    the envs decide at different steps, so their cursors move independently."""
+    b = 2
+    obs = TensorDict(task=torch.zeros(b, 3), batch_size=[b])
+    buf = DecisionBuffer(obs, action_dim=6, num_params=2, capacity=5, device="cpu")
+    both, env0, env1 = torch.tensor([0, 1]), torch.tensor([0]), torch.tensor([1])
+
+    def open_(envs, values):
+        n = len(envs)
+        o = TensorDict(task=envs.float()[:, None].expand(n, 3), batch_size=[n])
+        buf.open(envs, o, torch.rand(n, 6), torch.tensor(values), torch.zeros(n), (torch.ones(n, 6), torch.ones(n, 6)))
+
+    def close(envs, reward, k, terminal=False):
+        full = lambda v, dt=None: torch.full((b,), v, dtype=dt)  # noqa: E731
+        buf.close(envs, full(reward), full(k, torch.long), full(terminal, torch.bool))
+
+    open_(both, [0.5, 0.1])
+    close(env0, 1.0, 2)
+    open_(env0, [0.2])
+    close(env1, -1.0, 3, terminal=True)
+    open_(env1, [0.3])
+    close(env1, 2.0, 1)
+    open_(env1, [0.0])
+    close(env0, 0.0, 1)
+    open_(env0, [0.4])
+    close(env1, 0.5, 2)
+    open_(env1, [1.0])
+    assert buf.num_closed == 5 and buf.cursor.tolist() == [2, 3]
+    batch = buf.batch(gamma=0.9, lam=0.5)
+    a01, a12 = 0.9 * 0.4 - 0.2, 0.5 + 0.81 * 1.0
+    a00, a11 = 1 + 0.81 * 0.2 - 0.5 + 0.81 * 0.5 * a01, 2 - 0.3 + 0.45 * a12
+    # closed decisions in (slot, env) order: (0,0) (0,1) (1,0) (1,1) (2,1)
+    want = torch.tensor([a00, -1.1, a01, a11, a12])
+    assert torch.allclose(batch["advantages"], want, atol=1e-6)
+    assert torch.allclose(batch["returns"], want + torch.tensor([0.5, 0.1, 0.2, 0.3, 0.0]), atol=1e-6)
+    assert batch["obs"]["task"][:, 0].tolist() == [0.0, 1.0, 0.0, 1.0, 1.0]  # each env's own observations
+    buf.restart()
+    assert buf.num_closed == 0 and buf.cursor.tolist() == [0, 0]
+    assert buf.values[0].tolist() == pytest.approx([0.4, 1.0])  # the open decisions carry over
+
+
+def test_decision_buffer_refuses_to_overflow():
+    obs = TensorDict(task=torch.zeros(1, 2), batch_size=[1])
+    buf = DecisionBuffer(obs, action_dim=6, num_params=1, capacity=2, device="cpu")
+    one = torch.tensor([0])
+    for _ in range(2):
+        buf.open(one, obs, torch.zeros(1, 6), torch.zeros(1), torch.zeros(1), (torch.zeros(1, 6),))
+        buf.close(one, torch.zeros(1), torch.ones(1, dtype=torch.long), torch.zeros(1, dtype=torch.bool))
+    assert buf.full
+    with pytest.raises(RuntimeError, match="overflow"):
+        buf.open(one, obs, torch.zeros(1, 6), torch.zeros(1), torch.zeros(1), (torch.zeros(1, 6),))

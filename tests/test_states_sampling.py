@@ -111,3 +111,25 @@ def _covered(obs, i):
     c, active = obs["object_centers"][0], obs["object_active"][0]
     d = (c[:, :2] - c[i, :2]).norm(dim=-1)
     return bool(((d < 0.05) & (c[:, 2] > c[i, 2] + 0.025) & active).any())
+
+
+def test_nearby_mode_puts_table_goals_at_the_configured_distance_and_direction():
+    space = OptionSpace.above_table((-0.10, 0.0), (0.50, 0.70), 0.34)
+    cfg = dict(CFG["sampler"], modes=["nearby"], in_air_probability=0.0, nearby_distance=[0.08, 0.15],
+               nearby_angle=[-0.6, 0.6])
+    b = 256
+    sampler = OptionSampler(cfg, space, b, "cpu", seed=3)
+    centers = torch.zeros(b, 2, 3)
+    centers[:, 0] = torch.tensor([-0.20, 0.0, 0.025])  # one free cube mid-table; slot 1 inactive
+    obs = dict(object_centers=centers, object_active=torch.tensor([[True, False]]).expand(b, -1),
+               object_half_sizes=torch.full((b, 2, 3), 0.025))
+    everyone = torch.ones(b, dtype=torch.bool)
+    sampler.new_episodes(everyone)
+    opt = sampler.sample(obs, everyone)
+    offset = opt.goal[:, :2] - centers[:, 0, :2]
+    dist, angle = offset.norm(dim=1), torch.atan2(offset[:, 1], offset[:, 0])
+    assert (opt.object_index == 0).all() and torch.allclose(opt.goal[:, 2], torch.tensor(0.025))
+    assert (dist >= 0.08 - 1e-6).all() and (dist <= 0.15 + 1e-6).all()
+    assert (angle.abs() <= 0.6 + 1e-5).all() and angle.std() > 0.2  # spread over the allowed cone
+    with pytest.raises(ValueError, match="allowed modes"):
+        OptionSampler(dict(cfg, modes=["shove"]), space, 1, "cpu")

@@ -60,7 +60,7 @@ def test_executor_vec_env_follows_rsl_rl_and_ends_options(two_workers):
     obs = ex.get_observations()
     grid = tuple(ex.states.grid.shape)
     assert obs["oet"].shape == (2, 1, *grid) and obs["oet"].dtype == torch.uint8
-    assert obs["joints"].shape == (2, 9) and obs["option"].shape == (2, 7)
+    assert obs["joints"].shape == (2, 9) and obs["option"].shape == (2, 7) and obs["gripper"].shape == (2, 6)
     assert obs["joints"].abs().max() <= 1.0 + 1e-5
     ended = torch.zeros(2, dtype=torch.bool)
     for step in range(101):  # a do-nothing executor: every option runs out of time at T_max

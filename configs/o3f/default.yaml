@@ -9,6 +9,7 @@ oet:
 states:
   joint_velocities: false # paper IV-B: "higher-order information ... can also be involved" (optional)
   velocity_scale: 0.5     # qvel (rad/s) * this, clipped to [-1, 1], when joint_velocities is on (ours)
+  gripper_state: true     # executor group "gripper": gripper position + object offset from it (authors' executor state)
 
 options:
   tolerance_train: 0.02   # authors' code: option success within 0.02 m of the goal in training
@@ -42,4 +43,6 @@ sampler:                  # executor training without a planner (authors' code, 
   in_air_probability: 0.5 # the last option of an episode may have an in-air goal (ours: probability)
   in_air_max_height: 0.30 # authors' code: in-air goals up to 0.30 m above the table
   placement_trials: 32    # rejection-sampling tries for a free table spot
+  nearby_distance: [0.08, 0.15]  # mode "nearby": goal this far (m) from the object (ours: push-sized, for CPU smoke runs)
+  nearby_angle: [-3.1416, 3.1416]  # mode "nearby": goal direction (rad from +x, away from the robot) (ours)
   spot_clearance: 0.02    # a free spot keeps this gap to every other object's bounding circle (ours)

@@ -1,0 +1,128 @@
+"""What `python train.py` does, as a function of the resolved config dict (train.py is Hydra only).
+
+Picks the backend and the O3F preset, builds the batched env and the runner, handles resume and
+a reused executor, writes the run folder (config.yaml, TensorBoard logs, checkpoints, summary.json).
+"""
+
+from __future__ import annotations
+
+import copy
+import datetime
+import json
+import os
+from pathlib import Path
+
+import torch
+import yaml
+
+from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
+from o3f_maniskill.agents.runner import MODES, O3FRunner
+from o3f_maniskill.config import deep_update, load_o3f_config
+from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+
+GPU_DEFAULT_ENVS = 2048  # ours: thousands of sub-scenes in one physx_cuda process (DESIGN.md "Hardware")
+
+
+def resolve_backend(train: dict) -> tuple[str, int, str]:
+    """(backend, num_envs, policy device) from the train block."""
+    backend = train["backend"]
+    if backend not in ("auto", "gpu", "cpu"):
+        raise ValueError(f"train.backend={backend!r}; allowed: auto, gpu, cpu")
+    if backend == "auto":
+        backend = "gpu" if torch.cuda.is_available() else "cpu"
+    num_envs = train["num_envs"] or (GPU_DEFAULT_ENVS if backend == "gpu" else (os.cpu_count() or 1))
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"train.num_envs={num_envs!r}: a positive int (or null for the backend's default)")
+    device = train["device"] or ("cuda" if backend == "gpu" else "cpu")
+    return backend, num_envs, device
+
+
+def resolve_run_dir(cfg: dict, env_id: str) -> tuple[Path, Path | None]:
+    """(run folder, checkpoint to resume from or None)."""
+    base = Path("runs") / env_id / cfg["agent"]["name"]
+    resume = cfg["resume"]
+    if resume in (False, None, "false"):
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        return Path(cfg["run_dir"] or base / stamp), None
+    if resume in (True, "true"):
+        if cfg["run_dir"]:
+            run_dir = Path(cfg["run_dir"])
+        else:
+            runs = sorted(p for p in base.glob("*") if newest_checkpoint(p) is not None) if base.is_dir() else []
+            if not runs:
+                raise CheckpointError(f"resume=true: no run with a checkpoint under {str(base)!r}")
+            run_dir = runs[-1]
+        ckpt = newest_checkpoint(run_dir)
+        if ckpt is None:
+            raise CheckpointError(f"resume=true: no checkpoint (model_<i>.pt) in {str(run_dir)!r}")
+        return run_dir, ckpt
+    path = Path(resume)  # a run folder or a checkpoint file
+    if path.is_dir():
+        ckpt = newest_checkpoint(path)
+        if ckpt is None:
+            raise CheckpointError(f"resume={resume!r}: no checkpoint (model_<i>.pt) in that folder")
+        return path, ckpt
+    if path.is_file():
+        return path.parent, path
+    raise CheckpointError(f"resume={resume!r}: allowed are true, false, a run folder or a checkpoint file")
+
+
+def train(cfg: dict) -> dict:
+    """Train as configured; returns the summary (also written to <run>/summary.json)."""
+    cfg = copy.deepcopy(cfg)
+    env_id, train_cfg, agent = cfg["env"]["env_id"], cfg["train"], cfg["agent"]
+    mode = train_cfg["mode"]
+    if mode not in MODES:
+        raise ValueError(f"train.mode={mode!r}; allowed: {MODES}")
+    if train_cfg["executor_checkpoint"] and mode == "sequential":
+        mode = "planner"  # the executor is given: only the planner's stage is left
+    agent["mode"] = mode
+    backend, num_envs, device = resolve_backend(train_cfg)
+    preset = cfg["o3f_preset"]
+    if preset == "auto":
+        preset = "cpu" if backend == "cpu" else "default"
+    o3f_cfg = deep_update(load_o3f_config(preset), cfg.get("o3f") or {})
+    if train_cfg.get("torch_threads"):
+        torch.set_num_threads(int(train_cfg["torch_threads"]))
+    run_dir, resume_ckpt = resolve_run_dir(cfg, env_id)
+    torch.manual_seed(cfg["seed"])
+
+    expected = cfg.get("expected_steps_per_s", {})
+    rate = (expected.get("gpu") if backend == "gpu" else
+            (expected.get("cpu_per_worker") or 0) * num_envs or None)
+    sim = "physx_cuda, one process" if backend == "gpu" else f"physx_cpu, {num_envs} worker processes"
+    print(f"[o3f] {env_id}: backend {backend} ({sim}), {num_envs} envs, policy on {device}, "
+          f"O3F preset {preset!r} ({o3f_cfg['oet']['voxel_size'] * 100:g} cm voxels), agent {agent['name']!r}, "
+          f"mode {mode}; expected ~{rate if rate else 'unmeasured'} env steps/s; run folder {run_dir}")
+    if backend == "cpu" and agent["executor"]["actor"]["encoder_cfg"].get("channels", [32])[0] >= 32:
+        print("[o3f] hint: the authors' Conv3d encoder is slow to train on CPU; agent=o3f_cpu is ~20x cheaper")
+
+    env_kwargs = dict(cfg["env"]["task"])
+    if o3f_cfg["rewards"]["executor"]["variant"] == "authors":
+        env_kwargs["report_object_grasps"] = True  # the authors' first-grasp bonus needs per-object grasp flags
+    env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
+    try:
+        venv = ExecutorVecEnv(env, o3f_cfg, seed=cfg["seed"])
+        runner = O3FRunner(venv, agent, log_dir=run_dir, device=device, env_id=env_id)
+        if resume_ckpt is not None:
+            runner.load(resume_ckpt)
+            print(f"[o3f] resumed from {resume_ckpt} at {runner.counters['env_steps']} env steps")
+        elif train_cfg["executor_checkpoint"]:
+            runner.load(train_cfg["executor_checkpoint"], levels=("executor",), counters=False)
+            print(f"[o3f] executor from {train_cfg['executor_checkpoint']} (frozen unless train.mode=joint)")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        resolved = dict(cfg, o3f=o3f_cfg, o3f_preset=preset, train=dict(train_cfg, backend=backend, num_envs=num_envs,
+                                                                          device=device, mode=mode))
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False))
+        summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)),
+                               time_limit_s=train_cfg.get("time_limit_s"))
+    finally:
+        env.close()
+    summary.update(env_id=env_id, backend=backend, num_envs=num_envs, run_dir=str(run_dir))
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    print("[o3f] " + ", ".join(f"{k}={_short(v)}" for k, v in summary.items()))
+    return summary
+
+
+def _short(v):
+    return f"{v:.3f}" if isinstance(v, float) else v

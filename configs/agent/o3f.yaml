@@ -1,0 +1,79 @@
+# O3F's two-level option policy on rsl-rl (agents/runner.py). Paper Sec. IV-E and V: both levels PPO
+# with Adam at lr 3e-4; rsl-rl-lib 5.5.1's PPO defaults elsewhere. configs/agent/o3f_authors.yaml holds
+# the authors' released values instead. "ours" = our choice where both are silent.
+name: o3f
+mode: sequential            # executor | planner | joint | sequential (authors' code: executor first, then the planner)
+executor_fraction: 0.5      # sequential: share of train.total_steps for the executor stage (ours; the paper gives none)
+num_steps_per_env: 64       # executor steps per env per iteration (ours; rsl-rl's rollout length)
+save_interval: 50           # iterations between checkpoints (ours)
+keep_checkpoints: 5         # newest checkpoints kept in the run folder (0: all) (ours)
+logger: tensorboard
+
+executor:
+  obs_groups:
+    actor: [oet, joints, option, gripper]   # gripper: drop it with +o3f.states.gripper_state=false
+    critic: [oet, joints, option, gripper]
+  algorithm:
+    class_name: PPO
+    learning_rate: 3.0e-4   # paper V: Adam, lr 3e-4
+    schedule: fixed         # the paper's constant lr (rsl-rl's default "adaptive" would move it with the KL)
+    # rsl-rl defaults: 5 epochs, 4 mini-batches, clip 0.2, gamma 0.99, lambda 0.95, value coef 1,
+    # entropy 0.01, grad norm 1.0
+  actor: &executor_model
+    class_name: o3f_maniskill.agents.models:VoxelMLPModel
+    hidden_dims: [64, 64]   # authors' code: actor and critic MLPs [64, 64]
+    activation: tanh        # authors' code
+    obs_normalization: true # ours: joints and option info on comparable scales
+    vector_latent_dim: 64   # authors' code: vector -> Linear 64 + ReLU
+    encoder_cfg:            # authors' code (official-code-notes "Networks")
+      encoding: scalar      # scalar codes / 6 as the authors (or onehot)
+      channels: [32, 64, 64]
+      kernels: [3, 3, [3, 3, 2]]
+      pools: [[1, 2, 2], 2, 2]
+      strides: [1, 1, 1]
+      padding: 1
+      batch_norm: true
+      latent_dim: 64
+    distribution_cfg:
+      class_name: GaussianDistribution   # authors' code: Gaussian head, state-independent std
+      init_std: 0.5         # ours: pd_ee_delta_pos actions are in [-1, 1] (0.1 m per unit)
+  critic:
+    <<: *executor_model
+    distribution_cfg: null
+
+planner:
+  decisions_per_update: 64  # authors' code: 64 planner steps per PPO update
+  buffer_rows_per_env: 64   # decision rows kept per env before an update is forced (ours)
+  obs_groups:
+    actor: [oet, joints, task]
+    critic: [oet, joints, task]
+  algorithm:
+    class_name: PPO
+    learning_rate: 3.0e-4   # paper V
+    schedule: fixed
+    gamma: 0.99             # per executor step: a decision of k steps discounts by gamma^k (paper IV-E)
+    lam: 0.95
+  actor: &planner_model
+    class_name: o3f_maniskill.agents.models:VoxelMLPModel
+    hidden_dims: [64, 64]
+    activation: tanh
+    obs_normalization: true
+    vector_latent_dim: 64
+    encoder_cfg:
+      encoding: scalar
+      channels: [32, 64, 64]
+      kernels: [3, 3, [3, 3, 2]]
+      pools: [[1, 2, 2], 2, 2]
+      strides: [1, 1, 1]
+      padding: 1
+      batch_norm: true
+      latent_dim: 64
+    distribution_cfg:
+      # ours: the option is a point pair inside the workspace box. A Beta on [0, 1] per coordinate,
+      # scaled to the box, has exactly that support: no probability mass outside that clipping would
+      # pile onto the walls, and no tanh log-det correction.
+      class_name: BetaDistribution
+      action_range: [0.0, 1.0]
+  critic:
+    <<: *planner_model
+    distribution_cfg: null

@@ -1,0 +1,23 @@
+# O3F on CPU workers: the agent of o3f.yaml with a Conv3d encoder ~20x cheaper per sample than the
+# authors' (strided first two blocks, 8/16/16 channels, no BatchNorm). Measured on 2 cores: the
+# authors' encoder takes ~2.3 s for forward + backward of 128 samples at 2 cm voxels, this one ~0.07 s.
+defaults:
+  - o3f
+  - _self_
+
+name: o3f_cpu
+executor:
+  actor:
+    encoder_cfg: &cpu_encoder
+      channels: [8, 16, 16]
+      kernels: [3, 3, 3]
+      strides: [2, 2, 1]
+      pools: [1, 1, 2]
+      batch_norm: false     # ours: BatchNorm over 2-env rollout batches is noise
+  critic:
+    encoder_cfg: *cpu_encoder
+planner:
+  actor:
+    encoder_cfg: *cpu_encoder
+  critic:
+    encoder_cfg: *cpu_encoder

@@ -1,0 +1,137 @@
+"""O3FRunner on the real simulator at tiny sizes: every mode, checkpoints, resume, bad checkpoints,
+and OptionPolicy (load, act, ONNX export matching torch)."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from o3f_maniskill.agents.checkpoint import CheckpointError, list_checkpoints
+from o3f_maniskill.agents.policy import OptionPolicy
+from o3f_maniskill.agents.runner import MODES, O3FRunner, RandomOptions
+from o3f_maniskill.config import load_agent_config, load_o3f_config
+from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+
+STEPS = 8  # executor steps per env per iteration
+TINY_ENCODER = dict(channels=[2, 2, 2], kernels=[3, 3, 3], strides=[2, 2, 1], pools=[1, 1, 2], batch_norm=False,
+                    latent_dim=8)
+
+
+def tiny_agent(mode: str, channels=(2, 2, 2)) -> dict:
+    cfg = load_agent_config("o3f_cpu")
+    cfg.update(mode=mode, num_steps_per_env=STEPS, save_interval=1, executor_fraction=0.5, keep_checkpoints=0)
+    for level in ("executor", "planner"):
+        lv = cfg[level]
+        lv["algorithm"].update(num_learning_epochs=1, num_mini_batches=2)
+        for part in ("actor", "critic"):
+            lv[part].update(hidden_dims=[16], vector_latent_dim=8, encoder_cfg=dict(TINY_ENCODER, channels=list(channels)))
+    cfg["planner"].update(decisions_per_update=2, buffer_rows_per_env=4)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def env():
+    # options end within 4 steps, episodes within 3 decisions: every level sees its events quickly
+    e = make_vec_env("O3FGrasp-v0", 2, backend="cpu", option_steps=4, max_options=3, level="easy")
+    yield e
+    e.close()
+
+
+def make_runner(env, mode, tmp_path, **kw):
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    return O3FRunner(venv, tiny_agent(mode, **kw), log_dir=tmp_path, env_id="O3FGrasp-v0")
+
+
+def params(alg):
+    return torch.cat([p.detach().flatten().clone() for p in alg.actor.parameters()])
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_each_mode_trains_two_iterations_and_writes_logs_and_checkpoints(env, tmp_path, mode):
+    runner = make_runner(env, mode, tmp_path)
+    ex0, pl0 = params(runner.executor), params(runner.planner)
+    summary = runner.learn(total_steps=2 * STEPS * env.num_envs, progress=False)
+    assert runner.counters["iteration"] == 2 and runner.counters["env_steps"] == 2 * STEPS * 2
+    executor_learns = mode in ("executor", "joint", "sequential")
+    planner_learns = mode in ("planner", "joint", "sequential")
+    assert (not torch.equal(params(runner.executor), ex0)) == executor_learns
+    assert (not torch.equal(params(runner.planner), pl0)) == planner_learns
+    assert (runner.counters["planner_updates"] > 0) == planner_learns
+    if mode == "sequential":  # half the budget each: executor first, then the planner
+        assert [h["stage"] for h in runner.history] == ["executor", "planner"]
+    assert [p.name for p in list_checkpoints(tmp_path)] == ["model_1.pt", "model_2.pt"]
+    assert list(tmp_path.glob("events.out.tfevents.*"))
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["env_steps"] == 32 and saved["mode"] == mode and summary["checkpoint"].endswith("model_2.pt")
+    assert len(json.loads((tmp_path / "history.json").read_text())) == 2
+
+
+def test_resume_continues_counters_and_weights(env, tmp_path):
+    first = make_runner(env, "joint", tmp_path)
+    first.learn(total_steps=STEPS * 2, progress=False)
+    weights = params(first.executor), params(first.planner)
+    counters = dict(first.counters)
+    second = make_runner(env, "joint", tmp_path)
+    assert second.resume_from(tmp_path).name == "model_1.pt"
+    assert second.counters == counters
+    assert torch.equal(params(second.executor), weights[0]) and torch.equal(params(second.planner), weights[1])
+    second.learn(total_steps=STEPS * 2 * 2, progress=False)
+    assert second.counters["iteration"] == 2 and second.counters["env_steps"] == 32
+
+
+def test_corrupt_and_mismatched_checkpoints_are_refused_clearly(env, tmp_path):
+    runner = make_runner(env, "executor", tmp_path)
+    bad = tmp_path / "model_9.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        runner.load(bad)
+    torch.save({"something": 1}, bad)
+    with pytest.raises(CheckpointError, match="not an o3f-maniskill option-policy checkpoint"):
+        runner.load(bad)
+    good = runner.save(tmp_path / "model_1.pt")
+    other = make_runner(env, "executor", tmp_path / "other", channels=(3, 3, 3))
+    with pytest.raises(CheckpointError, match="executor_model") as err:
+        other.load(good)
+    assert "channels" in str(err.value)
+
+
+def test_option_policy_acts_asks_the_planner_and_exports_matching_onnx(env, tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    runner = make_runner(env, "joint", tmp_path)
+    ckpt = runner.save(tmp_path / "model_0.pt")
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=5)
+    policy = OptionPolicy.load(ckpt, venv)
+    venv.restart(policy.options(venv))
+    first = venv.option
+    again = policy.options(venv).next_options(venv, venv.scene_obs, torch.ones(2, dtype=torch.bool),
+                                              torch.zeros(2, dtype=torch.bool), None, None)
+    assert torch.equal(first.goal, again.goal)  # deterministic planner: same scene, same option
+    obs = venv.get_observations()
+    actions = policy.act(obs)
+    assert actions.shape == (2, venv.num_actions)
+    ended = 0
+    for _ in range(6):  # options last at most 4 steps here, so the planner is asked again
+        obs, _, over, _ = venv.step(policy.act(obs))
+        ended += int(over.sum())
+    assert ended > 0
+
+    paths = policy.export(tmp_path / "onnx", venv)
+    p_obs = venv.states.planner_obs(venv.scene_obs)
+    for name, model, td in (("executor", policy.executor, obs), ("planner", policy.planner, p_obs)):
+        sess = ort.InferenceSession(str(paths[name]))
+        flat = torch.cat([td[g] for g in model.obs_groups], dim=-1)
+        feeds = {"obs": flat.numpy(), **{g: td[g].numpy() for g in model.obs_groups_3d}}
+        got = sess.run(None, feeds)[0]
+        with torch.inference_mode():
+            want = model(td).numpy()
+        np.testing.assert_allclose(got, want, atol=1e-5)
+        if name == "planner":
+            assert (got >= 0).all() and (got <= 1).all()  # Beta means, scaled to the workspace by the env
+
+
+def test_random_options_stay_in_the_workspace(env):
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    venv.restart(RandomOptions(venv.max_options, venv.num_envs, venv.device, seed=1))
+    goal = venv.option.goal
+    assert ((goal >= venv.space.lower) & (goal <= venv.space.upper)).all()

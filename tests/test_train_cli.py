@@ -1,0 +1,64 @@
+"""train.py end to end on CPU workers at tiny sizes: a run stopped by SIGTERM saves a checkpoint,
+resume=true continues its counters, bad input gets one clear line."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = [
+    "agent=o3f_cpu", "train.num_envs=1", "train.backend=cpu", "train.progress=false", "agent.num_steps_per_env=8",
+    "agent.save_interval=1", "env.task.option_steps=4", "env.task.level=easy", "agent.planner.decisions_per_update=2",
+    "agent.planner.buffer_rows_per_env=4",
+    *[f"agent.{lv}.{part}.encoder_cfg.channels=[2,2,2]" for lv in ("executor", "planner") for part in ("actor", "critic")],
+    *[f"agent.{lv}.{part}.hidden_dims=[16]" for lv in ("executor", "planner") for part in ("actor", "critic")],
+    *[f"++agent.{lv}.algorithm.num_learning_epochs=1" for lv in ("executor", "planner")],
+]
+
+
+def train(*args, **kw):
+    return subprocess.Popen([sys.executable, str(REPO / "train.py"), *TINY, *args], cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
+
+
+def test_sigterm_saves_and_resume_continues(tmp_path):
+    run = tmp_path / "run"
+    proc = train("train.total_steps=100000", f"run_dir={run}", "train.mode=joint")
+    deadline = time.time() + 240
+    while not list(run.glob("model_*.pt")) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+    assert proc.poll() is None, proc.communicate()[1][-3000:]
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err[-3000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["stopped_by"] == "SIGTERM" and summary["env_steps"] >= 8
+    assert Path(summary["checkpoint"]).is_file()
+    assert "backend cpu" in out and "expected ~" in out  # the start-up line
+
+    steps = summary["env_steps"]
+    proc = train(f"train.total_steps={steps + 16}", f"run_dir={run}", "resume=true", "train.mode=joint")
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-3000:]
+    assert f"resumed from {run}" in out
+    again = json.loads((run / "summary.json").read_text())
+    assert again["env_steps"] == steps + 16 and again["iterations"] == summary["iterations"] + 2
+    assert again["stopped_by"] is None
+
+
+@pytest.mark.parametrize("override, needle", [
+    ("train.mode=flying", "train.mode='flying'"),
+    ("train.backend=tpu", "train.backend='tpu'"),
+    ("resume=/nonexistent/run", "resume='/nonexistent/run'"),
+])
+def test_bad_input_gets_one_clear_line(override, needle):
+    proc = train(override, "train.total_steps=8")
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 2
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0], err[-2000:]
