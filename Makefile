@@ -1,4 +1,4 @@
-# make test / make train / make bench: each creates .venv and installs the project on first use.
+# make test / make train / make bench / make smoke: each creates .venv and installs the project on first use.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
 STAMP := $(VENV)/.o3f-installed
 
-.PHONY: test train bench vulkan install clean
+.PHONY: test train bench smoke vulkan install clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,12 +23,17 @@ vulkan:
 test: install vulkan
 	$(PY) -m pytest -q
 
+# make train ARGS="agent=o3f_cpu train.total_steps=1000000"
 train: install vulkan
-	$(PY) train.py env=O3FGrasp-v0
+	$(PY) train.py env=O3FGrasp-v0 $(ARGS)
 
 bench: install vulkan
 	$(PY) benchmarks/sim_throughput.py
 	$(PY) benchmarks/oet_throughput.py
+
+# the learning evidence of the README (~40 minutes on 2 cores)
+smoke: install vulkan
+	$(PY) benchmarks/learning_smoke.py
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info

@@ -17,6 +17,7 @@ import yaml
 
 from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
 from o3f_maniskill.agents.runner import MODES, O3FRunner
+from o3f_maniskill.agents.scripted import ScriptedExecutor
 from o3f_maniskill.config import deep_update, load_o3f_config
 from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
 
@@ -43,7 +44,11 @@ def resolve_run_dir(cfg: dict, env_id: str) -> tuple[Path, Path | None]:
     resume = cfg["resume"]
     if resume in (False, None, "false"):
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-        return Path(cfg["run_dir"] or base / stamp), None
+        run_dir = Path(cfg["run_dir"] or base / stamp)
+        if newest_checkpoint(run_dir) is not None:  # a fresh run would mix (and prune) the old one's files
+            raise CheckpointError(f"run_dir={str(run_dir)!r} already holds checkpoints: pass resume=true to "
+                                  "continue that run, or another run_dir")
+        return run_dir, None
     if resume in (True, "true"):
         if cfg["run_dir"]:
             run_dir = Path(cfg["run_dir"])
@@ -74,7 +79,10 @@ def train(cfg: dict) -> dict:
     mode = train_cfg["mode"]
     if mode not in MODES:
         raise ValueError(f"train.mode={mode!r}; allowed: {MODES}")
-    if train_cfg["executor_checkpoint"] and mode == "sequential":
+    executor_kind = train_cfg.get("executor", "learned")
+    if executor_kind not in ("learned", "scripted"):
+        raise ValueError(f"train.executor={executor_kind!r}; allowed: learned, scripted")
+    if (train_cfg["executor_checkpoint"] or executor_kind == "scripted") and mode == "sequential":
         mode = "planner"  # the executor is given: only the planner's stage is left
     agent["mode"] = mode
     backend, num_envs, device = resolve_backend(train_cfg)
@@ -103,7 +111,8 @@ def train(cfg: dict) -> dict:
     env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
     try:
         venv = ExecutorVecEnv(env, o3f_cfg, seed=cfg["seed"])
-        runner = O3FRunner(venv, agent, log_dir=run_dir, device=device, env_id=env_id)
+        scripted = ScriptedExecutor(agent["scripted_executor"]) if executor_kind == "scripted" else None
+        runner = O3FRunner(venv, agent, log_dir=run_dir, device=device, env_id=env_id, scripted_executor=scripted)
         if resume_ckpt is not None:
             runner.load(resume_ckpt)
             print(f"[o3f] resumed from {resume_ckpt} at {runner.counters['env_steps']} env steps")

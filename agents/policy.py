@@ -1,7 +1,7 @@
 """OptionPolicy: a trained planner + executor for inference (eval.py, videos, deployment).
 
     policy = OptionPolicy.load("runs/.../model_500.pt", venv)   # venv: an ExecutorVecEnv
-    venv.restart(policy.options())          # the planner, deterministic, picks every env's option
+    venv.restart(policy.options(venv))      # the planner, deterministic, picks every env's option
     obs = venv.get_observations()
     obs, _, _, extras = venv.step(policy.act(obs))   # envs whose option ended ask the planner again
 
@@ -44,7 +44,7 @@ class OptionPolicy:
         cfg = state["cfg"]
         exec_obs = venv.get_observations()
         p_obs = venv.states.planner_obs(venv.scene_obs)
-        shapes = dict(num_actions=venv.num_actions, option_dim=OPTION_DIM,
+        shapes = dict(env_id=venv.env.env_id, num_actions=venv.num_actions, option_dim=OPTION_DIM,
                       executor_obs={k: list(v.shape[1:]) for k, v in exec_obs.items()},
                       planner_obs={k: list(v.shape[1:]) for k, v in p_obs.items()})
         check_signature(path, state["signature"], shapes, sorted(shapes))
@@ -60,9 +60,9 @@ class OptionPolicy:
                               venv.num_envs, self.device, stochastic=False)
 
     @torch.inference_mode()
-    def act(self, obs: TensorDict) -> torch.Tensor:
-        """Executor actions (the Gaussian's mean) for executor observations."""
-        return self.executor(obs.to(self.device))
+    def act(self, obs: TensorDict, stochastic: bool = False) -> torch.Tensor:
+        """Executor actions for executor observations: the Gaussian's mean, or a sample from it."""
+        return self.executor(obs.to(self.device), stochastic_output=stochastic)
 
     def export(self, out_dir: str | Path, venv: ExecutorVecEnv, opset: int = 18) -> dict[str, Path]:
         """executor.onnx and planner.onnx in out_dir (inputs: concatenated 1-D groups as `obs`, then
@@ -71,7 +71,7 @@ class OptionPolicy:
         out_dir.mkdir(parents=True, exist_ok=True)
         paths = {}
         for name, model in (("executor", self.executor), ("planner", self.planner)):
-            onnx_model = model.as_onnx().eval()
+            onnx_model = model.as_onnx().cpu().eval()  # its dummy inputs are CPU tensors
             path = out_dir / f"{name}.onnx"
             torch.onnx.export(onnx_model, onnx_model.get_dummy_inputs(), str(path), input_names=onnx_model.input_names,
                               output_names=onnx_model.output_names, opset_version=opset,

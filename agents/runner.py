@@ -31,6 +31,7 @@ from tensordict import TensorDict
 from tqdm import tqdm
 
 from rsl_rl.algorithms import PPO
+from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils.logger import Logger
 
 from o3f_maniskill.agents.checkpoint import (check_signature, load_checkpoint, newest_checkpoint, prune_checkpoints,
@@ -48,9 +49,14 @@ def build_ppo(obs: TensorDict, num_envs: int, num_actions: int, level_cfg: dict,
     cfg = dict(obs_groups=dict(level_cfg["obs_groups"]), algorithm=dict(level_cfg["algorithm"]),
                actor=dict(level_cfg["actor"]), critic=dict(level_cfg["critic"]), num_steps_per_env=num_steps,
                multi_gpu=None)
+    samples = num_envs * num_steps
     mini_batch = cfg["algorithm"].pop("mini_batch_size", None)
     if mini_batch:  # the authors' configs give a mini-batch size; rsl-rl wants a count
-        cfg["algorithm"]["num_mini_batches"] = max(1, (num_envs * num_steps) // int(mini_batch))
+        cfg["algorithm"]["num_mini_batches"] = max(1, samples // int(mini_batch))
+    largest = cfg["algorithm"].pop("max_mini_batch_size", None)
+    if largest:  # more mini-batches where a rollout is large (thousands of GPU envs), to bound memory
+        count = cfg["algorithm"].get("num_mini_batches", 4)  # rsl-rl's default
+        cfg["algorithm"]["num_mini_batches"] = max(count, -(-samples // int(largest)))
     with contextlib.redirect_stdout(io.StringIO()):  # construct_algorithm prints the models
         return PPO.construct_algorithm(obs, SimpleNamespace(num_envs=num_envs, num_actions=num_actions), cfg, device)
 
@@ -117,9 +123,16 @@ class O3FRunner:
     """Trains the option policy on an ExecutorVecEnv; see the module docstring for the modes."""
 
     def __init__(self, venv: ExecutorVecEnv, cfg: dict, log_dir: str | Path | None = None, device="cpu",
-                 env_id: str = ""):
+                 env_id: str = "", scripted_executor=None):
         if cfg["mode"] not in MODES:
             raise ValueError(f"train mode={cfg['mode']!r}; allowed: {MODES}")
+        if scripted_executor is not None and cfg["mode"] != "planner":
+            raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {cfg['mode']!r}")
+        self.scripted_executor = scripted_executor
+        for key, where in (("num_steps_per_env", cfg), ("save_interval", cfg),
+                           ("decisions_per_update", cfg["planner"]), ("buffer_rows_per_env", cfg["planner"])):
+            if not isinstance(where[key], int) or where[key] < 1:
+                raise ValueError(f"agent {key}={where[key]!r}: a positive int")
         self.venv, self.cfg, self.device, self.mode = venv, cfg, torch.device(device), cfg["mode"]
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.num_steps = int(cfg["num_steps_per_env"])
@@ -134,7 +147,9 @@ class O3FRunner:
         # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
         # the update at the end of the iteration empties it.
         self.buffer_rows = int(p_cfg["buffer_rows_per_env"])
-        self.buffer = DecisionBuffer(p_obs, OPTION_DIM, num_params, self.buffer_rows + self.num_steps + 1, device)
+        # Only where the planner learns: on the GPU (thousands of envs, 1 cm voxels) it is large.
+        self.buffer = (DecisionBuffer(p_obs, OPTION_DIM, num_params, self.buffer_rows + self.num_steps + 1, device)
+                       if self.mode != "executor" else None)
         self.planner_source = PlannerOptions(self.planner.actor, self.planner.critic, self.buffer, venv.cfg["rewards"]["planner"],
                                              venv.max_options, venv.num_envs, device)
         self.sampled_source = SampledOptions(venv.sampler, venv.cfg["sampler"]["options_per_episode"])
@@ -162,6 +177,7 @@ class O3FRunner:
             switch = int(self.cfg["executor_fraction"] * total_steps)
             self.counters["stage"] = "executor" if self.counters["env_steps"] < switch else "planner"
             return self.counters["stage"] == "executor", self.counters["stage"] == "planner"
+        self.counters["stage"] = self.mode  # also after resuming a checkpoint saved in another mode
         return self.mode in ("executor", "joint"), self.mode in ("planner", "joint")
 
     def _use_source(self, source) -> None:
@@ -202,12 +218,15 @@ class O3FRunner:
         return path
 
     def _on_signal(self, signum, _frame):
+        if self._stop_signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: stop now, without the checkpoint
         self._stop_signal = signal.Signals(signum).name
 
     # ------------------------------------------------------------------ training
     def learn(self, total_steps: int, progress: bool = True, time_limit_s: float | None = None) -> dict:
         """Train until `total_steps` env steps (counted over all envs and both stages), `time_limit_s`
         seconds, or a signal; Ctrl-C / SIGTERM save a checkpoint and return."""
+        self._stop_signal = None
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             logger_cfg = dict(num_steps_per_env=self.num_steps, algorithm=self.cfg["executor"]["algorithm"],
@@ -233,6 +252,10 @@ class O3FRunner:
                                 option=_fmt(row.get("option_success")))
                 if self.log_dir is not None and self.counters["iteration"] % int(self.cfg["save_interval"]) == 0:
                     self.save()
+        except Exception:
+            if self.log_dir is not None:  # the weights are fine whatever failed: keep this interval's work
+                print(f"[o3f] training failed; saved {self.save()} before re-raising", flush=True)
+            raise
         finally:
             bar.close()
             for s, h in handlers.items():
@@ -249,9 +272,9 @@ class O3FRunner:
 
     def _iteration(self, learn_executor: bool, learn_planner: bool) -> dict:
         venv, ex = self.venv, self.executor
-        self._use_source(self.sampled_source if self.counters["stage"] == "executor" else self.planner_source)
-        self.planner_source.stochastic = learn_planner
+        self.planner_source.stochastic = learn_planner  # before the switch: its first decisions count too
         self.planner_source.buffer = self.buffer if learn_planner else None
+        self._use_source(self.sampled_source if self.counters["stage"] == "executor" else self.planner_source)
         ex.eval_mode()  # rollouts with BatchNorm's running statistics, as SB3 (the authors' library) did
         self.planner.eval_mode()
         t0 = time.time()
@@ -260,7 +283,10 @@ class O3FRunner:
         planner_losses = None
         with torch.inference_mode():
             for _ in range(self.num_steps):
-                actions = ex.act(obs) if learn_executor else ex.actor(obs)
+                if learn_executor:
+                    actions = ex.act(obs)
+                else:
+                    actions = self.scripted_executor(venv) if self.scripted_executor else ex.actor(obs)
                 obs, rewards, dones, extras = venv.step(actions)
                 if learn_executor:
                     ex.process_env_step(obs, rewards, dones, extras)
@@ -294,24 +320,20 @@ class O3FRunner:
         p_cfg = self.cfg["planner"]["algorithm"]
         batch = self.buffer.batch(p_cfg.get("gamma", 0.99), p_cfg.get("lam", 0.95))
         self.buffer.restart()
-        k = self.decisions_per_update
+        # every closed decision is trained on (decisions_per_update is the least an update waits for)
         n = batch["actions"].shape[0]
-        if n < k:  # a full buffer with too few closed decisions: repeat them to fill the batch
-            idx = torch.arange(k, device=self.device) % max(n, 1)
-        else:
-            idx = torch.randperm(n, device=self.device)[:k]
-        st = self.planner.storage
-        st.clear()
-        st.observations[0] = batch["obs"][idx]
-        st.actions[0] = batch["actions"][idx]
-        st.values[0] = batch["values"][idx, None]
-        st.actions_log_prob[0] = batch["log_probs"][idx, None]
-        st.returns[0] = batch["returns"][idx, None]
-        adv = batch["advantages"][idx, None]
+        st = RolloutStorage("rl", n, 1, batch["obs"], [OPTION_DIM], str(self.device))
+        self.planner.storage = st
+        st.observations[0] = batch["obs"]
+        st.actions[0] = batch["actions"]
+        st.values[0] = batch["values"][:, None]
+        st.actions_log_prob[0] = batch["log_probs"][:, None]
+        st.returns[0] = batch["returns"][:, None]
+        adv = batch["advantages"][:, None]
         if not self.planner.normalize_advantage_per_mini_batch:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         st.advantages[0] = adv
-        st.distribution_params = tuple(p[idx][None] for p in batch["params"])
+        st.distribution_params = tuple(p[None] for p in batch["params"])
         st.step = 1
         self.planner.train_mode()
         losses = self.planner.update()
@@ -381,7 +403,8 @@ def _model_signature(level_cfg: dict) -> dict:
     keep = ("class_name", "hidden_dims", "activation", "encoder_cfg", "vector_latent_dim", "obs_normalization")
     return json.loads(json.dumps({"actor": {k: actor.get(k) for k in keep},
                                   "critic": {k: critic.get(k) for k in keep},
-                                  "distribution": (actor.get("distribution_cfg") or {}).get("class_name")}))
+                                  "obs_groups": level_cfg["obs_groups"],
+                                  "distribution": actor.get("distribution_cfg")}))
 
 
 def _mean(values) -> float | None:

@@ -1,14 +1,16 @@
 """Evidence that O3F learns, on the 2 CPU cores of a dev machine, in under 45 minutes.
 
-    python benchmarks/learning_smoke.py            # ~40 min: both phases, JSON + PNG in benchmarks/results/
+    python benchmarks/learning_smoke.py            # ~43 min: all three phases, JSON + PNG in benchmarks/results/
 
-(a) executor: train.py's executor mode on an easy option distribution (one cube on the table,
-    table targets 8-15 cm away from it, within 35 degrees of straight away from the robot: sampler
-    mode "nearby"); its deterministic option success rate is
+(a) executor: train.py's executor mode on an easy option distribution (one cube on the table
+    near the gripper's rest position, table targets 8-15 cm from it towards the robot, within 35
+    degrees: sampler mode "nearby"); its deterministic option success rate is
     measured on held-out seeds before training and after.
 (b) planner: train.py's planner mode over that executor, frozen, on easy O3FGrasp-v0 scenes; its
     deterministic options are compared with uniformly random options over the same seeds by the
-    paper's planner reward per decision, task failures and option success.
+    paper's planner reward per decision, task success and failures, and option success.
+(c) as (b), over the scripted pick-and-place executor (train.executor=scripted): a CPU-trained
+    executor cannot grasp yet, so only this one lets the planner's task succeed at all.
 
 Both phases go through o3f_maniskill.agents.launch.train with the same Hydra config as train.py;
 the overrides are listed below and saved in the JSON. Learning curves come from the runs' history.
@@ -35,7 +37,9 @@ PPO = [f"++agent.{lv}.algorithm.{k}={v}" for lv in ("executor", "planner") for k
 COMMON = ["agent=o3f_cpu", "train.num_envs=2", "train.backend=cpu", "train.torch_threads=1", *PPO]
 EXECUTOR = [*COMMON, *ONE_CUBE, "env.task.level=easy", "train.mode=executor", "agent.num_steps_per_env=256",
             "++o3f.sampler.modes=[nearby]", "++o3f.sampler.in_air_probability=0.0",
-            "++o3f.sampler.nearby_angle=[-0.6,0.6]",  # pushes away from the robot, as ManiSkill's PushCube
+            # cubes start under the gripper's rest position (x ~ 0); goals lie 8-15 cm towards the
+            # robot (-x, within 35 degrees): the gripper drops behind the cube and pulls it back
+            "env.task.target_region=[[-0.10,-0.15],[0.05,0.15]]", "++o3f.sampler.nearby_angle=[2.54,3.74]",
             "++o3f.options.tolerance_train=0.05",  # the authors' deployment tolerance (train: 0.02)
             "++o3f.rewards.executor.variant=authors"]
 PLANNER = [*COMMON, "env.task.level=easy", "train.mode=planner", "agent.num_steps_per_env=64",
@@ -48,11 +52,14 @@ def config(overrides: list[str]) -> dict:
         return OmegaConf.to_container(compose("train", overrides=overrides), resolve=True)
 
 
-def measure(run_dir: Path, checkpoint: str, steps: int, options: str) -> dict:
-    """Deterministic policy of `checkpoint` for `steps` env steps per env on held-out seeds;
-    options from the sampler ("sampled"), the planner ("planner") or uniform ("random")."""
+def measure(run_dir: Path, checkpoint: str, steps: int, options: str, scripted: bool = False,
+            stochastic: bool = False) -> dict:
+    """The policy of `checkpoint` for `steps` env steps per env on held-out seeds; options from the
+    sampler ("sampled"), the planner ("planner", deterministic) or uniform ("random"); the executor is
+    the checkpoint's (its mean action, or sampled with `stochastic`) or the scripted one."""
     from o3f_maniskill.agents.policy import OptionPolicy
     from o3f_maniskill.agents.runner import RandomOptions
+    from o3f_maniskill.agents.scripted import ScriptedExecutor
     from o3f_maniskill.rewards import planner_reward
     from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
 
@@ -67,11 +74,17 @@ def measure(run_dir: Path, checkpoint: str, steps: int, options: str) -> dict:
             venv.restart(policy.options(venv))
         elif options == "random":
             venv.restart(RandomOptions(venv.max_options, venv.num_envs, venv.device, seed=EVAL_SEED))
+        if scripted:
+            script = ScriptedExecutor(cfg["agent"]["scripted_executor"])
+            act = lambda _obs: script(venv)  # noqa: E731
+        else:
+            torch.manual_seed(EVAL_SEED)  # the sampled actions, too, are the same every run
+            act = lambda obs: policy.act(obs, stochastic=stochastic)  # noqa: E731
         counts = dict(options=0, reached=0, failed=0, timeout=0, task_failed=0, episodes=0, task_success=0)
         decision_rewards = []
         obs = venv.get_observations()
         for _ in range(steps):
-            obs, _, over, extras = venv.step(policy.act(obs))
+            obs, _, over, extras = venv.step(act(obs))
             o = extras["options"]
             counts["options"] += int(over.sum())
             counts["reached"] += int((o["reached"] & over).sum())
@@ -88,9 +101,41 @@ def measure(run_dir: Path, checkpoint: str, steps: int, options: str) -> dict:
         env.close()
     n = max(counts["options"], 1)
     return dict(counts, option_success_rate=counts["reached"] / n, option_failure_rate=counts["failed"] / n,
+                task_success_per_episode=counts["task_success"] / max(counts["episodes"], 1),
+                decisions_per_episode=counts["options"] / max(counts["episodes"], 1),
                 task_failures_per_decision=counts["task_failed"] / n,
                 mean_planner_reward_per_decision=sum(decision_rewards) / max(len(decision_rewards), 1),
-                env_steps=steps * venv.num_envs, options_from=options)
+                env_steps=steps * venv.num_envs, options_from=options,
+                executor="scripted" if scripted else ("sampled actions" if stochastic else "mean action"))
+
+
+def measure_executor(run_dir: Path, untrained: str, trained: str, steps: int) -> dict:
+    """Option success before and after training: with the mean action (deterministic) and with
+    actions sampled from the policy (as in training)."""
+    return {f"{name}{suffix}": measure(run_dir, ckpt, steps, "sampled", stochastic=stochastic)
+            for name, ckpt in (("untrained", untrained), ("trained", trained))
+            for suffix, stochastic in (("", False), ("_sampled", True))}
+
+
+def remeasure(run_root: Path, steps: int, out: Path) -> dict:
+    """Measure a finished smoke run's checkpoints again (e.g. with more steps), without training."""
+    from o3f_maniskill.agents.checkpoint import newest_checkpoint
+
+    result = dict(command=f"python benchmarks/learning_smoke.py --remeasure {run_root} --eval-steps {steps}")
+    if (run_root / "executor").is_dir():
+        train_summary = json.loads((run_root / "executor" / "summary.json").read_text())
+        result["executor"] = dict(overrides=EXECUTOR, train=train_summary, **measure_executor(
+            run_root / "executor", str(newest_checkpoint(run_root / "untrained")),
+            str(newest_checkpoint(run_root / "executor")), steps))
+    for phase in ("planner", "scripted"):
+        run_dir = run_root / phase
+        if run_dir.is_dir():
+            ckpt, scripted = str(newest_checkpoint(run_dir)), phase == "scripted"
+            result[phase] = dict(train=json.loads((run_dir / "summary.json").read_text()),
+                                 trained=measure(run_dir, ckpt, steps, "planner", scripted),
+                                 random=measure(run_dir, ckpt, steps, "random", scripted))
+    (out / "learning_smoke_remeasured.json").write_text(json.dumps(result, indent=2))
+    return result
 
 
 def plot(histories: dict, path: Path) -> None:
@@ -99,8 +144,8 @@ def plot(histories: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(histories), figsize=(6 * len(histories), 4))
-    for ax, (title, (hist, key, label)) in zip(axes, histories.items()):
+    fig, axes = plt.subplots(1, len(histories), figsize=(6 * len(histories), 4), squeeze=False)
+    for ax, (title, (hist, key, label)) in zip(axes[0], histories.items()):
         xs = [h["env_steps"] for h in hist if h.get(key) is not None]
         ys = [h[key] for h in hist if h.get(key) is not None]
         ax.plot(xs, ys)
@@ -112,57 +157,90 @@ def plot(histories: dict, path: Path) -> None:
     fig.savefig(path, dpi=120)
 
 
+PHASES = ("executor", "planner", "scripted")
+
+
 def main():
     from o3f_maniskill.agents.launch import train
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--executor-minutes", type=float, default=24.0)
-    ap.add_argument("--planner-minutes", type=float, default=10.0)
-    ap.add_argument("--eval-steps", type=int, default=500, help="env steps per env for each measurement")
+    ap.add_argument("--phases", default=",".join(PHASES), help=f"comma-separated, of {PHASES}")
+    ap.add_argument("--executor-minutes", type=float, default=19.0)
+    ap.add_argument("--planner-minutes", type=float, default=5.0)
+    ap.add_argument("--scripted-minutes", type=float, default=12.0)
+    ap.add_argument("--eval-steps", type=int, default=1000, help="env steps per env for each measurement")
     ap.add_argument("--out", default="benchmarks/results")
     ap.add_argument("--runs", default="runs/learning_smoke")
+    ap.add_argument("--remeasure", metavar="RUN", help="only measure the checkpoints of a finished run folder")
     args = ap.parse_args()
+    if args.remeasure:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        print(json.dumps(remeasure(Path(args.remeasure), args.eval_steps, Path(args.out)), indent=2))
+        return
+    phases = [p for p in args.phases.split(",") if p]
+    unknown = sorted(set(phases) - set(PHASES))
+    if unknown or ("planner" in phases and "executor" not in phases):
+        ap.error(f"--phases={args.phases!r}: allowed {PHASES}; 'planner' needs 'executor' (it reuses that executor)")
     out, runs = Path(args.out), Path(args.runs) / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     result = dict(command="python benchmarks/learning_smoke.py " + " ".join(
         f"--{k.replace('_', '-')}={v}" for k, v in vars(args).items() if k not in ("out", "runs")))
+    curves = {}
+    budget = "train.total_steps=100000000"  # the time limit ends each phase
 
-    # (a) executor: untrained checkpoint (0 steps), then a timed run from the same seed
-    ex_dir = runs / "executor"
-    untrained = train(config([*EXECUTOR, "train.total_steps=0", f"run_dir={runs / 'untrained'}",
-                              "train.progress=false"]))
-    ex = train(config([*EXECUTOR, "train.total_steps=100000000", f"train.time_limit_s={args.executor_minutes * 60}",
-                       f"run_dir={ex_dir}"]))
-    before = measure(ex_dir, untrained["checkpoint"], args.eval_steps, "sampled")
-    after = measure(ex_dir, ex["checkpoint"], args.eval_steps, "sampled")
-    result["executor"] = dict(overrides=EXECUTOR, train=ex, untrained=before, trained=after)
+    if "executor" in phases:  # (a) untrained checkpoint (0 steps), then a timed run from the same seed
+        ex_dir = runs / "executor"
+        untrained = train(config([*EXECUTOR, "train.total_steps=0", f"run_dir={runs / 'untrained'}",
+                                  "train.progress=false"]))
+        ex = train(config([*EXECUTOR, budget, f"train.time_limit_s={args.executor_minutes * 60}", f"run_dir={ex_dir}"]))
+        result["executor"] = dict(overrides=EXECUTOR, train=ex, **measure_executor(ex_dir, untrained["checkpoint"],
+                                                                                     ex["checkpoint"], args.eval_steps))
+        curves["(a) executor: option success in training (stochastic)"] = (
+            _history(ex_dir), "option_success", "option success (last 200 options)")
+        (out / "learning_smoke.json").write_text(json.dumps(result, indent=2))  # kept if a later phase fails
 
-    # (b) planner over the frozen executor, against random options
-    pl_dir = runs / "planner"
-    pl = train(config([*PLANNER, "train.total_steps=100000000", f"train.time_limit_s={args.planner_minutes * 60}",
-                       f"train.executor_checkpoint={ex['checkpoint']}", f"run_dir={pl_dir}"]))
-    trained_planner = measure(pl_dir, pl["checkpoint"], args.eval_steps, "planner")
-    random_options = measure(pl_dir, pl["checkpoint"], args.eval_steps, "random")
-    result["planner"] = dict(overrides=PLANNER, train=pl, trained=trained_planner, random=random_options)
+    for phase in ("planner", "scripted"):  # (b) over the learned executor, (c) over the scripted one
+        if phase not in phases:
+            continue
+        run_dir = runs / phase
+        minutes = args.planner_minutes if phase == "planner" else args.scripted_minutes
+        executor = ([f"train.executor_checkpoint={result['executor']['train']['checkpoint']}"] if phase == "planner"
+                    else ["train.executor=scripted"])
+        overrides = [*PLANNER, *executor]
+        pl = train(config([*overrides, budget, f"train.time_limit_s={minutes * 60}", f"run_dir={run_dir}"]))
+        scripted = phase == "scripted"
+        result[phase] = dict(overrides=overrides, train=pl,
+                             trained=measure(run_dir, pl["checkpoint"], args.eval_steps, "planner", scripted),
+                             random=measure(run_dir, pl["checkpoint"], args.eval_steps, "random", scripted))
+        label = "learned" if phase == "planner" else "scripted"
+        curves[f"({'b' if phase == 'planner' else 'c'}) planner over the {label} executor: reward per decision"] = (
+            _history(run_dir), "planner_decision_reward", "mean planner reward per decision (update batches)")
+        (out / "learning_smoke.json").write_text(json.dumps(result, indent=2))
     result["minutes"] = (time.time() - t0) / 60
 
-    hist_ex = json.loads((ex_dir / "history.json").read_text())
-    hist_pl = json.loads((pl_dir / "history.json").read_text())
-    base = hist_pl[0]["env_steps"] if hist_pl else 0
-    for h in hist_pl:
-        h["env_steps"] -= base
-    plot({"(a) executor, one cube, nearby table targets": (hist_ex, "option_success", "option success (last 200)"),
-          "(b) planner over the frozen executor, easy scenes": (hist_pl, "planner_decision_reward",
-                                                                "mean planner reward per decision")},
-         out / "learning_smoke.png")
+    plot(curves, out / "learning_smoke.png")
     result["curves"] = str(out / "learning_smoke.png")
     (out / "learning_smoke.json").write_text(json.dumps(result, indent=2))
-    print(json.dumps({k: result[k] for k in ("minutes", "curves")}, indent=2))
-    print("executor option success: untrained %.3f -> trained %.3f" % (before["option_success_rate"],
-                                                                        after["option_success_rate"]))
-    print("planner reward per decision: random %.3f vs trained %.3f" % (
-        random_options["mean_planner_reward_per_decision"], trained_planner["mean_planner_reward_per_decision"]))
+    print(f"{result['minutes']:.1f} minutes; {out / 'learning_smoke.json'}, {result['curves']}")
+    if "executor" in result:
+        r = result["executor"]
+        for suffix, how in (("", "mean action"), ("_sampled", "sampled actions")):
+            print(f"(a) executor option success ({how}): untrained {r['untrained' + suffix]['option_success_rate']:.3f}"
+                  f" -> trained {r['trained' + suffix]['option_success_rate']:.3f}")
+    for phase in ("planner", "scripted"):
+        if phase in result:
+            r = result[phase]
+            print(f"({phase}) planner reward per decision: random options {r['random']['mean_planner_reward_per_decision']:.3f}"
+                  f", trained planner {r['trained']['mean_planner_reward_per_decision']:.3f}; task success per episode: "
+                  f"{r['random']['task_success_per_episode']:.3f} vs {r['trained']['task_success_per_episode']:.3f}")
+
+
+def _history(run_dir: Path) -> list[dict]:
+    """The run's per-iteration rows, env steps counted from the phase's start."""
+    hist = json.loads((run_dir / "history.json").read_text())
+    base = hist[0]["env_steps"] if hist else 0
+    return [dict(h, env_steps=h["env_steps"] - base) for h in hist]
 
 
 if __name__ == "__main__":

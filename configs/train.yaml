@@ -18,6 +18,7 @@ train:
   device: null              # policy device; null: the backend's (cuda or cpu)
   mode: ${agent.mode}       # executor | planner | joint | sequential
   executor_checkpoint: null # a trained executor (e.g. from O3FGrasp-v0) to reuse: trains only the planner
+  executor: learned         # learned | scripted (a pick-and-place oracle, planner mode only: agents/scripted.py)
   torch_threads: null       # null: torch's default; CPU runs leave cores to the sim workers with 1
   time_limit_s: null        # stop (and save) after this many seconds of training, e.g. a cluster job's limit
   progress: true
@@ -29,7 +30,7 @@ o3f: {}
 
 # Expected env steps/s, printed at start-up (measured on the machines named; null: not measured yet).
 expected_steps_per_s:
-  cpu_per_worker: 35        # O3FGrasp-v0 executor rollouts incl. the OET and policy, one worker per core (2-core dev machine)
+  cpu_per_worker: 30        # O3FGrasp-v0, agent=o3f_cpu, incl. OET, policy and PPO updates: 53-62 env steps/s on 2 workers (2-core dev machine)
   gpu: null
 
 # Hydra writes nothing of its own: run folders come with training.

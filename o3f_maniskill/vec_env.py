@@ -12,6 +12,7 @@ the step returned beside the post-reset one. Env i is seeded with seed + i on bo
 
 from __future__ import annotations
 
+import signal
 from dataclasses import dataclass
 from functools import partial
 
@@ -91,6 +92,9 @@ class _CPUWorker(gym.Wrapper):
 
 
 def _make_cpu_worker(env_id: str, kwargs: dict) -> _CPUWorker:
+    # Ctrl-C reaches the whole process group: the main process saves a checkpoint and closes the
+    # workers, so they must not die of it first
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     return _CPUWorker(gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs))
 
 
@@ -292,8 +296,10 @@ class ExecutorVecEnv(VecEnv):
         st = self._state
         self.episode_length_buf = self.episode_length_buf + 1
         dist = distances(final, st.option.object_index, st.option.goal)
-        reached = terminated(final, st.option, self.tolerance, self.cfg["options"]["rest_speed"])
-        reached = reached | (st.option.is_task & info["success"].bool())
+        # beta: the object at its goal; for the task's own move (the planner chose the target), the
+        # task's success itself: being near the lift goal without the task counting it is not done
+        reached = torch.where(st.option.is_task, info["success"].bool(),
+                              terminated(final, st.option, self.tolerance, self.cfg["options"]["rest_speed"]))
         failed = (info["fail"].bool() | others_displaced(final, st.start_centers, st.option, self.displaced)) & ~reached
         out_of_time = (self.episode_length_buf >= self.max_episode_length) & ~reached & ~failed
         episode_over = term | trunc
@@ -336,7 +342,8 @@ class ExecutorVecEnv(VecEnv):
         log["/option/ended"] = option_over.float().mean()
         if option_over.any():
             log["/option/length"] = lengths[option_over].float().mean()
-            log["/option/no_free_spot"] = self.sampler.last_unplaced.sum() / option_over.sum()
+            if isinstance(self.source, SampledOptions):
+                log["/option/no_free_spot"] = self.sampler.last_unplaced.sum() / option_over.sum()
         if new_episode.any():
             log.update(_rates(new_episode, success=outcome["task_success"],
                               fail_dropped=info.get("fail_dropped", torch.zeros_like(term)).bool() & episode_over,

@@ -35,12 +35,15 @@ def test_oet_throughput_writes_rows_for_both_voxel_sizes(tmp_path):
 def test_learning_smoke_runs_both_phases_and_writes_json_and_png(tmp_path):
     out = tmp_path / "results"
     subprocess.run([sys.executable, str(REPO / "benchmarks" / "learning_smoke.py"), "--executor-minutes", "0.01",
-                    "--planner-minutes", "0.01", "--eval-steps", "6", "--out", str(out), "--runs", str(tmp_path / "runs")],
+                    "--planner-minutes", "0.01", "--scripted-minutes", "0.01", "--eval-steps", "6", "--out", str(out), "--runs", str(tmp_path / "runs")],
                    check=True, capture_output=True, cwd=REPO, timeout=900)
     r = json.loads((out / "learning_smoke.json").read_text())
-    for phase, keys in (("executor", ("untrained", "trained")), ("planner", ("trained", "random"))):
+    for phase, keys in (("executor", ("untrained", "trained", "untrained_sampled", "trained_sampled")),
+                        ("planner", ("trained", "random")),
+                        ("scripted", ("trained", "random"))):
         for key in keys:
             assert r[phase][key]["env_steps"] == 12 and 0 <= r[phase][key]["option_success_rate"] <= 1
         assert r[phase]["train"]["stopped_by"] == "time_limit" and r[phase]["train"]["iterations"] >= 1
     assert r["planner"]["random"]["options_from"] == "random"
+    assert "train.executor=scripted" in r["scripted"]["overrides"]
     assert (out / "learning_smoke.png").stat().st_size > 1000

@@ -135,3 +135,43 @@ def test_random_options_stay_in_the_workspace(env):
     venv.restart(RandomOptions(venv.max_options, venv.num_envs, venv.device, seed=1))
     goal = venv.option.goal
     assert ((goal >= venv.space.lower) & (goal <= venv.space.upper)).all()
+
+
+class CountingOptions(RandomOptions):
+    """Random options that record which envs asked, step by step."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.asked = []
+
+    def next_options(self, venv, obs, mask, new_episode, outcome, current):
+        self.asked.append(mask.clone())
+        option = super().next_options(venv, obs, mask, new_episode, outcome, current)
+        if len(self.asked) == 1:  # env 0's first option: its object where it already is (ends at once)
+            option.goal[0] = obs["object_centers"][0, option.object_index[0]]
+            option.is_task[0] = False
+        return option
+
+
+def test_only_envs_whose_option_ended_get_a_new_one_in_that_step(env):
+    source = CountingOptions(3, env.num_envs, "cpu", seed=2)
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0, source=source)
+    seen_split = False
+    for _ in range(12):  # options last at most 4 steps here; env 0's first one ends at once
+        before = venv.option
+        _, _, over, _ = venv.step(torch.rand(2, venv.num_actions) * 2 - 1)
+        assert torch.equal(source.asked[-1], over)  # asked in that same step, for exactly those envs
+        kept = ~over
+        assert torch.equal(venv.option.goal[kept], before.goal[kept])
+        assert torch.equal(venv.option.object_index[kept], before.object_index[kept])
+        seen_split |= bool(over.any() and kept.any())
+    assert seen_split, "no step where one env's option ended and the other's went on"
+
+
+def test_resuming_in_another_mode_follows_the_new_mode(env, tmp_path):
+    first = make_runner(env, "executor", tmp_path)
+    first.learn(total_steps=STEPS * 2, progress=False)
+    second = make_runner(env, "joint", tmp_path)
+    second.resume_from(tmp_path)
+    second.learn(total_steps=STEPS * 2 * 2, progress=False)
+    assert second.counters["stage"] == "joint" and second.counters["planner_updates"] > 0

@@ -2,6 +2,7 @@
 resume=true continues its counters, bad input gets one clear line."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -26,18 +27,28 @@ def train(*args, **kw):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
 
 
-def test_sigterm_saves_and_resume_continues(tmp_path):
-    run = tmp_path / "run"
-    proc = train("train.total_steps=100000", f"run_dir={run}", "train.mode=joint")
+def _start_and_stop(run, how):
+    """Start a long run, wait for its first checkpoint, stop it the way `how` says."""
+    proc = train("train.total_steps=100000", f"run_dir={run}", "train.mode=joint", start_new_session=True)
     deadline = time.time() + 240
     while not list(run.glob("model_*.pt")) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.5)
     assert proc.poll() is None, proc.communicate()[1][-3000:]
-    proc.send_signal(signal.SIGTERM)
+    if how == "SIGTERM":  # what a cluster scheduler sends to the process
+        proc.send_signal(signal.SIGTERM)
+    else:  # Ctrl-C: the terminal signals the whole process group, sim workers included
+        os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err[-3000:]
+    return out
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGINT"])
+def test_a_stopped_run_saves_and_resume_continues(tmp_path, how):
+    run = tmp_path / "run"
+    out = _start_and_stop(run, how)
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["stopped_by"] == "SIGTERM" and summary["env_steps"] >= 8
+    assert summary["stopped_by"] == how and summary["env_steps"] >= 8
     assert Path(summary["checkpoint"]).is_file()
     assert "backend cpu" in out and "expected ~" in out  # the start-up line
 
@@ -55,6 +66,8 @@ def test_sigterm_saves_and_resume_continues(tmp_path):
     ("train.mode=flying", "train.mode='flying'"),
     ("train.backend=tpu", "train.backend='tpu'"),
     ("resume=/nonexistent/run", "resume='/nonexistent/run'"),
+    ("agent.save_interval=0", "save_interval=0"),
+    ("train.executor=oracle", "train.executor='oracle'"),
 ])
 def test_bad_input_gets_one_clear_line(override, needle):
     proc = train(override, "train.total_steps=8")
@@ -62,3 +75,10 @@ def test_bad_input_gets_one_clear_line(override, needle):
     assert proc.returncode == 2
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and needle in lines[0], err[-2000:]
+
+
+def test_a_fresh_run_refuses_a_folder_that_holds_checkpoints(tmp_path):
+    (tmp_path / "model_3.pt").write_bytes(b"")
+    proc = train("train.total_steps=8", f"run_dir={tmp_path}")
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 2 and "already holds checkpoints" in err and "resume=true" in err

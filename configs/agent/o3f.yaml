@@ -17,6 +17,7 @@ executor:
     class_name: PPO
     learning_rate: 3.0e-4   # paper V: Adam, lr 3e-4
     schedule: fixed         # the paper's constant lr (rsl-rl's default "adaptive" would move it with the KL)
+    max_mini_batch_size: 4096  # ours: more than rsl-rl's 4 mini-batches when a rollout is larger (GPU memory)
     # rsl-rl defaults: 5 epochs, 4 mini-batches, clip 0.2, gamma 0.99, lambda 0.95, value coef 1,
     # entropy 0.01, grad norm 1.0
   actor: &executor_model
@@ -77,3 +78,19 @@ planner:
   critic:
     <<: *planner_model
     distribution_cfg: null
+
+# train.executor=scripted: a pick-and-place oracle instead of the learned executor, for the planner
+# alone (agents/scripted.py; not the paper's method). Distances in m, ours.
+scripted_executor:
+  grasp_radius: 0.02        # the gripper is "at" the object within this of its centre
+  width_slack: 0.01         # fingers closed on the object: opening below its width + this
+  width_empty: 0.01         # ... and above this (fully closed = missed it)
+  release_radius: 0.015     # object this close to the goal in xy ...
+  release_drop: 0.05        # ... and at most this above it: open and back off
+  align: 0.008              # xy alignment before going straight down
+  hover: 0.06               # approach height above the object's top
+  carry_height: 0.12        # carry height above the table top
+  gain: 1.0                 # proportional gain on the position error
+  task_overshoot: 0.03      # the task's own move (lift) aims this far above its goal
+  max_action: 0.4           # at most 4 cm a step: faster jerks shake the cube out of the fingers
+  action_scale: 0.1         # pd_ee_delta_pos: one action unit = 0.1 m

@@ -1,0 +1,36 @@
+"""Every agent config builds both levels' rsl-rl PPO (synthetic observations, no simulator)."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from o3f_maniskill.agents.runner import build_ppo
+from o3f_maniskill.config import load_agent_config
+
+GRID = (25, 35, 17)
+
+
+def executor_obs(b):
+    return TensorDict(oet=torch.zeros((b, 1, *GRID), dtype=torch.uint8), joints=torch.zeros(b, 9),
+                      option=torch.zeros(b, 7), gripper=torch.zeros(b, 6), batch_size=[b])
+
+
+def planner_obs(b):
+    return TensorDict(oet=torch.zeros((b, 1, *GRID), dtype=torch.uint8), joints=torch.zeros(b, 9),
+                      task=torch.zeros(b, 7), batch_size=[b])
+
+
+@pytest.mark.parametrize("name", ["o3f", "o3f_cpu", "o3f_authors"])
+def test_agent_config_builds_both_levels(name):
+    cfg = load_agent_config(name)
+    ex = build_ppo(executor_obs(2), 2, 4, cfg["executor"], cfg["num_steps_per_env"], "cpu")
+    k = cfg["planner"]["decisions_per_update"]
+    pl = build_ppo(planner_obs(k), k, 6, cfg["planner"], 1, "cpu")
+    assert ex.learning_rate == pytest.approx(3e-4) and pl.learning_rate == pytest.approx(3e-4)  # paper V
+    assert ex.actor(executor_obs(2)).shape == (2, 4) and pl.actor(planner_obs(3)).shape == (3, 6)
+    assert type(pl.actor.distribution).__name__ == "BetaDistribution"
+    if name == "o3f_authors":  # mini-batch sizes 128 / 16 become rsl-rl's mini-batch counts
+        assert ex.num_mini_batches == 2 * 2048 // 128 and pl.num_mini_batches == 64 // 16
+        assert ex.num_learning_epochs == 10 and ex.entropy_coef == 0.0 and ex.normalize_advantage_per_mini_batch
+    if name == "o3f_cpu":
+        assert pl.actor.encoders["oet"].conv[0].stride == (2, 2, 2)

@@ -1,0 +1,49 @@
+"""The scripted pick-and-place executor on the real simulator: it carries out a planner's two-step
+plan on a fixed easy layout (unstack the blocker, then grasp and lift the target: task success)."""
+
+import torch
+
+from o3f_maniskill.agents.scripted import ScriptedExecutor
+from o3f_maniskill.config import load_agent_config, load_o3f_config
+from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+
+
+class Plan:
+    """An option source that replays fixed 6-D options in order (a stand-in planner)."""
+
+    def __init__(self, options):
+        self.options, self.next = options, 0
+
+    def episode_done(self, option_over):
+        return torch.zeros_like(option_over)
+
+    def next_options(self, venv, obs, mask, new_episode, outcome, current):
+        if not mask.any():
+            return current
+        o = torch.tensor([self.options[min(self.next, len(self.options) - 1)]])
+        self.next += 1
+        return venv.space.map(o, obs)
+
+
+def test_scripted_executor_unstacks_then_lifts_the_target():
+    # layout 1 (easy): target at (-0.10, -0.12) on the table, one cube on top of it, a tower elsewhere
+    env = make_vec_env("O3FGrasp-v0", 1, backend="cpu", layout=1)
+    try:
+        plan = Plan([[-0.10, -0.12, 0.075, 0.02, -0.25, 0.025],   # the blocker -> a free table spot
+                     [-0.10, -0.12, 0.025, 0.0, 0.0, 0.0]])        # the target -> the task's lift goal
+        venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0, source=plan)
+        executor = ScriptedExecutor(load_agent_config("o3f")["scripted_executor"])
+        assert int(venv.option.object_index) == 1 and not bool(venv.option.is_task)  # the blocker first
+        reached, success = [], False
+        for _ in range(250):
+            _, _, over, extras = venv.step(executor(venv))
+            o = extras["options"]
+            if over.any():
+                reached.append(bool(o["reached"][0]))
+            if bool(o["task_success"][0]):
+                success = True
+                break
+        assert reached[0], "the blocker was not moved to its spot"
+        assert success and reached[:2] == [True, True], f"options ended {reached}; the target was never lifted"
+    finally:
+        env.close()
