@@ -68,12 +68,8 @@ class PlannerOptions:
     def __init__(self, actor, critic, buffer: DecisionBuffer | None, reward_cfg: dict, max_decisions: int,
                  num_envs: int, device, stochastic: bool = True):
         self.actor, self.critic, self.buffer, self.reward_cfg = actor, critic, buffer, reward_cfg
-        self.max_decisions, self.stochastic = int(max_decisions), stochastic
-        self.decisions = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.options_per_episode, self.stochastic = int(max_decisions), stochastic  # paper VI-A: 16 decisions
         self.recent_rewards: deque = deque(maxlen=200)
-
-    def episode_done(self, option_over: torch.Tensor) -> torch.Tensor:
-        return option_over & (self.decisions >= self.max_decisions)  # paper VI-A: 16 decisions an episode
 
     @torch.inference_mode()
     def next_options(self, venv: ExecutorVecEnv, obs: dict, mask: torch.Tensor, new_episode: torch.Tensor,
@@ -86,7 +82,6 @@ class PlannerOptions:
             self.recent_rewards.extend(reward[envs].tolist())
             if self.buffer is not None:
                 self.buffer.close(envs, reward, outcome["length"], outcome["episode_over"])
-        self.decisions = torch.where(new_episode, 0, self.decisions) + mask.long()
         if not len(envs):
             return current
         p_obs = venv.states.planner_obs(obs)[envs]
@@ -105,15 +100,10 @@ class RandomOptions:
     """Uniformly random options over the workspace (the "random planner" baseline)."""
 
     def __init__(self, max_decisions: int, num_envs: int, device, seed: int = 0):
-        self.max_decisions = int(max_decisions)
-        self.decisions = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.options_per_episode = int(max_decisions)
         self.generator = torch.Generator(device=device).manual_seed(seed)
 
-    def episode_done(self, option_over: torch.Tensor) -> torch.Tensor:
-        return option_over & (self.decisions >= self.max_decisions)
-
     def next_options(self, venv, obs, mask, new_episode, outcome, current):
-        self.decisions = torch.where(new_episode, 0, self.decisions) + mask.long()
         unit = torch.rand((mask.shape[0], OPTION_DIM), generator=self.generator, device=mask.device)
         option = venv.space.map(venv.space.low + unit * (venv.space.high - venv.space.low), obs)
         return option if current is None else option.where(mask, current)

@@ -206,9 +206,6 @@ class SampledOptions:
     def __init__(self, sampler: OptionSampler, options_per_episode: int):
         self.sampler, self.options_per_episode = sampler, int(options_per_episode)
 
-    def episode_done(self, option_over: torch.Tensor) -> torch.Tensor:
-        return option_over & (self.sampler.options_done >= self.options_per_episode)
-
     def next_options(self, venv: "ExecutorVecEnv", obs: dict, mask: torch.Tensor, new_episode: torch.Tensor,
                      outcome: dict | None, current: Option | None) -> Option:
         self.sampler.new_episodes(new_episode)
@@ -223,8 +220,8 @@ class ExecutorVecEnv(VecEnv):
     Options come from `source`: `SampledOptions` (the default, executor training) or the runner's
     planner (agents/runner.py). Every step, the envs whose option ended (beta, failure, T_max,
     episode end) get their next option from the source in that same step; the others keep theirs.
-    A source answers two calls: `episode_done(option_over)` (envs whose episode it ends, e.g. after
-    a chain of options or the planner's decision limit) and `next_options(venv, obs, mask,
+    A source has `options_per_episode` (episodes reset after that many options: a chain of sampled
+    options, or the planner's decision limit) and answers `next_options(venv, obs, mask,
     new_episode, outcome, current)`; `outcome` says how each ended option went.
     """
 
@@ -322,7 +319,7 @@ class ExecutorVecEnv(VecEnv):
 
         # Episodes also end where the source says so (a chain of sampled options, the planner's
         # decision limit); those reset here.
-        source_done = self.source.episode_done(option_over) & ~episode_over
+        source_done = option_over & (self.options_in_episode >= self.source.options_per_episode) & ~episode_over
         if source_done.any():
             obs = self.env.reset(mask=source_done)
         new_episode = episode_over | source_done

@@ -11,11 +11,10 @@ from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
 class Plan:
     """An option source that replays fixed 6-D options in order (a stand-in planner)."""
 
+    options_per_episode = 1000  # the plan never ends an episode itself
+
     def __init__(self, options):
         self.options, self.next = options, 0
-
-    def episode_done(self, option_over):
-        return torch.zeros_like(option_over)
 
     def next_options(self, venv, obs, mask, new_episode, outcome, current):
         if not mask.any():
