@@ -1,16 +1,28 @@
-"""Evaluate O3F policies: python eval.py env=O3FGrasp-v0 checkpoint=PATH. Configs: configs/train.yaml."""
+"""Evaluate trained policies on a seeded test set: python eval.py env=O3FGrasp-v0 checkpoint=PATH.
+
+Configs: configs/eval.yaml (Hydra); what it does: o3f_maniskill/evaluation.py.
+"""
 
 import sys
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
+
+from o3f_maniskill.agents.checkpoint import CheckpointError
+from o3f_maniskill.evaluation import evaluate
 
 
-@hydra.main(version_base=None, config_path="pkg://o3f_maniskill.configs", config_name="train")
+@hydra.main(version_base=None, config_path="pkg://o3f_maniskill.configs", config_name="eval")
 def main(cfg: DictConfig) -> None:
-    # Evaluation needs a trained option policy, which does not exist yet; refuse rather than pretend.
-    print(f"eval.py: evaluation is not implemented yet ({cfg.env.env_id}); nothing was evaluated.", file=sys.stderr)
-    sys.exit(2)
+    if OmegaConf.is_missing(cfg, "checkpoint"):
+        print("eval.py: checkpoint=PATH is required (a model_<i>.pt, a run folder, or [a,b,...] one per "
+              "training seed)", file=sys.stderr)
+        sys.exit(2)
+    try:
+        evaluate(OmegaConf.to_container(cfg, resolve=True))
+    except (CheckpointError, ValueError) as e:  # bad input: one line, no traceback
+        print(f"eval.py: {e}", file=sys.stderr)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

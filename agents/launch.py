@@ -86,6 +86,10 @@ def train(cfg: dict) -> dict:
         mode = "planner"  # the executor is given: only the planner's stage is left
     agent["mode"] = mode
     backend, num_envs, device = resolve_backend(train_cfg)
+    if not isinstance(cfg["seed"], int) or not 0 <= cfg["seed"] <= 2**31 - 1 - num_envs:
+        # env i starts from seed + i; eval.py's test episodes use seeds from 2**31 up (evaluation.py)
+        raise ValueError(f"seed={cfg['seed']!r}: training seeds must be ints in 0..{2**31 - 1 - num_envs} "
+                         "(with this many envs), below eval.py's test-set seeds")
     preset = cfg["o3f_preset"]
     if preset == "auto":
         preset = "cpu" if backend == "cpu" else "default"

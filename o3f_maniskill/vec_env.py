@@ -8,10 +8,13 @@ rsl-rl VecEnv on top of it.
 Both give the same thing: the task's O3F observation dict (`ClutterTableEnv.o3f_observation`,
 batched tensors), auto-reset of finished envs inside `step` with the true final observation of
 the step returned beside the post-reset one. Env i is seeded with seed + i on both backends.
+`plan_episodes` fixes the seed and reset options of each env's next episodes instead (eval.py's
+test set: the same episodes whatever the number of envs).
 """
 
 from __future__ import annotations
 
+import json
 import signal
 from dataclasses import dataclass
 from functools import partial
@@ -66,6 +69,8 @@ class _CPUWorker(gym.Wrapper):
     """Inside an AsyncVectorEnv worker: numpy, unbatched, and its own auto-reset, so that every
     step returns the post-reset observation and, in info, the step's true final one."""
 
+    next_episode = None  # (seed, reset options) every later reset uses instead of its arguments (plan_episodes)
+
     def __init__(self, env):
         super().__init__(SceneObservation(env))
         sample, _ = self.env.reset(seed=0)
@@ -76,8 +81,10 @@ class _CPUWorker(gym.Wrapper):
              for k, v in sample.items()})
         self.action_space = self.env.unwrapped.single_action_space
 
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
+    def reset(self, seed=None, options=None):
+        if self.next_episode is not None:
+            seed, options = self.next_episode[0], dict(self.next_episode[1])
+        obs, info = self.env.reset(seed=seed, options=options)
         return _to_numpy_unbatched(obs), _to_numpy_unbatched(info)
 
     def step(self, action):
@@ -91,11 +98,12 @@ class _CPUWorker(gym.Wrapper):
         return out, float(reward[0]), term, trunc, info
 
 
-def _make_cpu_worker(env_id: str, kwargs: dict) -> _CPUWorker:
+def _make_cpu_worker(env_id: str, kwargs: dict, wrap=None) -> _CPUWorker:
     # Ctrl-C reaches the whole process group: the main process saves a checkpoint and closes the
     # workers, so they must not die of it first
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    return _CPUWorker(gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs))
+    env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs)
+    return _CPUWorker(wrap(env) if wrap is not None else env)
 
 
 def _to_torch(d: dict, device) -> dict:
@@ -109,9 +117,11 @@ def _to_torch(d: dict, device) -> dict:
 
 
 class BatchedEnv:
-    """num_envs O3F task envs as one batched torch env (see module docstring)."""
+    """num_envs O3F task envs as one batched torch env (see module docstring). `wrap`, if given, is
+    applied to each ManiSkill env (gym.make's result) first, e.g. a video recorder; on CPU workers
+    it must be picklable (a module-level function or a functools.partial of one)."""
 
-    def __init__(self, env_id: str, num_envs: int, backend: str = "auto", device=None, **env_kwargs):
+    def __init__(self, env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None, **env_kwargs):
         if env_id not in ENV_IDS:
             raise ValueError(f"unknown env id {env_id!r}; known: {', '.join(ENV_IDS)}")
         if backend not in BACKENDS:
@@ -127,11 +137,13 @@ class BatchedEnv:
         self.env_id, self.num_envs, self.backend = env_id, num_envs, backend
         if backend == "gpu":
             self.device = torch.device(device or "cuda")
-            self._env = SceneObservation(gym.make(env_id, num_envs=num_envs, sim_backend="physx_cuda", **env_kwargs))
+            env = gym.make(env_id, num_envs=num_envs, sim_backend="physx_cuda", **env_kwargs)
+            self._env = SceneObservation(wrap(env) if wrap is not None else env)
             static = self._env.o3f_static()
         else:
             self.device = torch.device(device or "cpu")
-            self._env = gym.vector.AsyncVectorEnv([partial(_make_cpu_worker, env_id, env_kwargs)] * num_envs, shared_memory=False,
+            self._env = gym.vector.AsyncVectorEnv([partial(_make_cpu_worker, env_id, env_kwargs, wrap)] * num_envs,
+                                                  shared_memory=False,
                                                   autoreset_mode=gym.vector.AutoresetMode.DISABLED,
                                                   context="spawn")  # fork after torch/SAPIEN init deadlocks
             static = self._env.call("o3f_static")[0]
@@ -141,13 +153,58 @@ class BatchedEnv:
         self.action_dim = static["action_dim"]
         self.max_episode_steps = static["max_episode_steps"]
         self._last_obs: dict | None = None
+        self._plan: list | None = None
+
+    def plan_episodes(self, plan: list[tuple[int, dict]] | None) -> None:
+        """From now on every reset of env i (auto-resets included) starts the episode plan[i] =
+        (seed, reset options), e.g. (2**31 + 7, {"level": "hard"}), until planned again; None:
+        back to seed + i and unseeded auto-resets."""
+        if plan is not None:
+            if len(plan) != self.num_envs:
+                raise ValueError(f"plan_episodes: {len(plan)} entries for {self.num_envs} envs; give one per env")
+            for entry in plan:
+                if not (isinstance(entry, tuple) and len(entry) == 2 and isinstance(entry[0], int)
+                        and isinstance(entry[1], dict)):
+                    raise ValueError(f"plan_episodes: entry {entry!r} must be a (seed: int, reset options: dict) tuple")
+            plan = [(int(s), dict(o)) for s, o in plan]
+        self._plan = plan
+        if self.backend == "cpu":
+            self._env.set_attr("next_episode", plan if plan is not None else [None] * self.num_envs)
+
+    def set_wrapper_attr(self, name: str, values: list) -> None:
+        """Set `name` on the wrapper that has it (e.g. a recorder's overlay) to the list of its envs'
+        values: one list of all on the GPU, a list of one in each CPU worker."""
+        if len(values) != self.num_envs:
+            raise ValueError(f"set_wrapper_attr({name!r}): {len(values)} values for {self.num_envs} envs")
+        if self.backend == "cpu":
+            self._env.set_attr(name, [[v] for v in values])
+        else:
+            self._env.env.set_wrapper_attr(name, list(values))
+
+    def _gpu_reset(self, env_idx: torch.Tensor | None, seeds: list | None) -> dict:
+        if self._plan is None:
+            options = {} if env_idx is None else dict(env_idx=env_idx)
+            return self._env.reset(seed=seeds, options=options)[0]
+        # One reset per distinct options; ManiSkill takes a seed per env, also for the envs left alone
+        # (their RNGs are re-seeded, and drawn from again only at their own next, planned, reset).
+        ids = range(self.num_envs) if env_idx is None else env_idx.tolist()
+        groups: dict[str, list[int]] = {}
+        for i in ids:
+            groups.setdefault(json.dumps(self._plan[i][1], sort_keys=True), []).append(i)
+        all_seeds = [s for s, _ in self._plan]
+        if self._last_obs is None:  # ManiSkill's first reset builds the scene: it must cover all envs
+            self._env.reset(seed=all_seeds)
+        for key, group in groups.items():
+            obs, _ = self._env.reset(seed=all_seeds, options=dict(json.loads(key), env_idx=torch.tensor(
+                group, device=self.device)))
+        return obs
 
     def reset(self, seed: int | None = None, mask: torch.Tensor | None = None) -> dict:
-        """Reset all envs (env i seeded with seed + i) or only those in `mask`; returns all obs."""
+        """Reset all envs (env i seeded with seed + i, or as planned) or only those in `mask`; returns all obs."""
         seeds = None if seed is None else [seed + i for i in range(self.num_envs)]
         if mask is None:
             if self.backend == "gpu":
-                obs, _ = self._env.reset(seed=seeds)
+                obs = self._gpu_reset(None, seeds)
             else:
                 obs, _ = self._env.reset(seed=seeds)
                 obs = _to_torch(obs, self.device)
@@ -156,7 +213,7 @@ class BatchedEnv:
             if not mask.any():
                 return self._last_obs
             if self.backend == "gpu":
-                obs, _ = self._env.reset(options=dict(env_idx=mask.nonzero().flatten()))
+                obs = self._gpu_reset(mask.nonzero().flatten(), None)
             else:
                 fresh, _ = self._env.reset(options=dict(reset_mask=mask.cpu().numpy()))
                 fresh = _to_torch(fresh, self.device)
@@ -169,7 +226,7 @@ class BatchedEnv:
         if self.backend == "gpu":
             final, reward, term, trunc, info = self._env.step(actions)
             done = term | trunc
-            obs = self._env.reset(options=dict(env_idx=done.nonzero().flatten()))[0] if done.any() else final
+            obs = self._gpu_reset(done.nonzero().flatten(), None) if done.any() else final
         else:
             obs, reward, term, trunc, info = self._env.step(actions.cpu().numpy())
             final = _to_torch(info["o3f_final_obs"], self.device)
@@ -186,9 +243,10 @@ def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return mask.view(-1, *([1] * (like.ndim - 1)))
 
 
-def make_vec_env(env_id: str, num_envs: int, backend: str = "auto", device=None, **env_kwargs) -> BatchedEnv:
+def make_vec_env(env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None,
+                 **env_kwargs) -> BatchedEnv:
     """num_envs envs of env_id on physx_cuda (one process) or physx_cpu (one worker process each)."""
-    return BatchedEnv(env_id, num_envs, backend, device, **env_kwargs)
+    return BatchedEnv(env_id, num_envs, backend, device, wrap, **env_kwargs)
 
 
 @dataclass
@@ -236,6 +294,7 @@ class ExecutorVecEnv(VecEnv):
         self.max_options = int(task["max_options"])  # planner decisions per episode (paper VI-A)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.options_in_episode = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self.episode_steps = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         opt = self.cfg["options"]
         self.tolerance = opt["tolerance_deploy" if deploy else "tolerance_train"]
         self.displaced = opt["displaced_deploy" if deploy else "displaced_train"]
@@ -249,6 +308,14 @@ class ExecutorVecEnv(VecEnv):
         self._obs = env.reset(seed=seed)
         self._state = None
         self.restart()
+
+    def reset(self) -> TensorDict:
+        """Start new episodes in every env (seeded as at construction, or as planned on the
+        BatchedEnv) and fresh options from the source; returns the executor observations."""
+        self._obs = self.env.reset(seed=self.seed)
+        self.episode_steps = torch.zeros_like(self.episode_steps)
+        self.restart()
+        return self.get_observations()
 
     def restart(self, source=None) -> None:
         """Begin fresh options in every env (from `source` if given, e.g. after switching from
@@ -292,6 +359,7 @@ class ExecutorVecEnv(VecEnv):
         obs, _, term, trunc, info, final = self.env.step(actions.clamp(-1, 1))
         st = self._state
         self.episode_length_buf = self.episode_length_buf + 1
+        self.episode_steps = self.episode_steps + 1
         dist = distances(final, st.option.object_index, st.option.goal)
         # beta: the object at its goal; for the task's own move (the planner chose the target), the
         # task's success itself: being near the lift goal without the task counting it is not done
@@ -341,14 +409,15 @@ class ExecutorVecEnv(VecEnv):
             log["/option/length"] = lengths[option_over].float().mean()
             if isinstance(self.source, SampledOptions):
                 log["/option/no_free_spot"] = self.sampler.last_unplaced.sum() / option_over.sum()
+        episodes = dict(ended=new_episode, success=outcome["task_success"], options=ended_episode_options,
+                        fail_dropped=info.get("fail_dropped", torch.zeros_like(term)).bool() & episode_over,
+                        fail_table_collision=info.get("fail_table_collision", torch.zeros_like(term)).bool() & episode_over,
+                        decision_limit=source_done | (trunc & ~term), length=self.episode_steps.clone())
+        self.episode_steps = torch.where(new_episode, 0, self.episode_steps)
         if new_episode.any():
-            log.update(_rates(new_episode, success=outcome["task_success"],
-                              fail_dropped=info.get("fail_dropped", torch.zeros_like(term)).bool() & episode_over,
-                              fail_table_collision=info.get("fail_table_collision",
-                                                            torch.zeros_like(term)).bool() & episode_over,
-                              decision_limit=source_done | (trunc & ~term), prefix="/episode/"))
+            log.update(_rates(new_episode, prefix="/episode/", **{k: episodes[k] for k in (
+                "success", "fail_dropped", "fail_table_collision", "decision_limit")}))
             log["/episode/options"] = ended_episode_options[new_episode].float().mean()
-        episodes = dict(ended=new_episode, success=outcome["task_success"], options=ended_episode_options)
         extras = {"time_outs": time_outs, "log": log, "options": outcome, "episodes": episodes}
         return self.get_observations(), reward, option_over, extras
 

@@ -41,6 +41,8 @@ class O3FGraspEnv(ClutterTableEnv):
       both on top, and with 3+ sides closed at least one side on every grasp axis.
     - mixed (default): one of the three, uniformly per episode.
     `layout=0..5` instead reproduces the authors' six fixed test layouts (two per level) exactly.
+    Both can also be chosen per episode: `env.reset(options=dict(level="hard"))` or
+    `options=dict(layout=3)` (what eval.py's test set does), else the constructor's apply.
 
     **Randomizations:**
     - level (mixed), obstacle counts per kind, the target's xy in `target_region`, which sides are
@@ -62,12 +64,7 @@ class O3FGraspEnv(ClutterTableEnv):
 
     def _check_cfg(self):
         super()._check_cfg()
-        level, layout = self.cfg["level"], self.cfg["layout"]
-        if level not in LEVELS + ("mixed",):
-            raise ValueError(f"O3FGrasp-v0: level={level!r}; allowed: {LEVELS + ('mixed',)}")
-        n_layouts = len(self.cfg["layouts"])
-        if layout is not None and (not isinstance(layout, int) or not 0 <= layout < n_layouts):
-            raise ValueError(f"O3FGrasp-v0: layout={layout!r}; allowed: None or an int in 0..{n_layouts - 1}")
+        self._check_scene_choice(self.cfg["level"], self.cfg["layout"], "the config")
         for lv in LEVELS:
             r = self.cfg["levels"][lv]
             if r["under"][1] > 0 and r["sides"][1] > 0:
@@ -98,10 +95,22 @@ class O3FGraspEnv(ClutterTableEnv):
 
     # ------------------------------------------------------------------ layouts
     def _sample_layout(self, env_idx: torch.Tensor, options: dict) -> Layout:
-        layout = options.get("layout", self.cfg["layout"])
+        level, layout = options.get("level", self.cfg["level"]), options.get("layout", self.cfg["layout"])
+        if "level" in options or "layout" in options:
+            self._check_scene_choice(level, layout, "reset options")
+        if "level" in options and "layout" not in options:
+            layout = None  # a level asked for in this reset means a random scene of it
         if layout is not None:
             return self._fixed_layout(len(env_idx), layout)
-        return self._random_layout(env_idx)
+        return self._random_layout(env_idx, level)
+
+    def _check_scene_choice(self, level, layout, where: str) -> None:
+        if level not in LEVELS + ("mixed",):
+            raise ValueError(f"O3FGrasp-v0: level={level!r} in {where}; allowed: {LEVELS + ('mixed',)}")
+        n_layouts = len(self.cfg["layouts"])
+        if layout is not None and (isinstance(layout, bool) or not isinstance(layout, int)
+                                   or not 0 <= layout < n_layouts):
+            raise ValueError(f"O3FGrasp-v0: layout={layout!r} in {where}; allowed: None or an int in 0..{n_layouts - 1}")
 
     def _fixed_layout(self, b: int, index: int) -> Layout:
         pos, active, level = self._layouts[index]
@@ -115,7 +124,7 @@ class O3FGraspEnv(ClutterTableEnv):
             level=torch.full((b,), level, dtype=torch.long, device=self.device),
         )
 
-    def _random_layout(self, env_idx: torch.Tensor) -> Layout:
+    def _random_layout(self, env_idx: torch.Tensor, level_name: str) -> Layout:
         cfg, dev = self.cfg, self.device
         b, h = len(env_idx), cfg["cube_half_size"]
         hi_counts = self._count_ranges[..., 1].max(dim=0).values.tolist()  # most of each kind over levels
@@ -126,10 +135,10 @@ class O3FGraspEnv(ClutterTableEnv):
         u = self._batched_uniform(env_idx, sum(sizes.values())).split(list(sizes.values()), dim=1)
         u = dict(zip(sizes, u))
 
-        if cfg["level"] == "mixed":
+        if level_name == "mixed":
             level = (u["level"][:, 0] * len(LEVELS)).long().clamp(max=len(LEVELS) - 1)
         else:
-            level = torch.full((b,), LEVELS.index(cfg["level"]), dtype=torch.long, device=dev)
+            level = torch.full((b,), LEVELS.index(level_name), dtype=torch.long, device=dev)
         lo, hi = self._count_ranges[level, :, 0], self._count_ranges[level, :, 1]  # (b, 4)
         counts = torch.minimum(lo + (u["counts"] * (hi - lo + 1)).long(), hi)
         k_under, k_top, k_sides, k_free = counts.unbind(dim=1)

@@ -62,12 +62,11 @@ def test_wheel_in_a_fresh_venv_registers_and_runs_from_tmp(wheel, tmp_path):
     assert "tasks" not in top and "agents" not in top
 
 
-@pytest.mark.parametrize("script", ["eval.py"])
-def test_entry_points_refuse_with_one_line_until_built(script):
-    res = subprocess.run([sys.executable, str(REPO / script), "env=O3FGrasp-v0"], capture_output=True, text=True, cwd=REPO)
-    assert res.returncode != 0
+def test_eval_without_a_checkpoint_says_so_in_one_line():
+    res = subprocess.run([sys.executable, str(REPO / "eval.py"), "env=O3FGrasp-v0"], capture_output=True, text=True, cwd=REPO)
+    assert res.returncode == 2
     lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and "not implemented yet" in lines[0]
+    assert len(lines) == 1 and "checkpoint=PATH is required" in lines[0]
 
 
 def test_unknown_env_id_lists_the_known_ones():

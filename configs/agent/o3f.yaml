@@ -2,6 +2,7 @@
 # with Adam at lr 3e-4; rsl-rl-lib 5.5.1's PPO defaults elsewhere. configs/agent/o3f_authors.yaml holds
 # the authors' released values instead. "ours" = our choice where both are silent.
 name: o3f
+method: O3F                 # the row label in eval.py's tables (baselines: PPO, VPG)
 mode: sequential            # executor | planner | joint | sequential (authors' code: executor first, then the planner)
 executor_fraction: 0.5      # sequential: share of train.total_steps for the executor stage (ours; the paper gives none)
 num_steps_per_env: 64       # executor steps per env per iteration (ours; rsl-rl's rollout length)

@@ -83,3 +83,19 @@ task:
       target: [-0.02, 0.07, 0.025]
       obstacles: [[-0.02, 0.07, 0.075], [-0.02, 0.07, 0.125],
                   [0.13, 0.07, 0.025], [-0.17, 0.07, 0.025], [-0.02, 0.22, 0.025], [-0.02, -0.08, 0.025]]
+
+# eval.py's test set (ours; the authors' code tested on the six training layouts, official-code-notes
+# "Fixed test scenes"): named suites of reset options, in a fixed order (a suite's position enters its
+# episode seeds, see o3f_maniskill/evaluation.py). Random suites get eval.episodes episodes each, fixed
+# ones (`fixed: true`, only the robot's start noise varies) eval.fixed_episodes.
+test_suites:
+  easy:    {level: easy, reset: {level: easy}}
+  medium:  {level: medium, reset: {level: medium}}
+  hard:    {level: hard, reset: {level: hard}}
+  layout0: {level: easy, reset: {layout: 0}, fixed: true}
+  layout1: {level: easy, reset: {layout: 1}, fixed: true}
+  layout2: {level: medium, reset: {layout: 2}, fixed: true}
+  layout3: {level: medium, reset: {layout: 3}, fixed: true}
+  layout4: {level: hard, reset: {layout: 4}, fixed: true}
+  layout5: {level: hard, reset: {layout: 5}, fixed: true}
+table_columns: [easy, medium, hard]   # paper Table II's columns; its Average is their mean

@@ -1,0 +1,37 @@
+# python eval.py env=<ID> checkpoint=PATH [key=value ...]: a trained policy on a seeded test set.
+# checkpoint: a model_<i>.pt, a run folder (its newest checkpoint), or a list [a,b,c,d,e], one per
+# training seed: the tables then give mean +- std over them, one row per method (the agent's `method`).
+# The test suites and the table's columns come from env/<ID>.yaml (test_suites, table_columns); the
+# O3F state layer each policy needs comes from its run folder's config.yaml.
+defaults:
+  - env: O3FGrasp-v0
+  - override hydra/job_logging: disabled
+  - override hydra/hydra_logging: disabled
+  - _self_
+
+checkpoint: ???
+seed: 0                     # the test-set seed: episode seeds 2**31 + seed * 100000 + ..., never a training seed
+
+eval:
+  episodes: 100             # per random suite (level); paper: 100-episode success rates (official-code-notes: last 100 episodes)
+  fixed_episodes: 10        # per fixed layout (ours: only the robot's start noise varies between them)
+  suites: null              # null: all of env.test_suites; or a list, e.g. [easy,hard]
+  num_envs: null            # null: 2048 on physx_cuda (capped at the test set's size), one per CPU core on CPU workers
+  backend: auto             # auto (physx_cuda when torch sees CUDA) | gpu | cpu
+  device: null              # policy device; null: the backend's
+  executor: auto            # auto: as the run was trained (train.executor) | learned | scripted
+  stochastic: false         # sample the executor's actions instead of its mean (then seeded by `seed`, not reproducible across env counts)
+  method: null              # row label for all checkpoints; null: each agent config's `method` (O3F)
+  out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>/ for one checkpoint, runs/<env>/eval/<time>/ for several
+  oet_pictures: true        # oet_<suite>.png: the planner's OET of each suite's first test scene
+  progress: true
+  video: false              # record mp4s with ManiSkill's RecordEpisode (GPU or lavapipe), options drawn in
+  video_episodes: 2         # per video suite: its first test episodes (the same scenes as the table's)
+  video_suites: null        # null: the table's columns (the levels)
+  video_size: [512, 512]    # human render camera, pixels (width, height)
+  video_fps: 30
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null

@@ -1,0 +1,246 @@
+"""eval.py: the test set, the tables, reproducibility, videos with the options drawn in, plots."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
+
+from o3f_maniskill.config import load_env_config
+from o3f_maniskill.evaluation import (TEST_SEED_BASE, aggregate, evaluate, markdown, mean_std, summarize,
+                                      build_test_set)
+from o3f_maniskill.oet import Code
+from o3f_maniskill.video import MARKER_COLOR
+
+REPO = Path(__file__).resolve().parents[1]
+TINY_AGENT = [
+    "agent=o3f_cpu", "train.num_envs=1", "train.backend=cpu", "train.progress=false", "agent.num_steps_per_env=8",
+    "env.task.option_steps=4", "env.task.level=easy", "agent.planner.decisions_per_update=2",
+    "agent.planner.buffer_rows_per_env=4", "train.mode=joint", "train.total_steps=8",
+    *[f"agent.{lv}.{part}.encoder_cfg.channels=[2,2,2]" for lv in ("executor", "planner") for part in ("actor", "critic")],
+    *[f"agent.{lv}.{part}.hidden_dims=[16]" for lv in ("executor", "planner") for part in ("actor", "critic")],
+    *[f"++agent.{lv}.algorithm.num_learning_epochs=1" for lv in ("executor", "planner")],
+]
+# short episodes: 2 options x 4 executor steps
+TINY_EVAL = ["env.task.max_options=2", "env.task.option_steps=4", "eval.progress=false", "eval.num_envs=2"]
+
+
+def compose_cfg(name, overrides):
+    with initialize_config_module(config_module="o3f_maniskill.configs", version_base=None):
+        return OmegaConf.to_container(compose(name, overrides=overrides), resolve=True)
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    """Two barely trained policies (one iteration each, training seeds 0 and 1), as train.py writes them."""
+    from o3f_maniskill.agents.launch import train
+
+    root = tmp_path_factory.mktemp("runs")
+    paths = []
+    for seed in (0, 1):
+        summary = train(compose_cfg("train", [*TINY_AGENT, f"seed={seed}", f"run_dir={root / f'seed{seed}'}"]))
+        paths.append(Path(summary["checkpoint"]))
+    return paths
+
+
+# ---------------------------------------------------------------------- the test set
+def test_test_episodes_are_seeded_apart_from_training_and_from_each_other():
+    env_cfg = load_env_config("O3FGrasp-v0")
+    eps = build_test_set(env_cfg, seed=0, episodes=5, fixed_episodes=2)
+    suites = list(env_cfg["test_suites"])
+    assert [e.suite for e in eps] == [s for s in suites for _ in range(2 if env_cfg["test_suites"][s].get("fixed") else 5)]
+    seeds = [e.seed for e in eps]
+    assert len(set(seeds)) == len(seeds) and min(seeds) >= TEST_SEED_BASE and max(seeds) < 2**32
+    assert eps[0].options == {"level": "easy"} and [e for e in eps if e.suite == "layout3"][0].options == {"layout": 3}
+    other = build_test_set(env_cfg, seed=1, episodes=5, fixed_episodes=2)
+    assert not set(seeds) & {e.seed for e in other}
+    # a suite's episodes do not depend on which other suites are evaluated
+    hard_only = build_test_set(env_cfg, seed=0, episodes=5, fixed_episodes=2, suites=["hard"])
+    assert hard_only == [e for e in eps if e.suite == "hard"]
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(suites=["insane"]), "unknown.*insane.*allowed"),
+    (dict(seed=-1), "seed=-1"),
+    (dict(seed=10**6), "seed=1000000"),
+    (dict(episodes=0, fixed_episodes=0), "empty"),
+    (dict(episodes=20000), "eval.episodes=20000"),
+])
+def test_bad_test_set_settings_are_named(kwargs, match):
+    args = dict(seed=0, episodes=3, fixed_episodes=1) | kwargs
+    suites = args.pop("suites", None)
+    with pytest.raises(ValueError, match=match):
+        build_test_set(load_env_config("O3FGrasp-v0"), suites=suites, **args)
+
+
+def test_training_seeds_must_stay_below_the_test_seeds():
+    from o3f_maniskill.agents.launch import train
+
+    with pytest.raises(ValueError, match="seed=2147483647.*training seeds"):
+        train(compose_cfg("train", [*TINY_AGENT, "seed=2147483647"]))
+
+
+# ---------------------------------------------------------------------- statistics and tables
+def _records(suite, successes, length=10):
+    return [dict(suite=suite, level=suite, index=i, seed=i, success=bool(s), fail_dropped=not s, fail_table_collision=False,
+                 decision_limit=False, options=2, length=length, options_reached=int(s), options_failed=1 - int(s),
+                 options_timed_out=0, options_ended=2) for i, s in enumerate(successes)]
+
+
+def test_summary_mean_std_and_the_papers_average():
+    runs = []
+    for easy, hard in (([1, 1, 1, 0], [0, 0, 0, 1]), ([1, 1, 0, 0], [0, 0, 0, 0])):
+        runs.append({"easy": summarize(_records("easy", easy)), "hard": summarize(_records("hard", hard))})
+    assert runs[0]["easy"]["success"] == 0.75 and runs[0]["easy"]["fail_dropped"] == 0.25
+    assert runs[0]["easy"]["executor_success"] == 3 / 8 and runs[0]["easy"]["options_per_episode"] == 2
+    agg = aggregate(runs, ["easy", "hard"])
+    assert agg["easy"]["success"]["mean"] == pytest.approx(0.625)
+    assert agg["easy"]["success"]["std"] == pytest.approx(math.sqrt(2 * 0.125**2))  # sample std, ddof 1
+    assert agg["average"]["success"]["mean"] == pytest.approx(((0.75 + 0.25) / 2 + (0.5 + 0) / 2) / 2)
+    assert "average" not in aggregate(runs, ["easy", "medium", "hard"])  # not every level evaluated
+    assert mean_std([0.5])["std"] is None
+
+    results = dict(env_id="O3FGrasp-v0", seed=0, methods={"O3F": dict(checkpoints=[{}, {}], aggregate=agg)},
+                   test_set=dict(suites=["easy", "hard"], columns=["easy", "hard"], fixed={"easy": False, "hard": False},
+                                 levels={"easy": "easy", "hard": "hard"}, counts={"easy": 4, "hard": 4}))
+    md = markdown(results)
+    assert "| Method | Easy | Hard | Average |" in md
+    assert "| O3F | 62.5 ± 17.7 | 12.5 ± 17.7 | 37.5 ± 17.7 |" in md
+
+
+# ---------------------------------------------------------------------- eval end to end
+def test_eval_of_fresh_policies_gives_the_tables_per_level_and_is_reproducible(checkpoints, tmp_path):
+    overrides = [*TINY_EVAL, "eval.episodes=3", "eval.fixed_episodes=2", "eval.suites=[easy,medium,hard,layout4]",
+                 "eval.oet_pictures=true"]
+    cfg = compose_cfg("eval", [*overrides, f"checkpoint=[{checkpoints[0]},{checkpoints[1]}]", f"eval.out_dir={tmp_path / 'a'}"])
+    out = evaluate(cfg)
+    res = out["results"]
+    assert list(res["methods"]) == ["O3F"] and len(res["methods"]["O3F"]["checkpoints"]) == 2
+    for ck in res["methods"]["O3F"]["checkpoints"]:
+        assert {s: v["episodes"] for s, v in ck["suites"].items()} == {"easy": 3, "medium": 3, "hard": 3, "layout4": 2}
+        for r in ck["episodes"]:  # 2 options x 4 steps at most, and every episode ends for one reason
+            assert 1 <= r["length"] <= 8 and 1 <= r["options"] <= 2
+            assert r["success"] or r["fail_dropped"] or r["fail_table_collision"] or r["decision_limit"]
+    md = (tmp_path / "a" / "results.md").read_text()
+    assert "| Method | Easy | Medium | Hard | Average |" in md and "| O3F |" in md and "layout4 (hard)" in md
+    rows = (tmp_path / "a" / "episodes.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 11
+    assert (tmp_path / "a" / "summary.csv").read_text().startswith("method,suite,checkpoints,success_mean")
+    assert json.loads((tmp_path / "a" / "results.json").read_text())["test_set"]["counts"]["layout4"] == 2
+    assert all((tmp_path / "a" / f"oet_{s}.png").stat().st_size > 10_000 for s in ("easy", "medium", "hard", "layout4"))
+
+    again = evaluate(compose_cfg("eval", [*overrides, f"checkpoint={checkpoints[0]}", f"eval.out_dir={tmp_path / 'b'}"]))
+    first = res["methods"]["O3F"]["checkpoints"][0]["episodes"]
+    assert again["results"]["methods"]["O3F"]["checkpoints"][0]["episodes"] == first  # same checkpoint + seed
+    other_seed = evaluate(compose_cfg("eval", [*overrides, f"checkpoint={checkpoints[0]}", "seed=1",
+                                               f"eval.out_dir={tmp_path / 'c'}", "eval.oet_pictures=false"]))
+    assert [r["seed"] for r in other_seed["results"]["methods"]["O3F"]["checkpoints"][0]["episodes"]] != \
+        [r["seed"] for r in first]
+
+
+def test_planned_episodes_start_the_same_scene_in_any_env():
+    from o3f_maniskill.vec_env import make_vec_env
+
+    env = make_vec_env("O3FGrasp-v0", 2, backend="cpu")
+    try:
+        env.plan_episodes([(TEST_SEED_BASE + 5, {"level": "hard"}), (TEST_SEED_BASE + 6, {"layout": 2})])
+        a = env.reset()
+        env.plan_episodes([(TEST_SEED_BASE + 6, {"layout": 2}), (TEST_SEED_BASE + 5, {"level": "hard"})])
+        b = env.reset()
+        for key in ("object_centers", "object_active", "qpos"):
+            assert torch.equal(a[key][0], b[key][1]) and torch.equal(a[key][1], b[key][0]), key
+        assert int(a["object_active"][0].sum()) >= 6  # hard: target, 2 on top, 3-4 sides
+        with pytest.raises(ValueError, match="one per env"):
+            env.plan_episodes([(1, {})])
+        with pytest.raises(ValueError, match="seed: int, reset options: dict"):
+            env.plan_episodes([(1, {}), ("x", {})])
+    finally:
+        env.close()
+
+
+def test_eval_py_names_bad_checkpoints_in_one_line(checkpoints, tmp_path):
+    for args, match in ((["checkpoint=/nope.pt"], "no such file"),
+                        ([f"checkpoint={tmp_path}"], "without any model_"),
+                        ([f"checkpoint={checkpoints[0]}", "eval.suites=[insane]"], "unknown")):
+        res = subprocess.run([sys.executable, str(REPO / "eval.py"), *args], capture_output=True, text=True, cwd=REPO)
+        lines = [line for line in res.stderr.splitlines() if line.strip()]
+        assert res.returncode == 2 and len(lines) == 1 and match in lines[0], res.stderr[-2000:]
+
+
+# ---------------------------------------------------------------------- videos
+def test_video_is_a_valid_mp4_with_the_option_marker_drawn(checkpoints, tmp_path):
+    cfg = compose_cfg("eval", [*TINY_EVAL, f"checkpoint={checkpoints[0]}", "eval.suites=[easy]", "eval.episodes=1",
+                               "eval.video=true", "eval.video_episodes=1", "eval.video_suites=[easy]",
+                               "eval.video_size=[160,128]", "eval.oet_pictures=false", f"eval.out_dir={tmp_path}"])
+    res = evaluate(cfg)["results"]
+    (video,) = res["videos"]
+    (record,) = video["episodes"]
+    path = tmp_path / "videos" / video["file"]
+    outcome = "success" if record["success"] else "fail_dropped" if record["fail_dropped"] else \
+        "fail_collision" if record["fail_table_collision"] else "decision_limit"
+    assert video["file"] == f"easy_ep000_{outcome}.mp4"
+    frames = iio.imread(path)  # decodes, so it is a valid mp4
+    assert frames.shape == (record["length"] + 1, 128, 160, 3)  # the reset frame, then one per step
+    r, g, b = (frames[..., i].astype(int) for i in range(3))
+    magenta = (abs(r - MARKER_COLOR[0]) < 70) & (g < 110) & (abs(b - MARKER_COLOR[2]) < 70)
+    assert (magenta.reshape(len(frames), -1).sum(axis=1) >= 8).all()  # the goal's star in every frame
+    # and only the marker makes those pixels: the same scene without overlay has next to none
+    from o3f_maniskill.vec_env import make_vec_env
+
+    env = make_vec_env("O3FGrasp-v0", 1, backend="cpu", render_mode="rgb_array", render_backend="gpu",
+                       human_render_camera_configs=dict(width=160, height=128))
+    try:
+        env.plan_episodes([(record["seed"], {"level": "easy"})])
+        env.reset()
+        plain = env._env.call("render")[0]
+        plain = np.asarray(plain)[0] if np.asarray(plain).ndim == 4 else np.asarray(plain)
+    finally:
+        env.close()
+    r, g, b = (plain[..., i].astype(int) for i in range(3))
+    assert ((abs(r - 255) < 70) & (g < 110) & (abs(b - 255) < 70)).sum() < 3
+
+
+# ---------------------------------------------------------------------- plots
+def test_plot_turns_tensorboard_logs_into_curves_with_a_band(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from o3f_maniskill.plot import learning_curves
+
+    runs = []
+    for seed, offset in ((0, 0.0), (1, 0.2)):
+        run = tmp_path / f"run{seed}"
+        w = SummaryWriter(str(run))
+        for step in range(0, 1001, 100):
+            w.add_scalar("O3F/task_success", step / 1000 * 0.5 + offset, step)
+        w.close()
+        (run / "config.yaml").write_text("agent: {name: o3f_cpu, method: O3F}\n")
+        runs.append(run)
+    out = tmp_path / "curves.png"
+    curves = learning_curves(runs, out, points=11)
+    assert list(curves) == ["O3F"] and curves["O3F"]["runs"] == 2
+    assert curves["O3F"]["mean"][-1] == pytest.approx(0.6) and curves["O3F"]["std"][0] == pytest.approx(0.2 / math.sqrt(2))
+    assert out.stat().st_size > 10_000
+    res = subprocess.run([sys.executable, "-m", "o3f_maniskill.plot", str(runs[0]), "--tag", "Nope/x", "-o",
+                          str(tmp_path / "x.png")], capture_output=True, text=True, cwd=REPO)
+    assert res.returncode != 0 and "O3F/task_success" in res.stderr  # names the tags it has
+
+
+def test_oet_picture_of_a_known_scene(tmp_path):
+    import matplotlib.image as mpimg
+
+    from o3f_maniskill.plot import oet_figure, scene_oet
+
+    oet, voxel = scene_oet("O3FGrasp-v0", seed=0, layout=1)
+    # layout 1: target + 3 cubes of 5 cm; at 2 cm voxels each cube covers 2-3 voxels per axis
+    objects = int((oet >= Code.OPTION_OBJECT).sum())  # the target is marked as the planner sees it
+    assert voxel == 0.02 and 4 * 8 <= objects <= 4 * 27
+    path = oet_figure(oet, voxel, tmp_path / "oet.png", "layout 1")
+    img = mpimg.imread(path)
+    assert img.shape[0] > 400 and img.std() > 0.05
