@@ -1,4 +1,4 @@
-# make test / make train / make bench / make smoke: each creates .venv and installs the project on first use.
+# make test / make train / make eval / make bench / make smoke: each creates .venv and installs the project on first use.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
 STAMP := $(VENV)/.o3f-installed
 
-.PHONY: test train bench smoke vulkan install clean
+.PHONY: test train eval bench smoke vulkan install clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ test: install vulkan
 # make train ARGS="agent=o3f_cpu train.total_steps=1000000"
 train: install vulkan
 	$(PY) train.py env=O3FGrasp-v0 $(ARGS)
+
+# make eval ARGS="checkpoint=runs/O3FGrasp-v0/o3f/<time>/ eval.video=true"
+eval: install vulkan
+	$(PY) eval.py env=O3FGrasp-v0 $(ARGS)
 
 bench: install vulkan
 	$(PY) benchmarks/sim_throughput.py

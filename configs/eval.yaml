@@ -23,6 +23,7 @@ eval:
   stochastic: false         # sample the executor's actions instead of its mean (then seeded by `seed`, not reproducible across env counts)
   method: null              # row label for all checkpoints; null: each agent config's `method` (O3F)
   out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>/ for one checkpoint, runs/<env>/eval/<time>/ for several
+  paper_rows: true          # print the paper's own figures (env.paper_results) under ours
   oet_pictures: true        # oet_<suite>.png: the planner's OET of each suite's first test scene
   progress: true
   video: false              # record mp4s with ManiSkill's RecordEpisode (GPU or lavapipe), options drawn in

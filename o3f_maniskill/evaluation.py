@@ -169,14 +169,15 @@ def mean_std(values: list) -> dict:
     return dict(mean=m, std=std, n=len(values))
 
 
-def aggregate(per_run: list[dict], columns: list[str]) -> dict:
+def aggregate(per_run: list[dict], columns: list[str], fixed: list[str] = ()) -> dict:
     """Per suite and stat, mean +- std over the runs (checkpoints) of one method; `average` is the
-    success averaged over the table's columns in each run (the paper's Average), then over runs."""
+    success averaged over the table's columns in each run (the paper's Average, Table II), then over
+    runs; `average_fixed` the same over the fixed scenes given (Table I's Average over its scenes)."""
     suites = list(per_run[0])
     out = {s: {k: mean_std([r[s][k] for r in per_run]) for k in STATS} for s in suites}
-    cols = list(columns)
-    if cols and all(c in suites for c in cols):  # the paper's Average needs every level
-        out["average"] = {"success": mean_std([sum(r[c]["success"] for c in cols) / len(cols) for r in per_run])}
+    for key, cols in (("average", list(columns)), ("average_fixed", list(fixed))):
+        if cols and all(c in suites for c in cols):  # an average over some of the levels would mislead
+            out[key] = {"success": mean_std([sum(r[c]["success"] for c in cols) / len(cols) for r in per_run])}
     return out
 
 
@@ -185,6 +186,13 @@ def _pct(ms: dict) -> str:
     if ms["mean"] is None:
         return "-"
     return f"{100 * ms['mean']:.1f}" + (f" ± {100 * ms['std']:.1f}" if ms["std"] is not None else "")
+
+
+def _paper(cell) -> str:
+    if cell is None:
+        return "-"
+    mean, std = cell
+    return f"*{mean:g}*" if std is None else f"*{mean:g} ± {std:g}*"
 
 
 def _num(ms: dict) -> str:
@@ -211,19 +219,23 @@ def markdown(results: dict) -> str:
             agg = v["aggregate"]
             cells = [_pct(agg[c]["success"]) if c in agg else "-" for c in cols]
             if average:
-                cells.append(_pct(agg["average"]["success"]) if "average" in agg else "-")
+                cells.append(_pct(agg[average]["success"]) if average in agg else "-")
             rows.append("| " + " | ".join([m, *cells]) + " |")
         return rows
 
     if columns:
         n = {env_cfg["counts"][c] for c in columns}
         lines += [f"Random scenes per level: {', '.join(map(str, sorted(n)))} episodes each.", ""]
-        average = columns == list(env_cfg["columns"])
-        lines += table(columns, [c.capitalize() for c in columns], average) + [""]
+        average = "average" if columns == list(env_cfg["columns"]) else None
+        lines += table(columns, [c.capitalize() for c in columns], average)
+        for name, row in (results.get("paper") or {}).items():  # the paper's own figures, for comparison
+            cells = [_paper(row.get(c)) for c in columns] + ([_paper(row.get("average"))] if average else [])
+            lines.append("| " + " | ".join([f"*{name} (paper)*", *cells]) + " |")
+        lines += [""]
     if fixed:
         lines += [f"Fixed scenes (the authors' layouts): {env_cfg['counts'][fixed[0]]} episodes each "
                   "(only the robot's start noise varies).", ""]
-        lines += table(fixed, [f"{s} ({env_cfg['levels'][s]})" for s in fixed], False) + [""]
+        lines += table(fixed, [f"{s} ({env_cfg['levels'][s]})" for s in fixed], "average_fixed") + [""]
     lines += ["Counts per suite: failure reasons and decision limit (% of episodes), options per episode, "
               "executor success per option (%), episode length (env steps).", ""]
     head = ["Method", "Suite", "Episodes", "Success", "Dropped", "Collision", "Decision limit", "Options/episode",
@@ -309,8 +321,12 @@ def resolve_checkpoints(spec) -> list[Path]:
     return paths
 
 
-def load_run(path: Path, env_id: str, method: str | None) -> Run:
+def load_run(path: Path, env_id: str, method: str | None = None, executor: str = "auto") -> Run:
+    """`executor`: auto (as the run trained: train.executor), learned or scripted."""
     from o3f_maniskill.agents.checkpoint import CheckpointError
+
+    if executor not in ("auto", "learned", "scripted"):
+        raise ValueError(f"eval.executor={executor!r}; allowed: auto, learned, scripted")
 
     cfg_path = path.parent / "config.yaml"
     if not cfg_path.is_file():
@@ -320,19 +336,21 @@ def load_run(path: Path, env_id: str, method: str | None) -> Run:
     if cfg["env"]["env_id"] != env_id:
         raise CheckpointError(f"checkpoint {str(path)!r} was trained on {cfg['env']['env_id']}, not env={env_id}")
     agent = cfg["agent"]
-    return Run(path, method or agent.get("method", agent["name"]), cfg["o3f"], cfg["train"].get("executor", "learned"),
-               agent)
+    if executor == "auto":
+        executor = cfg["train"].get("executor", "learned")
+    if method is None:
+        method = agent.get("method", agent["name"])
+        if executor == "scripted":  # its planner's numbers say nothing about a learned executor
+            method += " (scripted executor)"
+    return Run(path, method, cfg["o3f"], executor, agent)
 
 
 def _make_agent(run: Run, venv, ev: dict) -> O3FAgent:
     from o3f_maniskill.agents.policy import OptionPolicy
     from o3f_maniskill.agents.scripted import ScriptedExecutor
 
-    executor = run.executor if ev["executor"] == "auto" else ev["executor"]
-    if executor not in ("learned", "scripted"):
-        raise ValueError(f"eval.executor={ev['executor']!r}; allowed: auto, learned, scripted")
     policy = OptionPolicy.load(run.path, venv)
-    scripted = ScriptedExecutor(run.agent["scripted_executor"]) if executor == "scripted" else None
+    scripted = ScriptedExecutor(run.agent["scripted_executor"]) if run.executor == "scripted" else None
     return O3FAgent(policy, scripted, bool(ev["stochastic"]))
 
 
@@ -353,7 +371,7 @@ def evaluate(cfg: dict) -> dict:
 
     env_cfg, ev, seed = cfg["env"], cfg["eval"], cfg["seed"]
     env_id = env_cfg["env_id"]
-    runs = [load_run(p, env_id, ev.get("method")) for p in resolve_checkpoints(cfg["checkpoint"])]
+    runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"])]
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))
@@ -374,21 +392,23 @@ def evaluate(cfg: dict) -> dict:
                 records = run_episodes(venv, agent, episodes, progress=bar)
             per_suite = {s: summarize([r for r in records if r["suite"] == s]) for s in suite_names}
             methods.setdefault(run.method, dict(checkpoints=[]))["checkpoints"].append(
-                dict(path=str(run.path), executor="learned" if agent.scripted is None else "scripted",
+                dict(path=str(run.path), executor=run.executor,
                      suites=per_suite, episodes=records))
             if ev.get("oet_pictures") and run is runs[0]:
                 _oet_pictures(venv, episodes, out_dir)
     finally:
         env.close()
     columns = list(env_cfg.get("table_columns", []))
+    fixed = [s for s in suite_names if env_cfg["test_suites"][s].get("fixed")]
     for v in methods.values():
-        v["aggregate"] = aggregate([ck["suites"] for ck in v["checkpoints"]], columns)
+        v["aggregate"] = aggregate([ck["suites"] for ck in v["checkpoints"]], columns, fixed)
     results = dict(env_id=env_id, seed=seed, backend=backend, num_envs=num_envs, methods=methods,
                    test_set=dict(suites=suite_names, columns=columns,
                                  fixed={s: bool(env_cfg["test_suites"][s].get("fixed")) for s in suite_names},
                                  levels={s: env_cfg["test_suites"][s]["level"] for s in suite_names},
                                  counts={s: sum(e.suite == s for e in episodes) for s in suite_names},
                                  seed_formula=f"{TEST_SEED_BASE} + seed * {SET_STRIDE} + suite * {SUITE_STRIDE} + k"),
+                   paper=env_cfg.get("paper_results") if ev.get("paper_rows", True) else None,
                    config=dict(eval=ev, task=env_cfg["task"]))
     if ev.get("video"):
         results["videos"] = record_videos(cfg, runs[0], out_dir / "videos", backend, device, num_envs)

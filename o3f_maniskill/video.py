@@ -71,13 +71,14 @@ class OptionRecorder(RecordEpisode):
         raw = common.to_numpy(self.env.render())
         raw = raw[None] if raw.ndim == 3 else raw
         self._last_raw = raw
-        frames = self._draw(raw.copy(), [ov and ov.get("caption") for ov in self.overlay])
+        frames = self._draw(raw.copy(), range(len(raw)), [ov and ov.get("caption") for ov in self.overlay])
         for i, frozen in self._frozen.items():
             frames[i] = frozen
         return frames[0] if len(frames) == 1 else tile_images(list(frames), nrows=self.video_nrows)
 
-    def _draw(self, frames: np.ndarray, captions: list) -> np.ndarray:
-        """Outline of the option's object, star on its goal, caption bar, for every env with an overlay."""
+    def _draw(self, frames: np.ndarray, envs, captions: list) -> np.ndarray:
+        """Outline of the option's object, star on its goal, caption bar (in place): frames[j] is env
+        envs[j]'s, drawn if it has an overlay."""
         u = self.base_env
         cam = u._human_render_cameras[CAMERA].camera
         params = dict(intrinsic=cam.get_intrinsic_matrix().float().cpu(), extrinsic=cam.get_extrinsic_matrix().float().cpu())
@@ -85,10 +86,11 @@ class OptionRecorder(RecordEpisode):
         half = u.object_half_sizes.float().cpu()
         h = frames.shape[1]
         thick = max(2, h // 128)
-        for i, ov in enumerate(self.overlay):
+        for j, i in enumerate(envs):
+            ov = self.overlay[i]
             if ov is None:
                 continue
-            img = frames[i]
+            img = frames[j]
             k = int(ov["object_index"])
             corners = centers[i, k] + (_CORNERS * half[k]) @ quaternion_to_matrix(quats[i, k]).T
             uv = project(corners[None], params["intrinsic"][i:i + 1], params["extrinsic"][i:i + 1])[0, :, :2]
@@ -99,8 +101,8 @@ class OptionRecorder(RecordEpisode):
             if goal[2] > 0:
                 cv2.drawMarker(img, (int(goal[0]), int(goal[1])), MARKER_COLOR, cv2.MARKER_STAR,
                                markerSize=max(12, h // 12), thickness=thick, line_type=cv2.LINE_AA)
-            if captions[i]:
-                _caption(img, captions[i])
+            if captions[j]:
+                _caption(img, captions[j])
         return frames
 
     # ------------------------------------------------------------------ episodes
@@ -127,7 +129,7 @@ class OptionRecorder(RecordEpisode):
                 self.flush_video(save=False)  # an episode nobody asked to keep
             return
         outcome = outcome_of(self._last_info, i)
-        last = self._draw(self._last_raw[i:i + 1].copy(), [f"{ov.get('caption', '')} | {outcome}"])[0]
+        last = self._draw(self._last_raw[i:i + 1].copy(), [i], [f"{ov.get('caption', '')} | {outcome}"])[0]
         if self.num_envs == 1:
             self.render_images[-1] = last
             name = f"{ov['name']}_{outcome.replace('failed: ', 'fail_').replace(' ', '_')}"

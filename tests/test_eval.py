@@ -110,9 +110,12 @@ def test_summary_mean_std_and_the_papers_average():
     results = dict(env_id="O3FGrasp-v0", seed=0, methods={"O3F": dict(checkpoints=[{}, {}], aggregate=agg)},
                    test_set=dict(suites=["easy", "hard"], columns=["easy", "hard"], fixed={"easy": False, "hard": False},
                                  levels={"easy": "easy", "hard": "hard"}, counts={"easy": 4, "hard": 4}))
+    results["paper"] = {"O3F": {"easy": [87.8, 1.57], "hard": [60.6, 4.78], "average": [72.4, None]}}
     md = markdown(results)
     assert "| Method | Easy | Hard | Average |" in md
+    assert "| *O3F (paper)* | *87.8 ± 1.57* | *60.6 ± 4.78* | *72.4* |" in md
     assert "| O3F | 62.5 ± 17.7 | 12.5 ± 17.7 | 37.5 ± 17.7 |" in md
+    assert aggregate(runs, [], ["easy", "hard"])["average_fixed"]["success"]["mean"] == pytest.approx(0.375)
 
 
 # ---------------------------------------------------------------------- eval end to end
@@ -244,3 +247,92 @@ def test_oet_picture_of_a_known_scene(tmp_path):
     path = oet_figure(oet, voxel, tmp_path / "oet.png", "layout 1")
     img = mpimg.imread(path)
     assert img.shape[0] > 400 and img.std() > 0.05
+
+
+def test_planned_gpu_resets_go_in_groups_of_equal_options_with_a_seed_per_env():
+    """BatchedEnv's physx_cuda reset logic against a stand-in for the ManiSkill env (no GPU here):
+    one reset per distinct reset options, over just those envs, each with every env's planned seed."""
+    from o3f_maniskill.vec_env import BatchedEnv
+
+    calls = []
+
+    class StandIn:
+        def reset(self, seed=None, options=None):
+            calls.append((seed, dict(options or {})))
+            return {"obs": torch.zeros(3)}, {}
+
+    env = BatchedEnv.__new__(BatchedEnv)
+    env.backend, env.num_envs, env.device, env._env, env._last_obs = "gpu", 3, torch.device("cpu"), StandIn(), None
+    env.plan_episodes([(10, {"level": "easy"}), (11, {"layout": 4}), (12, {"level": "easy"})])
+    env.reset()
+    seeds = [10, 11, 12]
+    assert calls[0] == (seeds, {})  # the very first reset builds the scene: all envs at once
+    groups = {json.dumps({k: v for k, v in o.items() if k != "env_idx"}): (s, o["env_idx"].tolist()) for s, o in calls[1:]}
+    assert groups == {'{"level": "easy"}': (seeds, [0, 2]), '{"layout": 4}': (seeds, [1])}
+    calls.clear()
+    env._gpu_reset(torch.tensor([1]), None)  # an auto-reset of env 1 alone
+    assert len(calls) == 1 and calls[0][0] == seeds and calls[0][1]["layout"] == 4
+    assert calls[0][1]["env_idx"].tolist() == [1]
+
+
+def test_grid_video_freezes_finished_envs_and_writes_one_mp4(tmp_path):
+    """OptionRecorder's several-env mode (what physx_cuda gives) against a stand-in env: the goal's
+    star lands where the camera projects it, an env whose episode ended holds its last frame with
+    the outcome, finish_grid writes one tiled mp4."""
+    import gymnasium as gym
+
+    from o3f_maniskill.video import OptionRecorder, outcome_of, project
+
+    flags = dict(success=torch.tensor([False, True]), fail_dropped=torch.tensor([True, False]))
+    assert [outcome_of(flags, 0), outcome_of(flags, 1), outcome_of(None, 0)] == \
+        ["failed: dropped", "success", "decision limit"]
+
+    class Camera:  # at the origin looking down +z: (x, y, 1) lands on pixel (32 + 50 x, 32 + 50 y)
+        def get_intrinsic_matrix(self):
+            return torch.tensor([[50.0, 0, 32], [0, 50, 32], [0, 0, 1]]).expand(2, 3, 3)
+
+        def get_extrinsic_matrix(self):
+            return torch.cat([torch.eye(3), torch.zeros(3, 1)], dim=1).expand(2, 3, 4)
+
+    class StandIn(gym.Env):
+        num_envs, render_mode, object_half_sizes = 2, "rgb_array", torch.tensor([[0.05, 0.05, 0.05]])
+        observation_space = action_space = gym.spaces.Box(-1, 1, (2, 1))
+
+        def __init__(self):
+            self._human_render_cameras = {"render_camera": type("C", (), {"camera": Camera()})()}
+            self.t = 0
+
+        def object_poses(self):
+            return torch.tensor([[[0.2, 0.2, 1.0]]] * 2), torch.tensor([[[1.0, 0, 0, 0]]] * 2)
+
+        def render(self):  # a grey that changes every step
+            return torch.full((2, 64, 64, 3), 20 + 10 * self.t, dtype=torch.uint8)
+
+        def reset(self, seed=None, options=None):
+            return torch.zeros(2, 1), {"reconfigure": False}
+
+        def step(self, action):
+            self.t += 1
+            info = {"success": torch.tensor([False, self.t == 3]), "fail_dropped": torch.zeros(2, dtype=torch.bool)}
+            return torch.zeros(2, 1), torch.zeros(2), torch.zeros(2, dtype=torch.bool), torch.zeros(2, dtype=torch.bool), info
+
+    assert project(torch.tensor([[[0.1, -0.2, 1.0]]]).expand(2, 1, 3), Camera().get_intrinsic_matrix(),
+                   Camera().get_extrinsic_matrix())[0, 0].tolist() == pytest.approx([37.0, 22.0, 1.0])
+    rec = OptionRecorder(StandIn(), str(tmp_path), fps=10)
+    rec.overlay = [dict(goal=[0.0, 0.0, 1.0], object_index=0, caption=f"env {i}", name=f"ep{i}") for i in range(2)]
+    rec.reset()
+    for _ in range(3):
+        rec.step(torch.zeros(2, 1))
+    rec.reset(options=dict(env_idx=torch.tensor([1])))  # env 1's episode ended in success
+    before = rec.render_images[-1][:, 64:].copy()
+    for _ in range(2):
+        rec.step(torch.zeros(2, 1))
+    held = rec.render_images[-1][:, 64:]
+    assert (held == rec.render_images[-2][:, 64:]).all()  # env 1 holds its last frame ...
+    assert not (held == before).all() and (held[20:] == before[20:]).all()  # ... re-captioned with the outcome
+    assert not (rec.render_images[-1][:, :64] == rec.render_images[-2][:, :64]).all()  # env 0 goes on
+    assert rec.finish_grid("grid") == "grid.mp4" and rec.saved == ["grid.mp4"]
+    frames = iio.imread(tmp_path / "grid.mp4")
+    assert frames.shape == (1 + 3 + 2, 64, 128, 3)  # reset frame + 5 steps, two envs side by side
+    r, g, b = (frames[-1, 26:39, 26:39, i].astype(int) for i in range(3))  # around the star at (32, 32)
+    assert ((r > 150) & (g < 110) & (b > 150)).sum() >= 4

@@ -165,3 +165,22 @@ def test_scene_state_shapes_and_link_boxes(grasp_env):
         grasp_env.step(a)
     assert (u.get_scene_state()["link_centers"] - before)[0, -1, 2] > 0.05
 
+
+
+def test_level_and_layout_can_be_chosen_per_reset(grasp_env):
+    u = grasp_env.unwrapped
+    grasp_env.reset(seed=3, options=dict(layout=2))
+    layout = CFG["layouts"][2]
+    expected = np.array([layout["target"]] + layout["obstacles"]) + [*CFG["table_center"], 0]
+    pos, active = cube_positions(grasp_env)
+    assert active.sum() == len(expected)
+    np.testing.assert_allclose(pos[: len(expected)], expected, atol=1e-5)
+    for level in ("hard", "easy"):
+        grasp_env.reset(seed=3, options=dict(level=level))
+        assert u.level[0].item() == ["easy", "medium", "hard"].index(level)
+    grasp_env.reset(seed=3)  # no options: the constructor's choice (mixed levels) again, a random scene
+    assert not np.allclose(cube_positions(grasp_env)[0][: len(expected)], expected, atol=1e-3)
+    with pytest.raises(ValueError, match="level='insane' in reset options"):
+        grasp_env.reset(seed=3, options=dict(level="insane"))
+    with pytest.raises(ValueError, match="layout=9 in reset options.*0..5"):
+        grasp_env.reset(seed=3, options=dict(layout=9))

@@ -99,3 +99,9 @@ test_suites:
   layout4: {level: hard, reset: {layout: 4}, fixed: true}
   layout5: {level: hard, reset: {layout: 5}, fixed: true}
 table_columns: [easy, medium, hard]   # paper Table II's columns; its Average is their mean
+# Paper Table II (success %, mean and std over five runs of 30M steps), printed under eval.py's
+# table for comparison (eval.paper_rows).
+paper_results:
+  O3F: {easy: [87.8, 1.57], medium: [68.9, 12.2], hard: [60.6, 4.78], average: [72.4, null]}
+  VPG: {easy: [45.0, 5.93], medium: [45.6, 2.08], hard: [40.6, 11.9], average: [43.7, null]}
+  PPO: {easy: [42.8, 3.93], medium: [10.6, 3.42], hard: [8.33, 7.58], average: [20.6, null]}
