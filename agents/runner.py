@@ -190,7 +190,9 @@ class O3FRunner:
     def load(self, path: str | Path, levels=("executor", "planner"), counters: bool = True) -> dict:
         """Load both levels (or some) with optimiser states and, for a resume, the counters."""
         state = load_checkpoint(path, self.device)
-        keys = ["env_id", "num_actions", "option_dim"]
+        # The executor is universal (paper V): one trained on O3FGrasp-v0 serves O3FCollect-v0 as long
+        # as its observations and actions match; a planner belongs to its task.
+        keys = ["num_actions", "option_dim"] + (["env_id"] if "planner" in levels else [])
         keys += [f"{lv}_{part}" for lv in levels for part in ("obs", "model")]
         check_signature(path, state["signature"], self.signature, keys)
         for level in levels:

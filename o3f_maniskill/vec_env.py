@@ -255,6 +255,7 @@ class _OptionState:
     start_centers: torch.Tensor  # (B, N, 3) object centres when the option began
     prev_dist: tuple  # (hand, obj) distances after the last step
     first_grasp_done: torch.Tensor  # (B,) bool, for the authors' reward
+    start_progress: torch.Tensor  # (B,) the task's progress when the option began
 
 
 class SampledOptions:
@@ -304,6 +305,11 @@ class ExecutorVecEnv(VecEnv):
         self.sampler = OptionSampler(self.cfg["sampler"], self.space, self.num_envs, self.device, seed)
         self.source = source or SampledOptions(self.sampler, self.cfg["sampler"]["options_per_episode"])
         self.reward_cfg = self.cfg["rewards"]
+        # r_task (paper IV-C) is the task's progress at the option's end (grasping: the target is
+        # grasped) or, for tasks that say `task_reward: change`, its change over the option (collecting)
+        if task.get("task_reward", "level") not in ("level", "change"):
+            raise ValueError(f"{env.env_id}: task_reward={task['task_reward']!r}; allowed: level, change")
+        self.progress_change = task.get("task_reward", "level") == "change"
         self.seed = seed
         self._obs = env.reset(seed=seed)
         self._state = None
@@ -329,14 +335,16 @@ class ExecutorVecEnv(VecEnv):
 
     def _begin(self, obs: dict, option: Option, mask: torch.Tensor, state: _OptionState | None) -> _OptionState:
         dist = distances(obs, option.object_index, option.goal)
-        fresh = _OptionState(option, obs["object_centers"].clone(), dist, torch.zeros_like(mask))
+        fresh = _OptionState(option, obs["object_centers"].clone(), dist, torch.zeros_like(mask),
+                             obs["task_progress"].float())
         self.episode_length_buf = torch.where(mask, 0, self.episode_length_buf)
         if state is None:
             return fresh
         return _OptionState(option, torch.where(_expand(mask, fresh.start_centers), fresh.start_centers,
                                                 state.start_centers),
                             tuple(torch.where(mask, f, s) for f, s in zip(dist, state.prev_dist)),
-                            torch.where(mask, False, state.first_grasp_done))
+                            torch.where(mask, False, state.first_grasp_done),
+                            torch.where(mask, fresh.start_progress, state.start_progress))
 
     @property
     def option(self) -> Option:
@@ -395,7 +403,7 @@ class ExecutorVecEnv(VecEnv):
         outcome = dict(reached=reached, failed=failed, out_of_time=out_of_time, length=lengths,
                        task_success=info["success"].bool() & episode_over, task_failed=info["fail"].bool() & episode_over,
                        truncated=trunc & ~term, decision_limit=source_done, episode_over=new_episode,
-                       task_progress=final["task_progress"].float())
+                       task_progress=final["task_progress"].float() - (st.start_progress if self.progress_change else 0))
         ended_episode_options = self.options_in_episode.clone()
         self.options_in_episode = torch.where(new_episode, 0, self.options_in_episode) + option_over.long()
         option = self.source.next_options(self, obs, option_over, new_episode, outcome, st.option)

@@ -11,7 +11,7 @@ from mani_skill.utils.structs import Actor
 
 from o3f_maniskill.config import task_defaults
 from o3f_maniskill.tasks.layouts import grasp_layout_tensors
-from o3f_maniskill.tasks.table import ClutterTableEnv, Layout, SlotSpec
+from o3f_maniskill.tasks.table import ClutterTableEnv, Layout, SlotSpec, place_clear, table_candidates
 
 LEVELS = ("easy", "medium", "hard")
 # Obstacle kinds, in the order their slots are filled after the target (slot 0).
@@ -167,22 +167,14 @@ class O3FGraspEnv(ClutterTableEnv):
             add(target_xy + offset, torch.full((b,), h, device=dev), side_rank[:, d] < k_sides)
         # Free cubes: rejection sampling against the bounding circles of everything placed so far.
         radius = h * math.sqrt(2)
-        (cx, cy), (sx, sy) = cfg["table_center"], cfg["table_size"]
-        low = torch.tensor([cx - sx / 2 + radius, cy - sy / 2 + radius], device=dev)
-        span = torch.tensor([sx - 2 * radius, sy - 2 * radius], device=dev)
-        cand_all = low + u["free_xy"].view(b, n_free, trials, 2) * span
+        cand = table_candidates(cfg, u["free_xy"].view(b, n_free, trials, 2), radius)
+        placed_xy = torch.stack([target_xy] + xy, dim=1)
+        placed_ok = torch.stack([torch.ones(b, dtype=torch.bool, device=dev)] + valid, dim=1)
+        wanted = torch.arange(n_free, device=dev)[None, :] < k_free[:, None]
+        free_xy, free_ok = place_clear(cand, placed_xy, placed_ok, wanted, 2 * radius + cfg["free_min_clearance"])
         for f in range(n_free):
-            placed_xy = torch.stack([target_xy] + xy, dim=1)  # (b, P, 2)
-            placed_ok = torch.stack([torch.ones(b, dtype=torch.bool, device=dev)] + valid, dim=1)
-            cand = cand_all[:, f]  # (b, T, 2)
-            dist = (cand[:, :, None] - placed_xy[:, None]).norm(dim=-1)  # (b, T, P)
-            clear = (dist > 2 * radius + cfg["free_min_clearance"]) | ~placed_ok[:, None]
-            clear = clear.all(dim=-1)
-            first = clear.int().argmax(dim=1)
-            found = clear.any(dim=1)
-            chosen = cand[torch.arange(b, device=dev), first]
             p_yaw = u["free_yaw"][:, f] * 2 * math.pi if cfg["free_yaw"] else None
-            add(chosen, torch.full((b,), h, device=dev), (f < k_free) & found, p_yaw)
+            add(free_xy[:, f], torch.full((b,), h, device=dev), free_ok[:, f], p_yaw)
 
         v_pos = torch.cat([torch.stack(xy, 1), torch.stack(z, 1)[..., None]], dim=-1)  # (b, V, 3)
         v_valid = torch.stack(valid, 1)

@@ -61,6 +61,37 @@ class Layout:
     level: torch.Tensor  # (b,) long, task-defined difficulty index
 
 
+def table_candidates(cfg: dict, u: torch.Tensor, radius: float) -> torch.Tensor:
+    """Uniforms u (..., 2) in [0, 1) -> xy on the table top, `radius` clear of its edges."""
+    (cx, cy), (sx, sy) = cfg["table_center"], cfg["table_size"]
+    low = torch.tensor([cx - sx / 2 + radius, cy - sy / 2 + radius], device=u.device)
+    span = torch.tensor([sx - 2 * radius, sy - 2 * radius], device=u.device)
+    return low + u * span
+
+
+def place_clear(cand: torch.Tensor, placed_xy: torch.Tensor, placed_ok: torch.Tensor, wanted: torch.Tensor,
+                min_gap: float, allowed: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rejection sampling, batched over envs. For each of F new objects in turn, the first of its T
+    candidates cand (b, F, T, 2) at least `min_gap` from every placed centre (placed_xy (b, P, 2)
+    where placed_ok) and from the new ones placed before it, and `allowed` (b, F, T) if given.
+    -> xy (b, F, 2) and placed (b, F): wanted (b, F) and a candidate found."""
+    b, n_new = cand.shape[:2]
+    rows = torch.arange(b, device=cand.device)
+    out_xy, out_ok = [], []
+    for f in range(n_new):
+        dist = (cand[:, f, :, None] - placed_xy[:, None]).norm(dim=-1)  # (b, T, P)
+        clear = ((dist > min_gap) | ~placed_ok[:, None]).all(dim=-1)
+        if allowed is not None:
+            clear = clear & allowed[:, f]
+        chosen = cand[rows, f, clear.int().argmax(dim=1)]
+        ok = wanted[:, f] & clear.any(dim=1)
+        out_xy.append(chosen)
+        out_ok.append(ok)
+        placed_xy = torch.cat([placed_xy, chosen[:, None]], dim=1)
+        placed_ok = torch.cat([placed_ok, ok[:, None]], dim=1)
+    return torch.stack(out_xy, dim=1), torch.stack(out_ok, dim=1)
+
+
 class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     """Base for O3F clutter tasks; subclasses set `ENV_ID` and implement `_slot_specs`,
     `_sample_layout` and `evaluate` (calling `_failure_checks`)."""
