@@ -115,7 +115,7 @@ def train(cfg: dict) -> dict:
     env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
     try:
         venv = ExecutorVecEnv(env, o3f_cfg, seed=cfg["seed"])
-        scripted = ScriptedExecutor(agent["scripted_executor"]) if executor_kind == "scripted" else None
+        scripted = ScriptedExecutor(agent["scripted_executor"]).check(venv) if executor_kind == "scripted" else None
         runner = O3FRunner(venv, agent, log_dir=run_dir, device=device, env_id=env_id, scripted_executor=scripted)
         if resume_ckpt is not None:
             runner.load(resume_ckpt)

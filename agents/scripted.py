@@ -25,6 +25,14 @@ class ScriptedExecutor:
     def __init__(self, cfg: dict):
         self.cfg = cfg
 
+    def check(self, venv) -> "ScriptedExecutor":
+        """Refuse envs it cannot drive: it writes a Panda's 4-D pd_ee_delta_pos actions."""
+        robot = venv.env.task_cfg.get("robot_uids")
+        if robot != "panda" or venv.num_actions != 4:
+            raise ValueError(f"the scripted executor drives a Panda with pd_ee_delta_pos (4-D actions); "
+                             f"{venv.env.env_id} has {robot!r} with {venv.num_actions}-D actions: use the learned executor")
+        return self
+
     def __call__(self, venv) -> torch.Tensor:
         c = self.cfg
         obs, option = venv.scene_obs, venv.option

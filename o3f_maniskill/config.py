@@ -10,7 +10,7 @@ from importlib import resources
 
 import yaml
 
-ENV_IDS = ("O3FGrasp-v0", "O3FCollect-v0")
+ENV_IDS = ("O3FGrasp-v0", "O3FCollect-v0", "O3FMobileGrasp-v0")
 
 
 @lru_cache(maxsize=None)

@@ -221,20 +221,20 @@ def markdown(results: dict) -> str:
             if average:
                 cells.append(_pct(agg[average]["success"]) if average in agg else "-")
             rows.append("| " + " | ".join([m, *cells]) + " |")
+        for name, row in (results.get("paper") or {}).items():  # the paper's own figures, for comparison
+            if any(c in row for c in cols):
+                cells = [_paper(row.get(c)) for c in cols] + ([_paper(row.get(average))] if average else [])
+                rows.append("| " + " | ".join([f"*{name} (paper)*", *cells]) + " |")
         return rows
 
     if columns:
         n = {env_cfg["counts"][c] for c in columns}
         lines += [f"Random scenes per level: {', '.join(map(str, sorted(n)))} episodes each.", ""]
         average = "average" if columns == list(env_cfg["columns"]) else None
-        lines += table(columns, [c.capitalize() for c in columns], average)
-        for name, row in (results.get("paper") or {}).items():  # the paper's own figures, for comparison
-            cells = [_paper(row.get(c)) for c in columns] + ([_paper(row.get("average"))] if average else [])
-            lines.append("| " + " | ".join([f"*{name} (paper)*", *cells]) + " |")
-        lines += [""]
+        lines += table(columns, [c.capitalize() for c in columns], average) + [""]
     if fixed:
-        lines += [f"Fixed scenes (the authors' layouts): {env_cfg['counts'][fixed[0]]} episodes each "
-                  "(only the robot's start noise varies).", ""]
+        lines += [f"Fixed scenes: {env_cfg['counts'][fixed[0]]} episodes each (the same scene; what the task "
+                  "randomises around it varies: the robot's start, object offsets).", ""]
         lines += table(fixed, [f"{s} ({env_cfg['levels'][s]})" for s in fixed], "average_fixed") + [""]
     lines += ["Counts per suite: failure reasons and decision limit (% of episodes), options per episode, "
               "executor success per option (%), episode length (env steps).", ""]
@@ -350,7 +350,7 @@ def _make_agent(run: Run, venv, ev: dict) -> O3FAgent:
     from o3f_maniskill.agents.scripted import ScriptedExecutor
 
     policy = OptionPolicy.load(run.path, venv)
-    scripted = ScriptedExecutor(run.agent["scripted_executor"]) if run.executor == "scripted" else None
+    scripted = ScriptedExecutor(run.agent["scripted_executor"]).check(venv) if run.executor == "scripted" else None
     return O3FAgent(policy, scripted, bool(ev["stochastic"]))
 
 

@@ -68,6 +68,11 @@ class StateBuilder:
         if self.include_table:
             parts.append((obs["table_center"][:, None], _identity(b, 1, goal.device), obs["table_half_size"][:, None],
                           torch.full((b, 1), Code.TABLE, device=goal.device)))
+        fixtures = obs.get("fixture_centers")
+        if fixtures is not None and fixtures.shape[1]:  # static scenery (a basket): drawn as table
+            f = fixtures.shape[1]
+            parts.append((fixtures, _identity(b, f, goal.device), obs["fixture_half_sizes"],
+                          torch.full((b, f), Code.TABLE, device=goal.device)))
         centers, quats, halves, codes = (torch.cat(p, dim=1) for p in zip(*parts))
         return voxelize(centers, quats, halves, codes, self.grid)[:, None]
 

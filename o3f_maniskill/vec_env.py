@@ -51,7 +51,7 @@ class SceneObservation(gym.Wrapper):
     def o3f_static(self) -> dict:
         """What never changes during a run: joint limits, robot link names, the task's config."""
         u = self.env.unwrapped
-        return dict(joint_limits=u.agent.robot.get_qlimits()[0].cpu().numpy(), link_names=list(u.link_names),
+        return dict(joint_limits=u.o3f_joint_limits().cpu().numpy(), link_names=list(u.link_names),
                     task_cfg=u.cfg, action_dim=int(u.single_action_space.shape[0]),
                     max_episode_steps=int(self.env.spec.max_episode_steps or 0))
 

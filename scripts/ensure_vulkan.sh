@@ -24,7 +24,9 @@ version_ge() { [ "$(printf '%s\n%s\n' "$2" "$1" | sort -V | head -n1)" = "$2" ];
 
 lavapipe_ok() {
   local v; v=$(mesa_version)
-  [ -n "$v" ] && version_ge "$v" "$MIN_MESA" && ldconfig -p 2>/dev/null | grep -q 'libvulkan.so.1'
+  # grep reads all of ldconfig's output (no -q): stopping early would SIGPIPE ldconfig and, under
+  # pipefail, fail the check at random
+  [ -n "$v" ] && version_ge "$v" "$MIN_MESA" && ldconfig -p 2>/dev/null | grep 'libvulkan.so.1' >/dev/null
 }
 
 if has_nvidia_icd; then

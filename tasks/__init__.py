@@ -2,6 +2,7 @@
 
 from o3f_maniskill.tasks.collect import O3FCollectEnv
 from o3f_maniskill.tasks.grasp import O3FGraspEnv
+from o3f_maniskill.tasks.mobile_grasp import O3FMobileGraspEnv
 from o3f_maniskill.tasks.table import ClutterTableEnv
 
-__all__ = ["ClutterTableEnv", "O3FCollectEnv", "O3FGraspEnv"]
+__all__ = ["ClutterTableEnv", "O3FCollectEnv", "O3FGraspEnv", "O3FMobileGraspEnv"]

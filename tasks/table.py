@@ -39,15 +39,19 @@ from o3f_maniskill.vulkan import vulkan_errors_explained
 
 PANDA_BASE_POSE = sapien.Pose(p=[-0.615, 0, 0])  # where TableSceneBuilder puts the Panda
 TABLE_HEIGHT = 0.9196429  # TableSceneBuilder: table top at z = 0, floor at -TABLE_HEIGHT
+FETCH_BASE_POSE = sapien.Pose(p=[-1.05, 0, -TABLE_HEIGHT])  # where TableSceneBuilder puts the Fetch
+ROBOT_BASE_POSES = {"panda": PANDA_BASE_POSE, "fetch": FETCH_BASE_POSE}
 
 
 @dataclass
 class SlotSpec:
-    """One object slot, identical in every sub-scene."""
+    """One object slot, identical in every sub-scene. A cylinder stands upright: half_size is
+    (radius, radius, half height), its bounding box in the object's frame (what the OET draws)."""
 
     name: str
     half_size: tuple[float, float, float]
     color: tuple[float, float, float, float]
+    shape: str = "box"  # box | cylinder
 
 
 @dataclass
@@ -76,6 +80,8 @@ def place_clear(cand: torch.Tensor, placed_xy: torch.Tensor, placed_ok: torch.Te
     where placed_ok) and from the new ones placed before it, and `allowed` (b, F, T) if given.
     -> xy (b, F, 2) and placed (b, F): wanted (b, F) and a candidate found."""
     b, n_new = cand.shape[:2]
+    if n_new == 0:
+        return cand.new_zeros((b, 0, 2)), wanted.new_zeros((b, 0))
     rows = torch.arange(b, device=cand.device)
     out_xy, out_ok = [], []
     for f in range(n_new):
@@ -152,7 +158,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             super()._reconfigure(options)
 
     def _load_agent(self, options: dict):
-        super()._load_agent(options, PANDA_BASE_POSE)
+        super()._load_agent(options, ROBOT_BASE_POSES[self.cfg["robot_uids"]])
 
     @abc.abstractmethod
     def _slot_specs(self) -> list[SlotSpec]:
@@ -163,7 +169,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         self.table_scene.build()
         specs = self._slot_specs()
         parks = [self._park_position(i, s.half_size[2]) for i, s in enumerate(specs)]
-        self.objects: list[Actor] = [self._build_box(s, p) for s, p in zip(specs, parks)]
+        self.objects: list[Actor] = [self._build_object(s, p) for s, p in zip(specs, parks)]
         self.object_half_sizes = torch.tensor([s.half_size for s in specs], dtype=torch.float32, device=self.device)
         self.num_slots = len(specs)
         self._park_positions = torch.stack(parks).to(self.device)
@@ -176,11 +182,22 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         self.target_index = torch.zeros(n, dtype=torch.long, device=self.device)
         self.level = torch.zeros(n, dtype=torch.long, device=self.device)
 
-    def _build_box(self, spec: SlotSpec, park: torch.Tensor) -> Actor:
+    def _build_object(self, spec: SlotSpec, park: torch.Tensor) -> Actor:
         builder = self.scene.create_actor_builder()
-        builder.add_box_collision(half_size=spec.half_size)
-        if self.scene.can_render():  # visuals need a render device; physics-only runs skip them
-            builder.add_box_visual(half_size=spec.half_size, material=sapien.render.RenderMaterial(base_color=spec.color))
+        render = self.scene.can_render()  # visuals (and materials) need a render device; physics-only runs skip them
+        material = sapien.render.RenderMaterial(base_color=spec.color) if render else None
+        if spec.shape == "box":
+            builder.add_box_collision(half_size=spec.half_size)
+            if render:
+                builder.add_box_visual(half_size=spec.half_size, material=material)
+        elif spec.shape == "cylinder":
+            upright = sapien.Pose(q=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0])  # SAPIEN's axis is x: turn it to z
+            radius, half_length = spec.half_size[0], spec.half_size[2]
+            builder.add_cylinder_collision(pose=upright, radius=radius, half_length=half_length)
+            if render:
+                builder.add_cylinder_visual(pose=upright, radius=radius, half_length=half_length, material=material)
+        else:
+            raise ValueError(f"{self.ENV_ID}: slot {spec.name!r} has shape={spec.shape!r}; allowed: box, cylinder")
         builder.initial_pose = sapien.Pose(p=park.tolist())
         return builder.build(name=spec.name)
 
@@ -194,6 +211,18 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         cx, cy = self.cfg["table_center"]
         builder.initial_pose = sapien.Pose(p=[cx, cy, -4e-4])
         self.footprint_mat = builder.build_kinematic(name="o3f_table_top")
+
+    def fixture_boxes(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Static scenery on the table top besides the table (e.g. a basket's walls): centres (F, 3)
+        and half sizes (F, 3), axis-aligned; drawn into the OET as table. None by default."""
+        empty = torch.zeros((0, 3), device=self.device)
+        return empty, empty
+
+    def o3f_joint_limits(self) -> torch.Tensor:
+        """(J, 2) the range each qpos entry is normalised over (paper IV-B): the robot's joint limits;
+        a task overrides it where a limit is not a useful range (a mobile base's +-20 m)."""
+        lim = self.agent.robot.get_qlimits()[0].clone()
+        return torch.where(torch.isfinite(lim), lim, torch.tensor([-np.pi, np.pi], device=lim.device))  # continuous: a turn
 
     def _park_position(self, slot: int, half_height: float) -> torch.Tensor:
         """Rest position of an inactive slot: on the floor behind the robot, one spot per slot."""
@@ -281,6 +310,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         centers, quats = self.object_poses()
         link_c, link_q, link_h = self.link_boxes()
         table_c, table_h = self.table_box()
+        fix_c, fix_h = self.fixture_boxes()
         return dict(
             object_centers=centers,
             object_quats=quats,
@@ -293,6 +323,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             link_half_sizes=link_h,
             table_center=table_c.expand(self.num_envs, 3),
             table_half_size=table_h.expand(self.num_envs, 3),
+            fixture_centers=fix_c.expand(self.num_envs, -1, -1),
+            fixture_half_sizes=fix_h.expand(self.num_envs, -1, -1),
             qpos=self.agent.robot.get_qpos(),
             qvel=self.agent.robot.get_qvel(),
             tcp_pos=self.agent.tcp.pose.p,

@@ -91,3 +91,18 @@ def test_setup_script_accepts_a_new_enough_lavapipe(tmp_path):
     res = subprocess.run(["bash", str(REPO / "scripts/ensure_vulkan.sh")], env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert "25.0.7" in res.stdout or "NVIDIA" in res.stdout
+
+
+def test_collect_runs_physics_only_without_vulkan_and_the_fetch_task_says_why_it_cannot():
+    res = _run_without_vulkan(
+        "import gymnasium as gym, o3f_maniskill\n"
+        "env = gym.make('O3FCollect-v0', sim_backend='physx_cpu', render_backend='none')\n"
+        "env.reset(seed=0); env.step(env.action_space.sample()); print('OK')\n"
+        "try:\n"
+        "    gym.make('O3FMobileGrasp-v0', sim_backend='physx_cpu', render_backend='none')\n"
+        "except o3f_maniskill.VulkanUnavailableError as e:\n"
+        "    print('CLEAR:', e)\n"
+    )
+    assert res.returncode == 0 and "OK" in res.stdout, res.stderr
+    # SAPIEN's URDF loader makes render materials for the Fetch's coloured links, physics-only or not
+    assert "CLEAR:" in res.stdout and "mesa-vulkan-drivers" in res.stdout

@@ -184,3 +184,13 @@ def test_level_and_layout_can_be_chosen_per_reset(grasp_env):
         grasp_env.reset(seed=3, options=dict(level="insane"))
     with pytest.raises(ValueError, match="layout=9 in reset options.*0..5"):
         grasp_env.reset(seed=3, options=dict(layout=9))
+
+
+def test_levels_without_free_cubes_still_build():
+    env = make_grasp_env(level="easy", levels={lv: {"on_top": [1, 1], "sides": [0, 0], "under": [0, 0], "free": [0, 0]}
+                                               for lv in ("easy", "medium", "hard")})
+    try:
+        env.reset(seed=0)
+        assert int(env.unwrapped.object_active[0].sum()) == 2  # the target and the cube on it
+    finally:
+        env.close()
