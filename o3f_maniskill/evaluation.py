@@ -327,7 +327,6 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
 
     if executor not in ("auto", "learned", "scripted"):
         raise ValueError(f"eval.executor={executor!r}; allowed: auto, learned, scripted")
-
     cfg_path = path.parent / "config.yaml"
     if not cfg_path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r}: its run folder has no config.yaml (train.py writes one); "
@@ -392,8 +391,7 @@ def evaluate(cfg: dict) -> dict:
                 records = run_episodes(venv, agent, episodes, progress=bar)
             per_suite = {s: summarize([r for r in records if r["suite"] == s]) for s in suite_names}
             methods.setdefault(run.method, dict(checkpoints=[]))["checkpoints"].append(
-                dict(path=str(run.path), executor=run.executor,
-                     suites=per_suite, episodes=records))
+                dict(path=str(run.path), executor=run.executor, suites=per_suite, episodes=records))
             if ev.get("oet_pictures") and run is runs[0]:
                 _oet_pictures(venv, episodes, out_dir)
     finally:
