@@ -19,6 +19,7 @@ from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
 from o3f_maniskill.agents.runner import MODES, O3FRunner
 from o3f_maniskill.agents.scripted import ScriptedExecutor
 from o3f_maniskill.config import deep_update, load_o3f_config
+from o3f_maniskill.flat_env import FlatVecEnv
 from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
 
 GPU_DEFAULT_ENVS = 2048  # ours: thousands of sub-scenes in one physx_cuda process (DESIGN.md "Hardware")
@@ -82,6 +83,12 @@ def train(cfg: dict) -> dict:
     executor_kind = train_cfg.get("executor", "learned")
     if executor_kind not in ("learned", "scripted"):
         raise ValueError(f"train.executor={executor_kind!r}; allowed: learned, scripted")
+    if (mode == "flat") != (agent["mode"] == "flat"):
+        raise ValueError(f"train.mode={mode!r} with agent {agent['name']!r} (mode {agent['mode']!r}): flat is the "
+                         "flat baseline's only mode (agent=ppo), and the O3F agents' modes are two-level")
+    if mode == "flat" and (train_cfg["executor_checkpoint"] or executor_kind == "scripted"):
+        raise ValueError(f"agent {agent['name']!r} is a flat policy (mode flat): train.executor_checkpoint and "
+                         "train.executor=scripted belong to O3F's two levels")
     if (train_cfg["executor_checkpoint"] or executor_kind == "scripted") and mode == "sequential":
         mode = "planner"  # the executor is given: only the planner's stage is left
     agent["mode"] = mode
@@ -110,11 +117,15 @@ def train(cfg: dict) -> dict:
         print("[o3f] hint: the authors' Conv3d encoder is slow to train on CPU; agent=o3f_cpu is ~20x cheaper")
 
     env_kwargs = dict(cfg["env"]["task"])
-    if o3f_cfg["rewards"]["executor"]["variant"] == "authors":
+    if o3f_cfg["rewards"]["executor"]["variant"] == "authors" and mode != "flat":
         env_kwargs["report_object_grasps"] = True  # the authors' first-grasp bonus needs per-object grasp flags
+    flat_reward = agent.get("flat_reward", "planner")
+    if mode == "flat" and flat_reward == "dense":
+        env_kwargs["reward_mode"] = "normalized_dense"  # the task's ManiSkill dense reward
     env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
     try:
-        venv = ExecutorVecEnv(env, o3f_cfg, seed=cfg["seed"])
+        venv = (FlatVecEnv(env, o3f_cfg, seed=cfg["seed"], reward=flat_reward) if mode == "flat"
+                else ExecutorVecEnv(env, o3f_cfg, seed=cfg["seed"]))
         scripted = ScriptedExecutor(agent["scripted_executor"]).check(venv) if executor_kind == "scripted" else None
         runner = O3FRunner(venv, agent, log_dir=run_dir, device=device, env_id=env_id, scripted_executor=scripted)
         if resume_ckpt is not None:

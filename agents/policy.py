@@ -33,29 +33,36 @@ def _build_actor(level_cfg: dict, obs: TensorDict, num_actions: int) -> nn.Modul
 class OptionPolicy:
     """Deterministic planner and executor actors from one checkpoint."""
 
-    def __init__(self, executor: nn.Module, planner: nn.Module, cfg: dict, device):
-        self.executor, self.planner, self.cfg, self.device = executor.eval(), planner.eval(), cfg, torch.device(device)
+    def __init__(self, executor: nn.Module, planner: nn.Module | None, cfg: dict, device):
+        self.executor, self.cfg, self.device = executor.eval(), cfg, torch.device(device)
+        self.planner = planner.eval() if planner is not None else None  # None: a flat policy (agent=ppo)
 
     @classmethod
     def load(cls, path: str | Path, venv: ExecutorVecEnv, device=None) -> "OptionPolicy":
-        """Both levels of checkpoint `path`, built for `venv`'s observations (checked against it)."""
+        """Both levels of checkpoint `path` (a flat policy's one), built for `venv`'s observations
+        (checked against it): an ExecutorVecEnv, or a FlatVecEnv for a flat policy."""
         device = device or venv.device
         state = load_checkpoint(path, device)
         cfg = state["cfg"]
+        flat = cfg["mode"] == "flat"
         exec_obs = venv.get_observations()
-        p_obs = venv.states.planner_obs(venv.scene_obs)
+        p_obs = None if flat else venv.states.planner_obs(venv.scene_obs)
         shapes = dict(env_id=venv.env.env_id, num_actions=venv.num_actions, option_dim=OPTION_DIM,
                       executor_obs={k: list(v.shape[1:]) for k, v in exec_obs.items()},
-                      planner_obs={k: list(v.shape[1:]) for k, v in p_obs.items()})
+                      planner_obs=None if flat else {k: list(v.shape[1:]) for k, v in p_obs.items()})
         check_signature(path, state["signature"], shapes, sorted(shapes))
         executor = _build_actor(cfg["executor"], exec_obs, venv.num_actions).to(device)
-        planner = _build_actor(cfg["planner"], p_obs, OPTION_DIM).to(device)
         executor.load_state_dict(state["executor"]["actor_state_dict"])
-        planner.load_state_dict(state["planner"]["actor_state_dict"])
+        planner = None
+        if not flat:
+            planner = _build_actor(cfg["planner"], p_obs, OPTION_DIM).to(device)
+            planner.load_state_dict(state["planner"]["actor_state_dict"])
         return cls(executor, planner, cfg, device)
 
     def options(self, venv: ExecutorVecEnv) -> PlannerOptions:
         """The planner as the env's option source: deterministic (Beta mean), nothing recorded."""
+        if self.planner is None:
+            raise ValueError("a flat policy (agent=ppo) has no planner: it needs no option source")
         return PlannerOptions(self.planner, None, None, venv.cfg["rewards"]["planner"], venv.max_options,
                               venv.num_envs, self.device, stochastic=False)
 
@@ -71,6 +78,8 @@ class OptionPolicy:
         out_dir.mkdir(parents=True, exist_ok=True)
         paths = {}
         for name, model in (("executor", self.executor), ("planner", self.planner)):
+            if model is None:
+                continue
             onnx_model = model.as_onnx().cpu().eval()  # its dummy inputs are CPU tensors
             path = out_dir / f"{name}.onnx"
             torch.onnx.export(onnx_model, onnx_model.get_dummy_inputs(), str(path), input_names=onnx_model.input_names,

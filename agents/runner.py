@@ -12,7 +12,9 @@ from the planner (`PlannerOptions`); the others keep going. Both levels are rsl-
 
 Modes: `executor` (sampled options, only the executor learns), `planner` (frozen deterministic
 executor, only the planner learns), `joint` (both learn from the same rollouts), `sequential`
-(executor, then planner, over one step budget: the authors' schedule).
+(executor, then planner, over one step budget: the authors' schedule), and `flat` for the flat PPO
+baseline: one level on a FlatVecEnv (o3f_maniskill/flat_env.py), acting every control step, with the
+same rollouts, PPO, logging and checkpoints as the executor level; there is no planner.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from o3f_maniskill.options import OPTION_DIM, Option
 from o3f_maniskill.rewards import planner_reward
 from o3f_maniskill.vec_env import ExecutorVecEnv, SampledOptions
 
-MODES = ("executor", "planner", "joint", "sequential")
+MODES = ("executor", "planner", "joint", "sequential", "flat")
 
 
 def build_ppo(obs: TensorDict, num_envs: int, num_actions: int, level_cfg: dict, num_steps: int, device) -> PPO:
@@ -128,25 +130,29 @@ class O3FRunner:
         self.num_steps = int(cfg["num_steps_per_env"])
         exec_obs = venv.get_observations()
         self.executor = build_ppo(exec_obs, venv.num_envs, venv.num_actions, cfg["executor"], self.num_steps, device)
+        self.flat = self.mode == "flat"
         p_cfg = cfg["planner"]
         self.decisions_per_update = int(p_cfg["decisions_per_update"])
-        p_obs = venv.states.planner_obs(venv.scene_obs)
-        one = p_obs[torch.zeros(self.decisions_per_update, dtype=torch.long, device=p_obs.device)]
-        self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device)
-        num_params = len(self._planner_params(p_obs[:1]))
-        # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
-        # the update at the end of the iteration empties it.
         self.buffer_rows = int(p_cfg["buffer_rows_per_env"])
-        # Only where the planner learns: on the GPU (thousands of envs, 1 cm voxels) it is large.
-        self.buffer = (DecisionBuffer(p_obs, OPTION_DIM, num_params, self.buffer_rows + self.num_steps + 1, device)
-                       if self.mode != "executor" else None)
-        self.planner_source = PlannerOptions(self.planner.actor, self.planner.critic, self.buffer, venv.cfg["rewards"]["planner"],
-                                             venv.max_options, venv.num_envs, device)
-        self.sampled_source = SampledOptions(venv.sampler, venv.cfg["sampler"]["options_per_episode"])
+        self.planner = self.buffer = self.planner_source = self.sampled_source = p_obs = None
+        if not self.flat:
+            p_obs = venv.states.planner_obs(venv.scene_obs)
+            one = p_obs[torch.zeros(self.decisions_per_update, dtype=torch.long, device=p_obs.device)]
+            self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device)
+            num_params = len(self._planner_params(p_obs[:1]))
+            # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
+            # the update at the end of the iteration empties it.
+            # Only where the planner learns: on the GPU (thousands of envs, 1 cm voxels) it is large.
+            self.buffer = (DecisionBuffer(p_obs, OPTION_DIM, num_params, self.buffer_rows + self.num_steps + 1, device)
+                           if self.mode != "executor" else None)
+            self.planner_source = PlannerOptions(self.planner.actor, self.planner.critic, self.buffer,
+                                                 venv.cfg["rewards"]["planner"], venv.max_options, venv.num_envs, device)
+            self.sampled_source = SampledOptions(venv.sampler, venv.cfg["sampler"]["options_per_episode"])
         self.signature = dict(env_id=env_id, num_actions=venv.num_actions, option_dim=OPTION_DIM,
                               executor_obs={k: list(v.shape[1:]) for k, v in exec_obs.items()},
-                              planner_obs={k: list(v.shape[1:]) for k, v in p_obs.items()},
-                              executor_model=_model_signature(cfg["executor"]), planner_model=_model_signature(p_cfg))
+                              planner_obs={k: list(v.shape[1:]) for k, v in p_obs.items()} if p_obs is not None else None,
+                              executor_model=_model_signature(cfg["executor"]),
+                              planner_model=_model_signature(p_cfg) if not self.flat else None)
         self.counters = dict(env_steps=0, iteration=0, planner_updates=0, decisions=0, executor_steps=0,
                              stage="executor" if self.mode == "sequential" else self.mode)
         self.episodes: deque = deque(maxlen=100)  # task success of the last 100 episodes
@@ -163,6 +169,9 @@ class O3FRunner:
             return self.planner.actor.output_distribution_params
 
     def _levels_learning(self, total_steps: int) -> tuple[bool, bool]:
+        if self.flat:
+            self.counters["stage"] = "flat"
+            return True, False
         if self.mode == "sequential":
             switch = int(self.cfg["executor_fraction"] * total_steps)
             self.counters["stage"] = "executor" if self.counters["env_steps"] < switch else "planner"
@@ -177,7 +186,7 @@ class O3FRunner:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        return dict(executor=self.executor.save(), planner=self.planner.save(), cfg=self.cfg,
+        return dict(executor=self.executor.save(), planner=self.planner.save() if self.planner else None, cfg=self.cfg,
                     counters=dict(self.counters), signature=self.signature, history=self.history)
 
     def save(self, path: str | Path | None = None) -> Path:
@@ -187,12 +196,16 @@ class O3FRunner:
             prune_checkpoints(self.log_dir, int(self.cfg.get("keep_checkpoints", 0)))
         return saved
 
-    def load(self, path: str | Path, levels=("executor", "planner"), counters: bool = True) -> dict:
-        """Load both levels (or some) with optimiser states and, for a resume, the counters."""
+    def load(self, path: str | Path, levels=None, counters: bool = True) -> dict:
+        """Load both levels (default; flat: its one) or some, with optimiser states and, for a resume,
+        the counters."""
+        levels = levels or (("executor",) if self.flat else ("executor", "planner"))
+        if self.flat and "planner" in levels:
+            raise ValueError("a flat policy has no planner to load")
         state = load_checkpoint(path, self.device)
         # The executor is universal (paper V): one trained on O3FGrasp-v0 serves O3FCollect-v0 as long
         # as its observations and actions match; a planner belongs to its task.
-        keys = ["num_actions", "option_dim"] + (["env_id"] if "planner" in levels else [])
+        keys = ["num_actions", "option_dim"] + (["env_id"] if "planner" in levels or self.flat else [])
         keys += [f"{lv}_{part}" for lv in levels for part in ("obs", "model")]
         check_signature(path, state["signature"], self.signature, keys)
         for level in levels:
@@ -264,11 +277,12 @@ class O3FRunner:
 
     def _iteration(self, learn_executor: bool, learn_planner: bool) -> dict:
         venv, ex = self.venv, self.executor
-        self.planner_source.stochastic = learn_planner  # before the switch: its first decisions count too
-        self.planner_source.buffer = self.buffer if learn_planner else None
-        self._use_source(self.sampled_source if self.counters["stage"] == "executor" else self.planner_source)
+        if not self.flat:
+            self.planner_source.stochastic = learn_planner  # before the switch: its first decisions count too
+            self.planner_source.buffer = self.buffer if learn_planner else None
+            self._use_source(self.sampled_source if self.counters["stage"] == "executor" else self.planner_source)
+            self.planner.eval_mode()
         ex.eval_mode()  # rollouts with BatchNorm's running statistics, as SB3 (the authors' library) did
-        self.planner.eval_mode()
         t0 = time.time()
         obs = venv.get_observations()
         steps = 0

@@ -81,13 +81,15 @@ def build_test_set(env_cfg: dict, seed: int, episodes: int, fixed_episodes: int,
 # ---------------------------------------------------------------------- running episodes
 class O3FAgent:
     """An option policy for `run_episodes`: the checkpoint's planner picks options; its executor (or
-    the scripted one it was trained over) moves the robot."""
+    the scripted one it was trained over) moves the robot. A flat policy (agent=ppo, on a FlatVecEnv)
+    has no planner: its one level acts every control step."""
 
     def __init__(self, policy, scripted=None, stochastic: bool = False):
         self.policy, self.scripted, self.stochastic = policy, scripted, stochastic
 
     def begin(self, venv) -> None:
-        venv.restart(self.policy.options(venv))
+        if self.policy.planner is not None:
+            venv.restart(self.policy.options(venv))
 
     def act(self, venv, obs):
         return self.scripted(venv) if self.scripted is not None else self.policy.act(obs, self.stochastic)
@@ -348,9 +350,19 @@ def _make_agent(run: Run, venv, ev: dict) -> O3FAgent:
     from o3f_maniskill.agents.policy import OptionPolicy
     from o3f_maniskill.agents.scripted import ScriptedExecutor
 
-    policy = OptionPolicy.load(run.path, venv)
+    policy = OptionPolicy.load(run.path, venv)  # venv: _make_venv's
     scripted = ScriptedExecutor(run.agent["scripted_executor"]).check(venv) if run.executor == "scripted" else None
     return O3FAgent(policy, scripted, bool(ev["stochastic"]))
+
+
+def _make_venv(run: Run, env, seed: int):
+    """The MDP the run's policy acts on: an ExecutorVecEnv (O3F), a FlatVecEnv (flat baselines)."""
+    from o3f_maniskill.flat_env import FlatVecEnv
+    from o3f_maniskill.vec_env import ExecutorVecEnv
+
+    if run.agent["mode"] == "flat":
+        return FlatVecEnv(env, run.o3f, seed=seed, reward=run.agent.get("flat_reward", "planner"))
+    return ExecutorVecEnv(env, run.o3f, seed=seed, deploy=True)
 
 
 def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int) -> Path:
@@ -366,7 +378,7 @@ def evaluate(cfg: dict) -> dict:
     from tqdm import tqdm
 
     from o3f_maniskill.agents.launch import resolve_backend
-    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+    from o3f_maniskill.vec_env import make_vec_env
 
     env_cfg, ev, seed = cfg["env"], cfg["eval"], cfg["seed"]
     env_id = env_cfg["env_id"]
@@ -384,7 +396,7 @@ def evaluate(cfg: dict) -> dict:
     env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
     try:
         for run in runs:
-            venv = ExecutorVecEnv(env, run.o3f, seed=seed, deploy=True)
+            venv = _make_venv(run, env, seed)
             agent = _make_agent(run, venv, ev)
             with tqdm(total=len(episodes), desc=f"eval {run.path.parent.name}/{run.path.name}", unit="ep",
                       disable=not ev.get("progress", True)) as bar:
@@ -437,7 +449,7 @@ def record_videos(cfg: dict, run: Run, video_dir: Path, backend: str, device: st
     """The first `eval.video_episodes` test episodes of each video suite, rendered with the options
     drawn in: one mp4 per episode on CPU workers, a grid of envs per suite on the GPU."""
     from o3f_maniskill.video import option_recorder
-    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+    from o3f_maniskill.vec_env import make_vec_env
 
     env_cfg, ev = cfg["env"], cfg["eval"]
     suites = ev.get("video_suites") or list(env_cfg.get("table_columns", [])) or list(env_cfg["test_suites"])
@@ -452,7 +464,7 @@ def record_videos(cfg: dict, run: Run, video_dir: Path, backend: str, device: st
                        human_render_camera_configs=dict(width=int(width), height=int(height)), **env_kwargs)
     videos = []
     try:
-        venv = ExecutorVecEnv(env, run.o3f, seed=cfg["seed"], deploy=True)
+        venv = _make_venv(run, env, cfg["seed"])
         agent = _make_agent(run, venv, ev)
         for suite in suites:
             records = run_episodes(venv, agent, [e for e in episodes if e.suite == suite], before_step=_overlay)
@@ -471,16 +483,19 @@ def record_videos(cfg: dict, run: Run, video_dir: Path, backend: str, device: st
 
 
 def _overlay(venv, running: list) -> None:
-    option = venv.option
-    goal, obj = option.goal.cpu().tolist(), option.object_index.cpu().tolist()
-    count = venv.options_in_episode.cpu().tolist()
+    option = getattr(venv, "option", None)  # a flat policy's env has none: caption only
+    n = venv.num_envs
+    goal = option.goal.cpu().tolist() if option is not None else [None] * n
+    obj = option.object_index.cpu().tolist() if option is not None else [None] * n
+    count = venv.options_in_episode.cpu().tolist() if option is not None else venv.episode_length_buf.cpu().tolist()
     overlays = []
     for i, e in enumerate(running):
         if e is None:
             overlays.append(dict(goal=goal[i], object_index=obj[i], caption=None, name=None))
             continue
         scene = e.suite if e.suite == e.level else f"{e.suite} ({e.level})"
-        caption = f"{scene} ep {e.index} | option {count[i]}/{venv.max_options}"
+        where = f"option {count[i]}/{venv.max_options}" if option is not None else f"step {count[i]}"
+        caption = f"{scene} ep {e.index} | {where}"
         overlays.append(dict(goal=goal[i], object_index=obj[i], caption=caption, name=f"{e.suite}_ep{e.index:03d}"))
     venv.env.set_wrapper_attr("overlay", overlays)
 

@@ -359,11 +359,7 @@ class ExecutorVecEnv(VecEnv):
         return self.states.executor_obs(self._obs, self.option)
 
     def step(self, actions: torch.Tensor):
-        if actions.shape != (self.num_envs, self.num_actions):
-            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
-        if not torch.isfinite(actions).all():
-            bad = (~torch.isfinite(actions)).any(dim=1).nonzero().flatten().tolist()
-            raise ValueError(f"actions must be finite; NaN or inf in envs {bad}")
+        check_actions(actions, self.num_envs, self.num_actions)
         obs, _, term, trunc, info, final = self.env.step(actions.clamp(-1, 1))
         st = self._state
         self.episode_length_buf = self.episode_length_buf + 1
@@ -428,6 +424,15 @@ class ExecutorVecEnv(VecEnv):
             log["/episode/options"] = ended_episode_options[new_episode].float().mean()
         extras = {"time_outs": time_outs, "log": log, "options": outcome, "episodes": episodes}
         return self.get_observations(), reward, option_over, extras
+
+
+def check_actions(actions: torch.Tensor, num_envs: int, num_actions: int) -> None:
+    """A clear error for actions of the wrong shape or with NaN / inf (which envs)."""
+    if actions.shape != (num_envs, num_actions):
+        raise ValueError(f"actions must have shape ({num_envs}, {num_actions}), got {tuple(actions.shape)}")
+    if not torch.isfinite(actions).all():
+        bad = (~torch.isfinite(actions)).any(dim=1).nonzero().flatten().tolist()
+        raise ValueError(f"actions must be finite; NaN or inf in envs {bad}")
 
 
 def _rates(over: torch.Tensor, prefix: str, **flags: torch.Tensor) -> dict:

@@ -91,6 +91,10 @@ class OptionRecorder(RecordEpisode):
             if ov is None:
                 continue
             img = frames[j]
+            if ov.get("goal") is None:  # no option (a flat policy): the caption alone
+                if captions[j]:
+                    _caption(img, captions[j])
+                continue
             k = int(ov["object_index"])
             corners = centers[i, k] + (_CORNERS * half[k]) @ quaternion_to_matrix(quats[i, k]).T
             uv = project(corners[None], params["intrinsic"][i:i + 1], params["extrinsic"][i:i + 1])[0, :, :2]

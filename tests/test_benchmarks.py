@@ -47,3 +47,11 @@ def test_learning_smoke_runs_both_phases_and_writes_json_and_png(tmp_path):
     assert r["planner"]["random"]["options_from"] == "random"
     assert "train.executor=scripted" in r["scripted"]["overrides"]
     assert (out / "learning_smoke.png").stat().st_size > 1000
+
+
+def test_flat_ppo_throughput_writes_train_and_sim_rates(tmp_path):
+    out = tmp_path / "flat.json"
+    _run("flat_ppo_throughput.py", "--seconds", "4", "--num-envs", "1", "--out", str(out))
+    r = json.loads(out.read_text())
+    assert r["agent"] == "ppo_cpu" and r["iterations"] >= 1 and r["train_env_steps_per_s"] > 0
+    assert r["train_over_sim"] == r["train_env_steps_per_s"] / r["sim_only_env_steps_per_s"]

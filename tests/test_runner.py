@@ -47,7 +47,7 @@ def params(alg):
     return torch.cat([p.detach().flatten().clone() for p in alg.actor.parameters()])
 
 
-@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("mode", [m for m in MODES if m != "flat"])  # flat: tests/test_flat_ppo.py (a FlatVecEnv)
 def test_each_mode_trains_two_iterations_and_writes_logs_and_checkpoints(env, tmp_path, mode):
     runner = make_runner(env, mode, tmp_path)
     ex0, pl0 = params(runner.executor), params(runner.planner)

@@ -1,0 +1,14 @@
+# Flat PPO on CPU workers: agent/ppo.yaml's baseline with agent/o3f_cpu.yaml's cheap encoder, so it
+# compares with agent=o3f_cpu as agent=ppo does with agent=o3f.
+defaults:
+  - o3f_cpu
+  - _self_
+
+name: ppo_cpu
+method: PPO
+mode: flat
+flat_reward: planner        # planner | dense, as agent/ppo.yaml
+executor:
+  obs_groups:
+    actor: [oet, joints, task]
+    critic: [oet, joints, task]
