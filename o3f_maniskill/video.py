@@ -38,8 +38,8 @@ def project(points: torch.Tensor, intrinsic: torch.Tensor, extrinsic: torch.Tens
 
 
 def outcome_of(info: dict | None, i: int) -> str:
-    """How env i's episode ended, from the last step's info; a reset nobody asked the task for
-    (no success, failure or time limit) is the option planner's decision limit."""
+    """How env i's episode ended, from the last step's info: success, a failure, or else a limit
+    (the option planner's decisions, or the episode's steps), reported as "decision limit"."""
     if info is None:
         return "decision limit"
     flag = lambda k: bool(common.to_numpy(info[k]).reshape(-1)[i]) if k in info else False  # noqa: E731
