@@ -167,6 +167,7 @@ class BatchedEnv:
                         and isinstance(entry[1], dict)):
                     raise ValueError(f"plan_episodes: entry {entry!r} must be a (seed: int, reset options: dict) tuple")
             plan = [(int(s), dict(o)) for s, o in plan]
+            self._plan_keys = [json.dumps(o, sort_keys=True) for _, o in plan]  # reset groups (GPU)
         self._plan = plan
         if self.backend == "cpu":
             self._env.set_attr("next_episode", plan if plan is not None else [None] * self.num_envs)
@@ -190,7 +191,7 @@ class BatchedEnv:
         ids = range(self.num_envs) if env_idx is None else env_idx.tolist()
         groups: dict[str, list[int]] = {}
         for i in ids:
-            groups.setdefault(json.dumps(self._plan[i][1], sort_keys=True), []).append(i)
+            groups.setdefault(self._plan_keys[i], []).append(i)
         all_seeds = [s for s, _ in self._plan]
         if self._last_obs is None:  # ManiSkill's first reset builds the scene: it must cover all envs
             self._env.reset(seed=all_seeds)

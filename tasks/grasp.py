@@ -7,11 +7,10 @@ import math
 import torch
 
 from mani_skill.utils.registration import register_env
-from mani_skill.utils.structs import Actor
 
 from o3f_maniskill.config import task_defaults
 from o3f_maniskill.tasks.layouts import grasp_layout_tensors
-from o3f_maniskill.tasks.table import ClutterTableEnv, Layout, SlotSpec, place_clear, table_candidates
+from o3f_maniskill.tasks.table import LiftTargetEnv, Layout, SlotSpec, place_clear, table_candidates
 
 LEVELS = ("easy", "medium", "hard")
 # Obstacle kinds, in the order their slots are filled after the target (slot 0).
@@ -24,7 +23,7 @@ _DEFAULTS = task_defaults("O3FGrasp-v0", {})
 
 
 @register_env("O3FGrasp-v0", max_episode_steps=_DEFAULTS["max_options"] * _DEFAULTS["option_steps"])
-class O3FGraspEnv(ClutterTableEnv):
+class O3FGraspEnv(LiftTargetEnv):
     """
     **Task Description:**
     A Panda must grasp the cyan target cube and lift it while grey obstacle cubes block it: stacked
@@ -60,7 +59,6 @@ class O3FGraspEnv(ClutterTableEnv):
     """
 
     ENV_ID = "O3FGrasp-v0"
-    target: Actor
 
     def _check_cfg(self):
         super()._check_cfg()
@@ -83,15 +81,9 @@ class O3FGraspEnv(ClutterTableEnv):
 
     def _load_scene(self, options: dict):
         super()._load_scene(options)
-        self.target = self.objects[0]
-        self.target_start_z = torch.zeros(self.num_envs, device=self.device)
         self._layouts = grasp_layout_tensors(self.cfg, self.num_slots, self.device)
         counts = [[self.cfg["levels"][lv][k] for k in _KINDS] for lv in LEVELS]
         self._count_ranges = torch.tensor(counts, dtype=torch.long, device=self.device)  # (3 levels, 4 kinds, lo/hi)
-
-    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        super()._initialize_episode(env_idx, options)
-        self.target_start_z[env_idx] = self.target.pose.p[env_idx, 2]
 
     # ------------------------------------------------------------------ layouts
     def _sample_layout(self, env_idx: torch.Tensor, options: dict) -> Layout:
@@ -192,18 +184,7 @@ class O3FGraspEnv(ClutterTableEnv):
         active[:, 0] = True
         return Layout(positions[:, :n], quats[:, :n], active[:, :n], torch.zeros(b, dtype=torch.long, device=dev), level)
 
-    # ------------------------------------------------------------------ success, obs, reward
-    def evaluate(self):
-        centers, _ = self.object_poses()
-        target_z = centers[:, 0, 2]
-        h = self.cfg["cube_half_size"]
-        grasped = self.agent.is_grasping(self.target) & self.fresh_contacts()
-        lifted = (target_z - h >= self.cfg["lift_height"]) & (target_z - self.target_start_z >= self.cfg["lift_min_rise"])
-        info = self._failure_checks(centers)
-        info.update(success=grasped & lifted & ~info["fail"], grasped=grasped, lifted=lifted, level=self.level.clone())
-        return info
-
-    # ------------------------------------------------------------------ O3F task hooks
+    # ------------------------------------------------------------------ O3F task hooks, reward
     def o3f_task_info(self) -> torch.Tensor:
         """Target position (3), its height above its start (1), active objects / slots (1), highest
         object top above the table (1), target grasped (1)."""
@@ -215,29 +196,6 @@ class O3FGraspEnv(ClutterTableEnv):
         return torch.cat([target, (target[:, 2] - self.target_start_z)[:, None],
                           self.object_active.float().mean(dim=1, keepdim=True), tops.amax(dim=1, keepdim=True),
                           grasped[:, None]], dim=1)
-
-    def o3f_task_goal(self) -> torch.Tensor:
-        """The lift goal: above the target, its bottom `lift_height` (+1 cm) over the table."""
-        goal = self.target.pose.p.clone()
-        goal[:, 2] = self.cfg["cube_half_size"] + self.cfg["lift_height"] + 0.01
-        return goal
-
-    def o3f_task_progress(self, info: dict) -> torch.Tensor:
-        """Paper IV-C: in blocked-object grasping r_task indicates whether the target is grasped."""
-        return info["grasped"].float()
-
-    def _get_obs_extra(self, info: dict):
-        obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
-        if self.obs_mode_struct.use_state:
-            p, q = self.object_poses()
-            obs.update(
-                target_pose=self.target.pose.raw_pose,
-                tcp_to_target=self.target.pose.p - self.agent.tcp.pose.p,
-                object_poses=torch.cat([p, q], dim=-1).flatten(1),
-                object_active=self.object_active.float(),
-                is_grasped=info["grasped"].float(),
-            )
-        return obs
 
     def compute_dense_reward(self, obs, action, info: dict):
         # Reach, grasp, lift, as ManiSkill's PickCube: up to 4, 5 on success, -1 on failure.

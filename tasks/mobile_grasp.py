@@ -8,10 +8,9 @@ import torch
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
 from mani_skill.utils.registration import register_env
-from mani_skill.utils.structs import Actor
 
 from o3f_maniskill.config import task_defaults
-from o3f_maniskill.tasks.table import ClutterTableEnv, Layout, SlotSpec, place_clear
+from o3f_maniskill.tasks.table import Layout, LiftTargetEnv, SlotSpec, place_clear
 
 TARGET_COLOR = (1.0, 0.55, 0.0, 1.0)  # orange juice
 OBSTACLE_COLORS = ((0.55, 0.55, 0.55, 1.0), (0.35, 0.45, 0.6, 1.0), (0.5, 0.4, 0.3, 1.0))
@@ -22,7 +21,7 @@ _DEFAULTS = task_defaults("O3FMobileGrasp-v0", {})
 
 
 @register_env("O3FMobileGrasp-v0", max_episode_steps=_DEFAULTS["max_options"] * _DEFAULTS["option_steps"])
-class O3FMobileGraspEnv(ClutterTableEnv):
+class O3FMobileGraspEnv(LiftTargetEnv):
     """
     **Task Description:**
     A Fetch (mobile base, 7-DoF arm, parallel gripper) starts away from the table and must grasp the
@@ -54,7 +53,6 @@ class O3FMobileGraspEnv(ClutterTableEnv):
 
     ENV_ID = "O3FMobileGrasp-v0"
     SUPPORTED_ROBOTS = ["fetch"]
-    target: Actor
 
     def _check_cfg(self):
         super()._check_cfg()
@@ -91,8 +89,6 @@ class O3FMobileGraspEnv(ClutterTableEnv):
 
     def _load_scene(self, options: dict):
         super()._load_scene(options)
-        self.target = self.objects[0]
-        self.target_start_z = torch.zeros(self.num_envs, device=self.device)
         centers, halves = self._basket_walls()
         self._fixture_c = torch.tensor(centers, dtype=torch.float32, device=self.device)
         self._fixture_h = torch.tensor(halves, dtype=torch.float32, device=self.device)
@@ -107,6 +103,8 @@ class O3FMobileGraspEnv(ClutterTableEnv):
         lim = super().o3f_joint_limits()
         lim[:BASE_JOINTS] = torch.tensor(self.cfg["base_limits"], dtype=lim.dtype, device=lim.device)
         self._joint_limits = lim
+        names = [j.name for j in self.agent.robot.get_active_joints()]
+        self._arm_joints = torch.tensor([n in self.agent.arm_joint_names for n in names], device=self.device)
 
     def _basket_walls(self) -> tuple[list, list]:
         """Bottom and four walls of the basket as (centre, half size) boxes."""
@@ -135,14 +133,8 @@ class O3FMobileGraspEnv(ClutterTableEnv):
         dx, dy = self.cfg["base_start_offset"]
         noise = torch.tensor(self.cfg["base_start_noise"], device=self.device)
         qpos[:, :BASE_JOINTS] = torch.tensor([dx, dy, 0.0], device=self.device) + (2 * u[:, :BASE_JOINTS] - 1) * noise
-        arm = torch.tensor([n in self.agent.arm_joint_names for n in self._joint_names()], device=self.device)
         arm_noise = (2 * u[:, BASE_JOINTS:] - 1) * self.cfg["robot_init_qpos_noise"]
-        qpos = torch.where(arm, qpos + arm_noise, qpos)
-        self.agent.reset(qpos)
-        self.target_start_z[env_idx] = self.target.pose.p[env_idx, 2]
-
-    def _joint_names(self) -> list[str]:
-        return [j.name for j in self.agent.robot.get_active_joints()]
+        self.agent.reset(torch.where(self._arm_joints, qpos + arm_noise, qpos))
 
     # ------------------------------------------------------------------ layouts
     def _sample_layout(self, env_idx: torch.Tensor, options: dict) -> Layout:
@@ -220,17 +212,7 @@ class O3FMobileGraspEnv(ClutterTableEnv):
         return Layout(positions, _upright(b, n, dev), active, torch.zeros(b, dtype=torch.long, device=dev),
                       torch.zeros(b, dtype=torch.long, device=dev))
 
-    # ------------------------------------------------------------------ success
-    def evaluate(self):
-        centers, _ = self.object_poses()
-        bottom = centers[:, 0, 2] - self.object_half_sizes[0, 2]
-        grasped = self.agent.is_grasping(self.target) & self.fresh_contacts()
-        lifted = (bottom >= self.cfg["lift_height"]) & (centers[:, 0, 2] - self.target_start_z >= self.cfg["lift_min_rise"])
-        info = self._failure_checks(centers)
-        info.update(success=grasped & lifted & ~info["fail"], grasped=grasped, lifted=lifted, level=self.level.clone())
-        return info
-
-    # ------------------------------------------------------------------ O3F task hooks
+    # ------------------------------------------------------------------ O3F task hooks, reward
     def o3f_task_info(self) -> torch.Tensor:
         """Bottle position (3), its rise above its start (1), active objects / slots (1), bottle grasped
         (1), the base's pose (x, y, cos yaw, sin yaw) in the world (4)."""
@@ -242,25 +224,6 @@ class O3FMobileGraspEnv(ClutterTableEnv):
         return torch.cat([bottle, (bottle[:, 2] - self.target_start_z)[:, None],
                           self.object_active.float().mean(dim=1, keepdim=True), grasped[:, None],
                           base.p[:, :2], torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]], dim=1)
-
-    def o3f_task_goal(self) -> torch.Tensor:
-        """The lift goal: the bottle raised until its bottom is `lift_height` (+1 cm) over the table."""
-        goal = self.target.pose.p.clone()
-        goal[:, 2] = self.object_half_sizes[0, 2] + self.cfg["lift_height"] + 0.01
-        return goal
-
-    def o3f_task_progress(self, info: dict) -> torch.Tensor:
-        """As O3FGrasp-v0: r_task indicates whether the bottle is grasped."""
-        return info["grasped"].float()
-
-    def _get_obs_extra(self, info: dict):
-        obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
-        if self.obs_mode_struct.use_state:
-            p, q = self.object_poses()
-            obs.update(target_pose=self.target.pose.raw_pose, tcp_to_target=self.target.pose.p - self.agent.tcp.pose.p,
-                       object_poses=torch.cat([p, q], dim=-1).flatten(1), object_active=self.object_active.float(),
-                       is_grasped=info["grasped"].float())
-        return obs
 
     def compute_dense_reward(self, obs, action, info: dict):
         # Reach, grasp, lift (ours, for flat baselines): up to 4, 5 on success, -1 on failure.

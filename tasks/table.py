@@ -383,3 +383,52 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         collision = (self.robot_table_contact_force() > self.cfg["table_collision_force"]) & self.fresh_contacts()
         return dict(fail=dropped | collision, fail_dropped=dropped, fail_table_collision=collision)
 
+
+
+class LiftTargetEnv(ClutterTableEnv):
+    """A clutter task whose goal is to grasp the target (slot 0) and lift it (O3FGrasp-v0,
+    O3FMobileGrasp-v0): success, the planner's lift goal and r_task, the state obs extras."""
+
+    target: Actor
+
+    def _load_scene(self, options: dict):
+        super()._load_scene(options)
+        self.target = self.objects[0]
+        self.target_start_z = torch.zeros(self.num_envs, device=self.device)
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        super()._initialize_episode(env_idx, options)
+        self.target_start_z[env_idx] = self.target.pose.p[env_idx, 2]
+
+    def evaluate(self):
+        centers, _ = self.object_poses()
+        target_z = centers[:, 0, 2]
+        grasped = self.agent.is_grasping(self.target) & self.fresh_contacts()
+        lifted = ((target_z - self.object_half_sizes[0, 2] >= self.cfg["lift_height"])
+                  & (target_z - self.target_start_z >= self.cfg["lift_min_rise"]))
+        info = self._failure_checks(centers)
+        info.update(success=grasped & lifted & ~info["fail"], grasped=grasped, lifted=lifted, level=self.level.clone())
+        return info
+
+    def o3f_task_goal(self) -> torch.Tensor:
+        """The lift goal: above the target, its bottom `lift_height` (+1 cm) over the table."""
+        goal = self.target.pose.p.clone()
+        goal[:, 2] = self.object_half_sizes[0, 2] + self.cfg["lift_height"] + 0.01
+        return goal
+
+    def o3f_task_progress(self, info: dict) -> torch.Tensor:
+        """Paper IV-C: in blocked-object grasping r_task indicates whether the target is grasped."""
+        return info["grasped"].float()
+
+    def _get_obs_extra(self, info: dict):
+        obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
+        if self.obs_mode_struct.use_state:
+            p, q = self.object_poses()
+            obs.update(
+                target_pose=self.target.pose.raw_pose,
+                tcp_to_target=self.target.pose.p - self.agent.tcp.pose.p,
+                object_poses=torch.cat([p, q], dim=-1).flatten(1),
+                object_active=self.object_active.float(),
+                is_grasped=info["grasped"].float(),
+            )
+        return obs

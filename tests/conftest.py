@@ -55,3 +55,19 @@ def settle(env, steps=5):
 
 def as_np(x):
     return np.asarray(x.detach().cpu() if isinstance(x, torch.Tensor) else x)
+
+
+class Plan:
+    """An option source that replays fixed 6-D options in order (a stand-in planner)."""
+
+    options_per_episode = 1000  # the plan never ends an episode itself
+
+    def __init__(self, options):
+        self.options, self.next = options, 0
+
+    def next_options(self, venv, obs, mask, new_episode, outcome, current):
+        if not mask.any():
+            return current
+        o = torch.tensor([self.options[min(self.next, len(self.options) - 1)]])
+        self.next += 1
+        return venv.space.map(o, obs)

@@ -10,7 +10,7 @@ import o3f_maniskill  # noqa: F401
 from o3f_maniskill.agents.scripted import ScriptedExecutor
 from o3f_maniskill.config import load_agent_config, load_env_config, load_o3f_config
 from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
-from conftest import hold_action, move_tcp, settle
+from conftest import Plan, hold_action, move_tcp, settle
 
 CFG = load_env_config("O3FCollect-v0")["task"]
 
@@ -109,22 +109,6 @@ def test_fail_dropped_and_fail_table_collision(env):
     tcp = u.agent.tcp.pose.p[0].clone()
     info = move_tcp(env, [tcp[0], tcp[1], -0.05], gripper=1.0, steps=80)  # press into the table
     assert info["fail_table_collision"].item() and not info["fail_dropped"].item()
-
-
-class Plan:
-    """Fixed 6-D options in order (a stand-in planner)."""
-
-    options_per_episode = 1000
-
-    def __init__(self, options):
-        self.options, self.next = options, 0
-
-    def next_options(self, venv, obs, mask, new_episode, outcome, current):
-        if not mask.any():
-            return current
-        o = torch.tensor([self.options[min(self.next, len(self.options) - 1)]])
-        self.next += 1
-        return venv.space.map(o, obs)
 
 
 def test_option_map_and_r_task_is_the_change_of_the_count_inside():

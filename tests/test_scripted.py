@@ -1,27 +1,10 @@
 """The scripted pick-and-place executor on the real simulator: it carries out a planner's two-step
 plan on a fixed easy layout (unstack the blocker, then grasp and lift the target: task success)."""
 
-import torch
-
 from o3f_maniskill.agents.scripted import ScriptedExecutor
 from o3f_maniskill.config import load_agent_config, load_o3f_config
 from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
-
-
-class Plan:
-    """An option source that replays fixed 6-D options in order (a stand-in planner)."""
-
-    options_per_episode = 1000  # the plan never ends an episode itself
-
-    def __init__(self, options):
-        self.options, self.next = options, 0
-
-    def next_options(self, venv, obs, mask, new_episode, outcome, current):
-        if not mask.any():
-            return current
-        o = torch.tensor([self.options[min(self.next, len(self.options) - 1)]])
-        self.next += 1
-        return venv.space.map(o, obs)
+from conftest import Plan
 
 
 def test_scripted_executor_unstacks_then_lifts_the_target():
