@@ -21,6 +21,7 @@ from o3f_maniskill.agents.scripted import ScriptedExecutor
 from o3f_maniskill.config import deep_update, load_o3f_config
 from o3f_maniskill.flat_env import FlatVecEnv
 from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+from o3f_maniskill.primitives import PrimitiveVecEnv
 
 GPU_DEFAULT_ENVS = 2048  # ours: thousands of sub-scenes in one physx_cuda process (DESIGN.md "Hardware")
 
@@ -78,6 +79,11 @@ def train(cfg: dict) -> dict:
     cfg = copy.deepcopy(cfg)
     env_id, train_cfg, agent = cfg["env"]["env_id"], cfg["train"], cfg["agent"]
     mode = train_cfg["mode"]
+    if (mode == "vpg") != (agent["mode"] == "vpg"):
+        raise ValueError(f"train.mode={mode!r} with agent {agent['name']!r} (mode {agent['mode']!r}): vpg is the VPG "
+                         "baseline's only mode (agent=vpg)")
+    if mode == "vpg":
+        return train_vpg(cfg)
     if mode not in MODES:
         raise ValueError(f"train.mode={mode!r}; allowed: {MODES}")
     executor_kind = train_cfg.get("executor", "learned")
@@ -93,10 +99,7 @@ def train(cfg: dict) -> dict:
         mode = "planner"  # the executor is given: only the planner's stage is left
     agent["mode"] = mode
     backend, num_envs, device = resolve_backend(train_cfg)
-    if not isinstance(cfg["seed"], int) or not 0 <= cfg["seed"] <= 2**31 - 1 - num_envs:
-        # env i starts from seed + i; eval.py's test episodes use seeds from 2**31 up (evaluation.py)
-        raise ValueError(f"seed={cfg['seed']!r}: training seeds must be ints in 0..{2**31 - 1 - num_envs} "
-                         "(with this many envs), below eval.py's test-set seeds")
+    _check_seed(cfg["seed"], num_envs)
     preset = cfg["o3f_preset"]
     if preset == "auto":
         preset = "cpu" if backend == "cpu" else "default"
@@ -137,6 +140,55 @@ def train(cfg: dict) -> dict:
         run_dir.mkdir(parents=True, exist_ok=True)
         resolved = dict(cfg, o3f=o3f_cfg, o3f_preset=preset, train=dict(train_cfg, backend=backend, num_envs=num_envs,
                                                                           device=device, mode=mode))
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False))
+        summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)),
+                               time_limit_s=train_cfg.get("time_limit_s"))
+    finally:
+        env.close()
+    summary.update(env_id=env_id, backend=backend, num_envs=num_envs, run_dir=str(run_dir))
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    print("[o3f] " + ", ".join(f"{k}={_short(v)}" for k, v in summary.items()))
+    return summary
+
+
+def _check_seed(seed, num_envs: int) -> None:
+    if not isinstance(seed, int) or not 0 <= seed <= 2**31 - 1 - num_envs:
+        # env i starts from seed + i; eval.py's test episodes use seeds from 2**31 up (evaluation.py)
+        raise ValueError(f"seed={seed!r}: training seeds must be ints in 0..{2**31 - 1 - num_envs} "
+                         "(with this many envs), below eval.py's test-set seeds")
+
+
+def train_vpg(cfg: dict) -> dict:
+    """agent=vpg: VPG's DQN over push and grasp primitives (agents/vpg.py) on the same task and budget."""
+    from o3f_maniskill.agents.vpg import VPGRunner
+
+    env_id, train_cfg, agent = cfg["env"]["env_id"], cfg["train"], cfg["agent"]
+    if train_cfg["executor_checkpoint"] or train_cfg.get("executor", "learned") == "scripted":
+        raise ValueError("agent 'vpg' has no option executor: train.executor_checkpoint and train.executor=scripted "
+                         "belong to O3F's two levels")
+    backend, num_envs, device = resolve_backend(train_cfg)
+    _check_seed(cfg["seed"], num_envs)
+    preset = cfg["o3f_preset"]
+    if preset == "auto":
+        preset = "cpu" if backend == "cpu" else "default"
+    o3f_cfg = deep_update(load_o3f_config(preset), cfg.get("o3f") or {})
+    if train_cfg.get("torch_threads"):
+        torch.set_num_threads(int(train_cfg["torch_threads"]))
+    run_dir, resume_ckpt = resolve_run_dir(cfg, env_id)
+    torch.manual_seed(cfg["seed"])
+    print(f"[o3f] {env_id}: VPG, backend {backend}, {num_envs} envs, Q-nets on {device}, "
+          f"{o3f_cfg['oet']['voxel_size'] * 100:g} cm heightmap pixels; run folder {run_dir}")
+    env_kwargs = dict(cfg["env"]["task"], control_mode=agent["control_mode"])
+    env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
+    try:
+        venv = PrimitiveVecEnv(env, o3f_cfg, agent["primitives"], seed=cfg["seed"])
+        runner = VPGRunner(venv, agent, log_dir=run_dir, device=device, env_id=env_id, seed=cfg["seed"])
+        if resume_ckpt is not None:
+            runner.load(resume_ckpt)
+            print(f"[o3f] resumed from {resume_ckpt} at {runner.counters['env_steps']} env steps")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        resolved = dict(cfg, o3f=o3f_cfg, o3f_preset=preset, train=dict(train_cfg, backend=backend, num_envs=num_envs,
+                                                                          device=device, mode="vpg"))
         (run_dir / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False))
         summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)),
                                time_limit_s=train_cfg.get("time_limit_s"))

@@ -108,7 +108,7 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
 
     # A PhysX scene that has never stepped steps differently (2e-5 after 60 steps, measured) from one
     # that has: one step first, so that no test episode is the odd one out for running first.
-    env.step(torch.zeros(n, venv.num_actions, device=venv.device))
+    env.step(torch.zeros(n, env.action_dim, device=venv.device))
     env.plan_episodes(plan(running))
     agent.begin(venv)
     obs = venv.reset()
@@ -346,9 +346,13 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
     return Run(path, method, cfg["o3f"], executor, agent)
 
 
-def _make_agent(run: Run, venv, ev: dict) -> O3FAgent:
+def _make_agent(run: Run, venv, ev: dict, env_id: str):
     from o3f_maniskill.agents.policy import OptionPolicy
     from o3f_maniskill.agents.scripted import ScriptedExecutor
+    from o3f_maniskill.agents.vpg import VPGAgent
+
+    if run.agent["mode"] == "vpg":
+        return VPGAgent.load(run.path, venv, run.agent, env_id)
 
     policy = OptionPolicy.load(run.path, venv)  # venv: _make_venv's
     scripted = ScriptedExecutor(run.agent["scripted_executor"]).check(venv) if run.executor == "scripted" else None
@@ -356,13 +360,24 @@ def _make_agent(run: Run, venv, ev: dict) -> O3FAgent:
 
 
 def _make_venv(run: Run, env, seed: int):
-    """The MDP the run's policy acts on: an ExecutorVecEnv (O3F), a FlatVecEnv (flat baselines)."""
+    """The MDP the run's policy acts on: an ExecutorVecEnv (O3F), a FlatVecEnv (flat PPO), a
+    PrimitiveVecEnv (VPG)."""
     from o3f_maniskill.flat_env import FlatVecEnv
+    from o3f_maniskill.primitives import PrimitiveVecEnv
     from o3f_maniskill.vec_env import ExecutorVecEnv
 
+    if run.agent["mode"] == "vpg":
+        return PrimitiveVecEnv(env, run.o3f, run.agent["primitives"], seed=seed)
     if run.agent["mode"] == "flat":
         return FlatVecEnv(env, run.o3f, seed=seed, reward=run.agent.get("flat_reward", "planner"))
     return ExecutorVecEnv(env, run.o3f, seed=seed, deploy=True)
+
+
+def _env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
+    kwargs = dict(env_cfg["task"], report_object_grasps=report_grasps)
+    if run.agent.get("control_mode"):
+        kwargs["control_mode"] = run.agent["control_mode"]
+    return kwargs
 
 
 def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int) -> Path:
@@ -387,17 +402,21 @@ def evaluate(cfg: dict) -> dict:
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))
     out_dir = _out_dir(ev, runs, env_id, seed)
-    env_kwargs = dict(env_cfg["task"])
-    env_kwargs["report_object_grasps"] = any(r.o3f["rewards"]["executor"]["variant"] == "authors" for r in runs)
+    report_grasps = any(r.o3f["rewards"]["executor"]["variant"] == "authors" for r in runs)
     print(f"[o3f] eval {env_id}: {len(runs)} checkpoint(s), {len(episodes)} test episodes each, backend {backend}, "
           f"{num_envs} envs; out {out_dir}")
     suite_names = list(dict.fromkeys(e.suite for e in episodes))
     methods: dict[str, dict] = {}
-    env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
+    env, env_kwargs = None, None
     try:
         for run in runs:
+            kwargs = _env_kwargs(env_cfg, run, report_grasps)
+            if kwargs != env_kwargs:  # VPG's primitives need another controller than O3F's executor
+                if env is not None:
+                    env.close()
+                env, env_kwargs = make_vec_env(env_id, num_envs, backend=backend, device=device, **kwargs), kwargs
             venv = _make_venv(run, env, seed)
-            agent = _make_agent(run, venv, ev)
+            agent = _make_agent(run, venv, ev, env_id)
             with tqdm(total=len(episodes), desc=f"eval {run.path.parent.name}/{run.path.name}", unit="ep",
                       disable=not ev.get("progress", True)) as bar:
                 records = run_episodes(venv, agent, episodes, progress=bar)
@@ -407,7 +426,8 @@ def evaluate(cfg: dict) -> dict:
             if ev.get("oet_pictures") and run is runs[0]:
                 _oet_pictures(venv, episodes, out_dir)
     finally:
-        env.close()
+        if env is not None:
+            env.close()
     columns = list(env_cfg.get("table_columns", []))
     fixed = [s for s in suite_names if env_cfg["test_suites"][s].get("fixed")]
     for v in methods.values():
@@ -458,14 +478,14 @@ def record_videos(cfg: dict, run: Run, video_dir: Path, backend: str, device: st
     n = per_suite if backend == "gpu" else min(per_suite, num_envs)
     width, height = ev["video_size"]
     wrap = partial(option_recorder, output_dir=str(video_dir), fps=int(ev["video_fps"]))
-    env_kwargs = dict(env_cfg["task"], report_object_grasps=run.o3f["rewards"]["executor"]["variant"] == "authors")
+    env_kwargs = _env_kwargs(env_cfg, run, run.o3f["rewards"]["executor"]["variant"] == "authors")
     env = make_vec_env(env_cfg["env_id"], n, backend=backend, device=device, wrap=wrap, render_mode="rgb_array",
                        render_backend="gpu",  # Vulkan: the GPU's, or Mesa's lavapipe on CPU machines
                        human_render_camera_configs=dict(width=int(width), height=int(height)), **env_kwargs)
     videos = []
     try:
         venv = _make_venv(run, env, cfg["seed"])
-        agent = _make_agent(run, venv, ev)
+        agent = _make_agent(run, venv, ev, env_cfg["env_id"])
         for suite in suites:
             records = run_episodes(venv, agent, [e for e in episodes if e.suite == suite], before_step=_overlay)
             env.set_wrapper_attr("overlay", [None] * n)  # what runs until the next suite is not kept
@@ -483,18 +503,21 @@ def record_videos(cfg: dict, run: Run, video_dir: Path, backend: str, device: st
 
 
 def _overlay(venv, running: list) -> None:
-    option = getattr(venv, "option", None)  # a flat policy's env has none: caption only
+    option = getattr(venv, "option", None)  # a flat policy's or VPG's env has none: caption only
     n = venv.num_envs
     goal = option.goal.cpu().tolist() if option is not None else [None] * n
     obj = option.object_index.cpu().tolist() if option is not None else [None] * n
-    count = venv.options_in_episode.cpu().tolist() if option is not None else venv.episode_length_buf.cpu().tolist()
+    vpg = hasattr(venv, "decisions")
+    count = (venv.options_in_episode if option is not None else venv.decisions + 1 if vpg
+             else venv.episode_length_buf).cpu().tolist()
     overlays = []
     for i, e in enumerate(running):
         if e is None:
             overlays.append(dict(goal=goal[i], object_index=obj[i], caption=None, name=None))
             continue
         scene = e.suite if e.suite == e.level else f"{e.suite} ({e.level})"
-        where = f"option {count[i]}/{venv.max_options}" if option is not None else f"step {count[i]}"
+        where = (f"option {count[i]}/{venv.max_options}" if option is not None else
+                 f"decision {count[i]}/{venv.max_decisions}" if vpg else f"step {count[i]}")
         caption = f"{scene} ep {e.index} | {where}"
         overlays.append(dict(goal=goal[i], object_index=obj[i], caption=caption, name=f"{e.suite}_ep{e.index:03d}"))
     venv.env.set_wrapper_attr("overlay", overlays)

@@ -70,6 +70,7 @@ class _CPUWorker(gym.Wrapper):
     step returns the post-reset observation and, in info, the step's true final one."""
 
     next_episode = None  # (seed, reset options) every later reset uses instead of its arguments (plan_episodes)
+    removal = None  # (N,) bool: slots `apply_removal` takes out of the scene (BatchedEnv.remove_objects)
 
     def __init__(self, env):
         super().__init__(SceneObservation(env))
@@ -86,6 +87,11 @@ class _CPUWorker(gym.Wrapper):
             seed, options = self.next_episode[0], dict(self.next_episode[1])
         obs, info = self.env.reset(seed=seed, options=options)
         return _to_numpy_unbatched(obs), _to_numpy_unbatched(info)
+
+    def apply_removal(self):
+        if self.removal is not None:
+            self.env.unwrapped.remove_objects(torch.as_tensor(np.asarray(self.removal))[None])
+            self.removal = None
 
     def step(self, action):
         obs, reward, term, trunc, info = self.env.step(torch.as_tensor(action)[None])
@@ -181,6 +187,15 @@ class BatchedEnv:
             self._env.set_attr(name, [[v] for v in values])
         else:
             self._env.env.set_wrapper_attr(name, list(values))
+
+    def remove_objects(self, mask: torch.Tensor) -> None:
+        """Park the slots in `mask` (B, N) and mark them inactive (the task's `remove_objects`); the
+        observations show it from the next step on."""
+        if self.backend == "gpu":
+            self._env.unwrapped.remove_objects(mask.to(self.device))
+        else:
+            self._env.set_attr("removal", list(mask.bool().cpu().numpy()))
+            self._env.call("apply_removal")
 
     def _gpu_reset(self, env_idx: torch.Tensor | None, seeds: list | None) -> dict:
         if self._plan is None:

@@ -276,6 +276,31 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             self.target_index[env_idx] = layout.target_index
             self.level[env_idx] = layout.level
 
+    def remove_objects(self, mask: torch.Tensor) -> None:
+        """Take the slots in `mask` (B, N) bool out of the scene: parked at rest behind the robot and
+        inactive from now on (VPG's grasped obstacles leave the workspace, agents/vpg.py). The new
+        poses take effect in the physics at the next step."""
+        mask = torch.as_tensor(mask, device=self.device).bool()
+        if tuple(mask.shape) != (self.num_envs, self.num_slots):
+            raise ValueError(f"remove_objects: mask must be ({self.num_envs}, {self.num_slots}), got {tuple(mask.shape)}")
+        if not mask.any():
+            return
+        reset_mask = self.scene._reset_mask.clone() if self.gpu_sim_enabled else None
+        if self.gpu_sim_enabled:  # the GPU pose setters write the envs of the last reset's mask: all of them here
+            self.scene._reset_mask[:] = True
+        zeros = torch.zeros((self.num_envs, 3), device=self.device)
+        for i in mask.any(dim=0).nonzero().flatten().tolist():
+            obj, rows = self.objects[i], mask[:, i, None]
+            pose = obj.pose
+            park = self._park_positions[i].expand(self.num_envs, 3)
+            q = torch.tensor([1.0, 0, 0, 0], device=self.device).expand(self.num_envs, 4)
+            obj.set_pose(Pose.create_from_pq(p=torch.where(rows, park, pose.p), q=torch.where(rows, q, pose.q)))
+            obj.set_linear_velocity(torch.where(rows, zeros, obj.linear_velocity))
+            obj.set_angular_velocity(torch.where(rows, zeros, obj.angular_velocity))
+        if reset_mask is not None:
+            self.scene._reset_mask[:] = reset_mask
+        self.object_active &= ~mask
+
     def _batched_uniform(self, env_idx: torch.Tensor, count: int) -> torch.Tensor:
         """(b, count) uniforms in [0, 1) from each env's own seeded RNG (one call per reset)."""
         u = self._batched_episode_rng[env_idx].random_sample(count)
@@ -328,6 +353,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             qpos=self.agent.robot.get_qpos(),
             qvel=self.agent.robot.get_qvel(),
             tcp_pos=self.agent.tcp.pose.p,
+            tcp_quat=self.agent.tcp.pose.q,
         )
 
     # ------------------------------------------------------------------ O3F task hooks

@@ -55,3 +55,12 @@ def test_flat_ppo_throughput_writes_train_and_sim_rates(tmp_path):
     r = json.loads(out.read_text())
     assert r["agent"] == "ppo_cpu" and r["iterations"] >= 1 and r["train_env_steps_per_s"] > 0
     assert r["train_over_sim"] == r["train_env_steps_per_s"] / r["sim_only_env_steps_per_s"]
+
+
+def test_vpg_throughput_writes_train_and_primitive_rates(tmp_path):
+    out = tmp_path / "vpg.json"
+    _run("vpg_throughput.py", "--seconds", "4", "--num-envs", "1", "--out", str(out))
+    r = json.loads(out.read_text())
+    assert r["agent"] == "vpg" and r["decisions"] >= 1 and r["train_decisions_per_s"] > 0
+    assert r["steps_per_decision"] == 86 and r["primitives_only_env_steps_per_s"] > 0
+    assert r["train_over_primitives"] == r["train_decisions_per_s"] / r["primitives_only_decisions_per_s"]
