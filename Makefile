@@ -34,7 +34,7 @@ eval: install vulkan
 bench: install vulkan
 	$(PY) benchmarks/sim_throughput.py
 	$(PY) benchmarks/oet_throughput.py
-	$(PY) benchmarks/flat_ppo_throughput.py
+	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/vpg_throughput.py
 
 # the learning evidence of the README (~40 minutes on 2 cores)

@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 import yaml
 
+from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
 from o3f_maniskill.agents.runner import MODES, O3FRunner
 from o3f_maniskill.agents.scripted import ScriptedExecutor
@@ -74,6 +75,49 @@ def resolve_run_dir(cfg: dict, env_id: str) -> tuple[Path, Path | None]:
     raise CheckpointError(f"resume={resume!r}: allowed are true, false, a run folder or a checkpoint file")
 
 
+def _prepare(cfg: dict, env_id: str, ranks=None) -> dict:
+    """What every agent's training needs first: backend, envs, device, the O3F preset, the run folder."""
+    train_cfg = cfg["train"]
+    backend, num_envs, device = resolve_backend(train_cfg)
+    world, rank = (ranks.world_size, ranks.rank) if ranks is not None else (1, 0)
+    if ranks is not None and backend == "gpu":
+        device = f"cuda:{ranks.local_rank}"  # one GPU per rank, its sim and its policy
+    # rank r's envs start from seed + r * num_envs (+ i): distinct episodes on every rank
+    _check_seed(cfg["seed"], num_envs * world)
+    preset = cfg["o3f_preset"]
+    if preset == "auto":
+        preset = "cpu" if backend == "cpu" else "default"
+    o3f_cfg = deep_update(load_o3f_config(preset), cfg.get("o3f") or {})
+    if train_cfg.get("torch_threads"):
+        torch.set_num_threads(int(train_cfg["torch_threads"]))
+    if ranks is None:
+        run_dir, resume_ckpt = resolve_run_dir(cfg, env_id)
+    else:  # rank 0 names the folder (a timestamp), every rank resumes from the same checkpoint
+        found = resolve_run_dir(cfg, env_id) if ranks.is_main else (None, None)
+        found = distributed.broadcast([None if p is None else str(p) for p in found])
+        run_dir, resume_ckpt = (None if p is None else Path(p) for p in found)
+    torch.manual_seed(cfg["seed"])
+    return dict(backend=backend, num_envs=num_envs, device=device, preset=preset, o3f_cfg=o3f_cfg, run_dir=run_dir,
+                resume_ckpt=resume_ckpt, env_seed=cfg["seed"] + rank * num_envs, main=rank == 0)
+
+
+def _write_config(cfg: dict, setup: dict, mode: str) -> None:
+    run_dir = setup["run_dir"]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    resolved = dict(cfg, o3f=setup["o3f_cfg"], o3f_preset=setup["preset"],
+                    train=dict(cfg["train"], backend=setup["backend"], num_envs=setup["num_envs"], device=setup["device"],
+                               mode=mode))
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False))
+
+
+def _finish(summary: dict, env_id: str, setup: dict) -> dict:
+    summary.update(env_id=env_id, backend=setup["backend"], num_envs=setup["num_envs"], run_dir=str(setup["run_dir"]))
+    if setup["main"]:
+        (setup["run_dir"] / "summary.json").write_text(json.dumps(summary, indent=2))
+        print("[o3f] " + ", ".join(f"{k}={_short(v)}" for k, v in summary.items()))
+    return summary
+
+
 def train(cfg: dict) -> dict:
     """Train as configured; returns the summary (also written to <run>/summary.json)."""
     cfg = copy.deepcopy(cfg)
@@ -98,25 +142,24 @@ def train(cfg: dict) -> dict:
     if (train_cfg["executor_checkpoint"] or executor_kind == "scripted") and mode == "sequential":
         mode = "planner"  # the executor is given: only the planner's stage is left
     agent["mode"] = mode
-    backend, num_envs, device = resolve_backend(train_cfg)
-    _check_seed(cfg["seed"], num_envs)
-    preset = cfg["o3f_preset"]
-    if preset == "auto":
-        preset = "cpu" if backend == "cpu" else "default"
-    o3f_cfg = deep_update(load_o3f_config(preset), cfg.get("o3f") or {})
-    if train_cfg.get("torch_threads"):
-        torch.set_num_threads(int(train_cfg["torch_threads"]))
-    run_dir, resume_ckpt = resolve_run_dir(cfg, env_id)
-    torch.manual_seed(cfg["seed"])
+    ranks = None
+    if train_cfg.get("distributed"):
+        ranks = distributed.init(gpu=resolve_backend(train_cfg)[0] == "gpu")
+    setup = _prepare(cfg, env_id, ranks)
+    backend, num_envs, device, o3f_cfg = setup["backend"], setup["num_envs"], setup["device"], setup["o3f_cfg"]
+    run_dir = setup["run_dir"]
 
     expected = cfg.get("expected_steps_per_s", {})
     rate = (expected.get("gpu") if backend == "gpu" else
             (expected.get("cpu_per_worker") or 0) * num_envs or None)
     sim = "physx_cuda, one process" if backend == "gpu" else f"physx_cpu, {num_envs} worker processes"
-    print(f"[o3f] {env_id}: backend {backend} ({sim}), {num_envs} envs, policy on {device}, "
-          f"O3F preset {preset!r} ({o3f_cfg['oet']['voxel_size'] * 100:g} cm voxels), agent {agent['name']!r}, "
-          f"mode {mode}; expected ~{rate if rate else 'unmeasured'} env steps/s; run folder {run_dir}")
-    if backend == "cpu" and agent["executor"]["actor"]["encoder_cfg"].get("channels", [32])[0] >= 32:
+    if ranks is not None:
+        sim += f" per rank, {ranks.world_size} ranks"
+    if setup["main"]:
+        print(f"[o3f] {env_id}: backend {backend} ({sim}), {num_envs} envs, policy on {device}, "
+              f"O3F preset {setup['preset']!r} ({o3f_cfg['oet']['voxel_size'] * 100:g} cm voxels), agent "
+              f"{agent['name']!r}, mode {mode}; expected ~{rate if rate else 'unmeasured'} env steps/s; run folder {run_dir}")
+    if backend == "cpu" and agent["executor"]["actor"]["encoder_cfg"].get("channels", [32])[0] >= 32 and setup["main"]:
         print("[o3f] hint: the authors' Conv3d encoder is slow to train on CPU; agent=o3f_cpu is ~20x cheaper")
 
     env_kwargs = dict(cfg["env"]["task"])
@@ -127,28 +170,28 @@ def train(cfg: dict) -> dict:
         env_kwargs["reward_mode"] = "normalized_dense"  # the task's ManiSkill dense reward
     env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
     try:
-        venv = (FlatVecEnv(env, o3f_cfg, seed=cfg["seed"], reward=flat_reward) if mode == "flat"
-                else ExecutorVecEnv(env, o3f_cfg, seed=cfg["seed"]))
+        seed = setup["env_seed"]
+        venv = (FlatVecEnv(env, o3f_cfg, seed=seed, reward=flat_reward) if mode == "flat"
+                else ExecutorVecEnv(env, o3f_cfg, seed=seed))
         scripted = ScriptedExecutor(agent["scripted_executor"]).check(venv) if executor_kind == "scripted" else None
-        runner = O3FRunner(venv, agent, log_dir=run_dir, device=device, env_id=env_id, scripted_executor=scripted)
+        runner = O3FRunner(venv, agent, log_dir=run_dir if setup["main"] else None, device=device, env_id=env_id,
+                           scripted_executor=scripted, ranks=ranks)
+        resume_ckpt = setup["resume_ckpt"]
         if resume_ckpt is not None:
             runner.load(resume_ckpt)
-            print(f"[o3f] resumed from {resume_ckpt} at {runner.counters['env_steps']} env steps")
+            if setup["main"]:
+                print(f"[o3f] resumed from {resume_ckpt} at {runner.counters['env_steps']} env steps")
         elif train_cfg["executor_checkpoint"]:
             runner.load(train_cfg["executor_checkpoint"], levels=("executor",), counters=False)
-            print(f"[o3f] executor from {train_cfg['executor_checkpoint']} (frozen unless train.mode=joint)")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        resolved = dict(cfg, o3f=o3f_cfg, o3f_preset=preset, train=dict(train_cfg, backend=backend, num_envs=num_envs,
-                                                                          device=device, mode=mode))
-        (run_dir / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False))
-        summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)),
-                               time_limit_s=train_cfg.get("time_limit_s"))
+            if setup["main"]:
+                print(f"[o3f] executor from {train_cfg['executor_checkpoint']} (frozen unless train.mode=joint)")
+        if setup["main"]:
+            _write_config(cfg, setup, mode)
+        summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)) and
+                               setup["main"], time_limit_s=train_cfg.get("time_limit_s"))
     finally:
         env.close()
-    summary.update(env_id=env_id, backend=backend, num_envs=num_envs, run_dir=str(run_dir))
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    print("[o3f] " + ", ".join(f"{k}={_short(v)}" for k, v in summary.items()))
-    return summary
+    return _finish(summary, env_id, setup)
 
 
 def _check_seed(seed, num_envs: int) -> None:
@@ -166,38 +209,27 @@ def train_vpg(cfg: dict) -> dict:
     if train_cfg["executor_checkpoint"] or train_cfg.get("executor", "learned") == "scripted":
         raise ValueError("agent 'vpg' has no option executor: train.executor_checkpoint and train.executor=scripted "
                          "belong to O3F's two levels")
-    backend, num_envs, device = resolve_backend(train_cfg)
-    _check_seed(cfg["seed"], num_envs)
-    preset = cfg["o3f_preset"]
-    if preset == "auto":
-        preset = "cpu" if backend == "cpu" else "default"
-    o3f_cfg = deep_update(load_o3f_config(preset), cfg.get("o3f") or {})
-    if train_cfg.get("torch_threads"):
-        torch.set_num_threads(int(train_cfg["torch_threads"]))
-    run_dir, resume_ckpt = resolve_run_dir(cfg, env_id)
-    torch.manual_seed(cfg["seed"])
+    if train_cfg.get("distributed"):
+        raise ValueError("train.distributed=true is rsl-rl's multi-GPU PPO (agents o3f*, ppo*); agent 'vpg' "
+                         "trains in one process")
+    setup = _prepare(cfg, env_id)
+    backend, num_envs, device, o3f_cfg = setup["backend"], setup["num_envs"], setup["device"], setup["o3f_cfg"]
     print(f"[o3f] {env_id}: VPG, backend {backend}, {num_envs} envs, Q-nets on {device}, "
-          f"{o3f_cfg['oet']['voxel_size'] * 100:g} cm heightmap pixels; run folder {run_dir}")
+          f"{o3f_cfg['oet']['voxel_size'] * 100:g} cm heightmap pixels; run folder {setup['run_dir']}")
     env_kwargs = dict(cfg["env"]["task"], control_mode=agent["control_mode"])
     env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
     try:
         venv = PrimitiveVecEnv(env, o3f_cfg, agent["primitives"], seed=cfg["seed"])
-        runner = VPGRunner(venv, agent, log_dir=run_dir, device=device, env_id=env_id, seed=cfg["seed"])
-        if resume_ckpt is not None:
-            runner.load(resume_ckpt)
-            print(f"[o3f] resumed from {resume_ckpt} at {runner.counters['env_steps']} env steps")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        resolved = dict(cfg, o3f=o3f_cfg, o3f_preset=preset, train=dict(train_cfg, backend=backend, num_envs=num_envs,
-                                                                          device=device, mode="vpg"))
-        (run_dir / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False))
+        runner = VPGRunner(venv, agent, log_dir=setup["run_dir"], device=device, env_id=env_id, seed=cfg["seed"])
+        if setup["resume_ckpt"] is not None:
+            runner.load(setup["resume_ckpt"])
+            print(f"[o3f] resumed from {setup['resume_ckpt']} at {runner.counters['env_steps']} env steps")
+        _write_config(cfg, setup, "vpg")
         summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)),
                                time_limit_s=train_cfg.get("time_limit_s"))
     finally:
         env.close()
-    summary.update(env_id=env_id, backend=backend, num_envs=num_envs, run_dir=str(run_dir))
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    print("[o3f] " + ", ".join(f"{k}={_short(v)}" for k, v in summary.items()))
-    return summary
+    return _finish(summary, env_id, setup)
 
 
 def _short(v):

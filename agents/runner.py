@@ -38,6 +38,7 @@ from rsl_rl.utils.logger import Logger
 
 from o3f_maniskill.agents.checkpoint import (check_signature, load_checkpoint, newest_checkpoint, prune_checkpoints,
                                              save_checkpoint)
+from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.smdp import DecisionBuffer
 from o3f_maniskill.options import OPTION_DIM, Option
 from o3f_maniskill.rewards import planner_reward
@@ -46,11 +47,13 @@ from o3f_maniskill.vec_env import ExecutorVecEnv, SampledOptions
 MODES = ("executor", "planner", "joint", "sequential", "flat")
 
 
-def build_ppo(obs: TensorDict, num_envs: int, num_actions: int, level_cfg: dict, num_steps: int, device) -> PPO:
-    """rsl-rl's PPO (models, storage, optimiser) for one level, from its config block."""
+def build_ppo(obs: TensorDict, num_envs: int, num_actions: int, level_cfg: dict, num_steps: int, device,
+              multi_gpu: dict | None = None) -> PPO:
+    """rsl-rl's PPO (models, storage, optimiser) for one level, from its config block; `multi_gpu`:
+    rsl-rl's multi-GPU config (agents/distributed.py), which averages gradients over the ranks."""
     cfg = dict(obs_groups=dict(level_cfg["obs_groups"]), algorithm=dict(level_cfg["algorithm"]),
                actor=dict(level_cfg["actor"]), critic=dict(level_cfg["critic"]), num_steps_per_env=num_steps,
-               multi_gpu=None)
+               multi_gpu=multi_gpu)
     samples = num_envs * num_steps
     mini_batch = cfg["algorithm"].pop("mini_batch_size", None)
     if mini_batch:  # the authors' configs give a mini-batch size; rsl-rl wants a count
@@ -115,7 +118,7 @@ class O3FRunner:
     """Trains the option policy on an ExecutorVecEnv; see the module docstring for the modes."""
 
     def __init__(self, venv: ExecutorVecEnv, cfg: dict, log_dir: str | Path | None = None, device="cpu",
-                 env_id: str = "", scripted_executor=None):
+                 env_id: str = "", scripted_executor=None, ranks=None):
         if cfg["mode"] not in MODES:
             raise ValueError(f"train mode={cfg['mode']!r}; allowed: {MODES}")
         if scripted_executor is not None and cfg["mode"] != "planner":
@@ -129,7 +132,11 @@ class O3FRunner:
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.num_steps = int(cfg["num_steps_per_env"])
         exec_obs = venv.get_observations()
-        self.executor = build_ppo(exec_obs, venv.num_envs, venv.num_actions, cfg["executor"], self.num_steps, device)
+        # ranks (agents/distributed.py): one of several torchrun processes; None: the only one
+        self.ranks = ranks
+        multi_gpu = ranks.multi_gpu_cfg() if ranks is not None else None
+        self.executor = build_ppo(exec_obs, venv.num_envs, venv.num_actions, cfg["executor"], self.num_steps, device,
+                                  multi_gpu)
         self.flat = self.mode == "flat"
         p_cfg = cfg["planner"]
         self.decisions_per_update = int(p_cfg["decisions_per_update"])
@@ -138,7 +145,7 @@ class O3FRunner:
         if not self.flat:
             p_obs = venv.states.planner_obs(venv.scene_obs)
             one = p_obs[torch.zeros(self.decisions_per_update, dtype=torch.long, device=p_obs.device)]
-            self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device)
+            self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, multi_gpu)
             num_params = len(self._planner_params(p_obs[:1]))
             # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
             # the update at the end of the iteration empties it.
@@ -155,6 +162,10 @@ class O3FRunner:
                               planner_model=_model_signature(p_cfg) if not self.flat else None)
         self.counters = dict(env_steps=0, iteration=0, planner_updates=0, decisions=0, executor_steps=0,
                              stage="executor" if self.mode == "sequential" else self.mode)
+        if ranks is not None:  # every rank starts from rank 0's weights
+            for alg in (self.executor, self.planner):
+                if alg is not None:
+                    alg.broadcast_parameters()
         self.episodes: deque = deque(maxlen=100)  # task success of the last 100 episodes
         self.options: deque = deque(maxlen=200)  # option reached of the last 200 options
         self.history: list[dict] = []
@@ -245,9 +256,13 @@ class O3FRunner:
                    disable=not progress, dynamic_ncols=True, smoothing=0.1)
         start, steps0 = time.time(), self.counters["env_steps"]
         try:
-            while self.counters["env_steps"] < total_steps and self._stop_signal is None:
-                if time_limit_s is not None and time.time() - start >= time_limit_s:
+            while True:
+                if time_limit_s is not None and time.time() - start >= time_limit_s and self._stop_signal is None:
                     self._stop_signal = "time_limit"
+                stop = self.counters["env_steps"] >= total_steps or self._stop_signal is not None
+                if self.ranks is not None and distributed.any_rank(stop) and not stop:
+                    self._stop_signal = "another rank"  # all ranks stop at the same iteration
+                if stop or self._stop_signal is not None:
                     break
                 before = self.counters["env_steps"]
                 row = self._iteration(*self._levels_learning(total_steps))
@@ -267,6 +282,9 @@ class O3FRunner:
                 signal.signal(s, h)
         elapsed = time.time() - start
         summary = self.summary(elapsed, self.counters["env_steps"] - steps0)
+        if self.ranks is not None:
+            nets = [m for alg in (self.executor, self.planner) if alg is not None for m in (alg.actor, alg.critic)]
+            summary.update(world_size=self.ranks.world_size, ranks_in_sync=distributed.in_sync(nets))
         if self.log_dir is not None:
             summary["checkpoint"] = str(self.save())
             (self.log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -300,7 +318,7 @@ class O3FRunner:
                     self.logger.process_env_step(rewards, dones, extras)
                 self._count(extras)
                 steps += 1
-                if self._stop_signal is not None:
+                if self._stop_signal is not None and self.ranks is None:  # ranks finish the rollout together
                     break
             complete = steps == self.num_steps
             if learn_executor and complete:
@@ -312,15 +330,27 @@ class O3FRunner:
             losses = ex.update()
         elif learn_executor:
             ex.storage.clear()  # a rollout cut short by a signal: rsl-rl's storage wants full ones
-        if learn_planner and (self.buffer.num_closed >= self.decisions_per_update
-                              or int(self.buffer.cursor.max()) >= self.buffer_rows):
+        if learn_planner and self._planner_update_due():
             planner_losses = self._update_planner()
         learn = time.time() - t0 - collect
-        self.counters["env_steps"] += steps * venv.num_envs
+        self.counters["env_steps"] += steps * venv.num_envs * (self.ranks.world_size if self.ranks else 1)
         self.counters["executor_steps"] += steps
         self.counters["iteration"] += 1
         row = self._log(losses, planner_losses, collect, learn, steps)
         return row
+
+    def _planner_update_due(self) -> bool:
+        """Enough closed decisions, or a buffer about to overflow; under torchrun the ranks decide
+        together (every rank's update all-reduces): when all have enough, or one is full."""
+        enough = self.buffer.num_closed >= self.decisions_per_update
+        full = int(self.buffer.cursor.max()) >= self.buffer_rows
+        if self.ranks is None:
+            return enough or full
+        due = distributed.all_ranks(enough) or distributed.any_rank(full)
+        if due and self.buffer.num_closed == 0:
+            raise RuntimeError(f"rank {self.ranks.rank}: the planner's update is due on another rank, but no decision "
+                               "closed here since the last one; raise agent.num_steps_per_env")
+        return due
 
     def _update_planner(self) -> dict:
         p_cfg = self.cfg["planner"]["algorithm"]

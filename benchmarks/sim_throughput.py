@@ -1,5 +1,9 @@
-"""Env steps/s of O3FGrasp-v0 (hard level, random actions) against ManiSkill's PickCube-v1,
-measured side by side in one run on one backend. JSON out (stdout and --out).
+"""The O3F layer's cost: env steps/s of each O3F task with the layer (scene state, OET, option
+bookkeeping and rewards: ExecutorVecEnv.step) against the same task's plain ManiSkill step, and
+ManiSkill's PickCube-v1, in one run on one backend. JSON out (stdout and --out).
+
+The two are timed on the same env, in alternating rounds (median over rounds), so that machine
+noise hits both alike; each env runs in its own process (one GPU PhysX scene per process).
 
     python benchmarks/sim_throughput.py [--backend physx_cpu|physx_cuda] [--num-envs N] [--steps S]
 """
@@ -8,34 +12,89 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import platform
+import statistics
 import time
 from pathlib import Path
 
-import gymnasium as gym
-import mani_skill.envs  # noqa: F401  (PickCube-v1)
 import torch
 
-import o3f_maniskill  # noqa: F401
+TASKS = {  # env id -> gym.make kwargs (the hard level: the most objects, the most contacts)
+    "O3FGrasp-v0": dict(level="hard"),
+    "O3FCollect-v0": dict(object_count=[6, 6]),
+    "O3FMobileGrasp-v0": {},
+}
+LAYER_TARGET = 0.10  # issue 8: the O3F layer costs at most 10% of a step
 
 
-def steps_per_second(env_id: str, backend: str, num_envs: int, steps: int, warmup: int, **kwargs) -> dict:
-    env = gym.make(env_id, num_envs=num_envs, sim_backend=backend, obs_mode="state", render_backend="none",
-                   control_mode="pd_ee_delta_pos", **kwargs)
-    env.reset(seed=0)
-    for _ in range(warmup):
-        env.step(env.action_space.sample())
-    resets = 0
+def _raw_round(env, steps: int) -> float:
+    """Seconds for `steps` plain ManiSkill steps (random actions, finished envs reset)."""
+    u = env.unwrapped
     start = time.perf_counter()
     for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-        done = terminated | truncated
-        if done.any():  # reset finished envs so the run measures live episodes, resets included
-            resets += int(done.sum())
-            env.reset(options=dict(env_idx=done.nonzero().flatten())) if num_envs > 1 else env.reset()
-    elapsed = time.perf_counter() - start
-    env.close()
-    return dict(env_id=env_id, env_steps_per_s=steps * num_envs / elapsed, seconds=elapsed, resets=resets, **kwargs)
+        _, _, term, trunc, _ = env.step(u.action_space.sample())
+        done = term | trunc
+        if done.any():
+            env.reset(options=dict(env_idx=done.nonzero().flatten()))
+    return time.perf_counter() - start
+
+
+def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, kwargs: dict, queue) -> None:
+    import gymnasium as gym
+    import mani_skill.envs  # noqa: F401  (PickCube-v1)
+
+    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+
+    try:
+        gpu = backend == "physx_cuda"
+        if env_id.startswith("O3F"):
+            env = make_vec_env(env_id, num_envs, backend="gpu" if gpu else "cpu", in_process=True, **kwargs)
+            venv = ExecutorVecEnv(env, seed=0)
+            maniskill = env._env.env  # under the SceneObservation wrapper: the plain ManiSkill env
+        else:
+            maniskill = gym.make(env_id, num_envs=num_envs, sim_backend=backend, obs_mode="state",
+                                 render_backend="none", control_mode="pd_ee_delta_pos", **kwargs)
+            maniskill.reset(seed=0)
+            venv = None
+        low = torch.as_tensor(maniskill.unwrapped.single_action_space.low)
+        high = torch.as_tensor(maniskill.unwrapped.single_action_space.high)
+        device = maniskill.unwrapped.device
+
+        def o3f_round() -> float:
+            start = time.perf_counter()
+            for _ in range(steps):
+                venv.step((low + torch.rand(num_envs, len(low)) * (high - low)).to(device))
+            return time.perf_counter() - start
+
+        _raw_round(maniskill, 5)  # warm-up
+        if venv is not None:
+            o3f_round()
+        raw, o3f = [], []
+        for _ in range(rounds):
+            raw.append(_raw_round(maniskill, steps))
+            if venv is not None:
+                o3f.append(o3f_round())
+        row = dict(env_id=env_id, kwargs=kwargs, raw_env_steps_per_s=steps * num_envs / statistics.median(raw))
+        if o3f:
+            t_raw, t_o3f = statistics.median(raw), statistics.median(o3f)
+            row.update(o3f_env_steps_per_s=steps * num_envs / t_o3f, layer_share_of_step=(t_o3f - t_raw) / t_o3f)
+        maniskill.close()
+        queue.put(row)
+    except Exception as err:  # reported by the parent, which names the env
+        queue.put(dict(env_id=env_id, error=f"{type(err).__name__}: {err}"))
+
+
+def measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, kwargs: dict) -> dict:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_measure, args=(env_id, backend, num_envs, steps, rounds, kwargs, queue))
+    proc.start()
+    row = queue.get()
+    proc.join()
+    if "error" in row:
+        raise RuntimeError(f"sim_throughput: {env_id} on {backend} failed: {row['error']}")
+    return row
 
 
 def main() -> None:
@@ -43,26 +102,28 @@ def main() -> None:
     p.add_argument("--backend", default="physx_cuda" if torch.cuda.is_available() else "physx_cpu",
                    choices=["physx_cpu", "physx_cuda"])
     p.add_argument("--num-envs", type=int, default=None, help="default: 1 on physx_cpu, 1024 on physx_cuda")
-    p.add_argument("--steps", type=int, default=500)
-    p.add_argument("--warmup", type=int, default=20)
+    p.add_argument("--steps", type=int, default=100, help="steps per round")
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/sim_throughput.json"))
     args = p.parse_args()
     num_envs = args.num_envs or (1 if args.backend == "physx_cpu" else 1024)
     if args.backend == "physx_cpu" and num_envs != 1:
         p.error(f"--num-envs={num_envs}: physx_cpu runs one env per process (allowed: 1)")
 
-    o3f = steps_per_second("O3FGrasp-v0", args.backend, num_envs, args.steps, args.warmup, level="hard")
-    ref = steps_per_second("PickCube-v1", args.backend, num_envs, args.steps, args.warmup)
+    ref = measure("PickCube-v1", args.backend, num_envs, args.steps, args.rounds, {})
+    tasks = {}
+    for env_id in args.tasks:
+        row = measure(env_id, args.backend, num_envs, args.steps, args.rounds, TASKS[env_id])
+        row["o3f_over_pickcube"] = row["o3f_env_steps_per_s"] / ref["raw_env_steps_per_s"]
+        row["layer_target_met"] = row["layer_share_of_step"] <= LAYER_TARGET
+        tasks[env_id] = row
     result = dict(
-        benchmark="sim_throughput",
-        backend=args.backend,
-        num_envs=num_envs,
-        steps=args.steps,
+        benchmark="sim_throughput", backend=args.backend, num_envs=num_envs, steps=args.steps, rounds=args.rounds,
         machine=dict(cpu=platform.processor() or platform.machine(), torch=torch.__version__,
                      cuda=torch.cuda.get_device_name() if torch.cuda.is_available() else None),
-        o3f_grasp=o3f,
-        pick_cube=ref,
-        ratio_o3f_over_pickcube=o3f["env_steps_per_s"] / ref["env_steps_per_s"],
+        pick_cube=ref, tasks=tasks,
+        targets={"o3f_layer_at_most_10pct_of_a_step": all(r["layer_target_met"] for r in tasks.values())},
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))

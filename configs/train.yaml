@@ -20,6 +20,7 @@ train:
   executor_checkpoint: null # a trained executor (e.g. from O3FGrasp-v0) to reuse: trains only the planner
   executor: learned         # learned | scripted (a pick-and-place oracle, planner mode only: agents/scripted.py)
   torch_threads: null       # null: torch's default; CPU runs leave cores to the sim workers with 1
+  distributed: false        # true under torchrun: one sim per rank, rsl-rl's PPO averages gradients (agents/distributed.py)
   time_limit_s: null        # stop (and save) after this many seconds of training, e.g. a cluster job's limit
   progress: true
 

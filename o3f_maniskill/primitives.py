@@ -33,6 +33,7 @@ from mani_skill.utils.geometry.rotation_conversions import (matrix_to_quaternion
                                                               quaternion_to_axis_angle, quaternion_to_matrix)
 
 from o3f_maniskill.oet import Code, OETGrid, voxelize
+from o3f_maniskill.states import StateBuilder
 from o3f_maniskill.tasks.table import PANDA_BASE_POSE
 from o3f_maniskill.vec_env import BatchedEnv
 
@@ -116,6 +117,8 @@ class PrimitiveVecEnv:
         self.heightmaps = HeightmapBuilder(OETGrid.above_table(task["table_center"], task["table_size"], oet["height"],
                                                                oet["voxel_size"]))
         self.map_shape = self.heightmaps.shape
+        # O3F's state layer over the same grid, for what eval.py draws (the planner's OET of a scene)
+        self.states = StateBuilder.from_config(o3f_cfg, task, env.joint_limits, env.link_names, self.device)
         self.num_actions = 4  # (primitive, rotation, i, j)
         self.max_episode_length = self.max_decisions
         wrist = env.joint_limits[6]  # panda_joint7 turns the closing axis (one-to-one, opposite sign)

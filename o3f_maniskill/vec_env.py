@@ -29,6 +29,7 @@ from rsl_rl.env import VecEnv
 import o3f_maniskill  # noqa: F401  (registers the env IDs)
 from o3f_maniskill.config import ENV_IDS, load_o3f_config
 from o3f_maniskill.options import Option, OptionSpace, others_displaced, terminated
+from o3f_maniskill.physx_watch import PhysxOverflowWatch
 from o3f_maniskill.rewards import distances, executor_reward, executor_reward_authors
 from o3f_maniskill.sampling import OptionSampler
 from o3f_maniskill.states import StateBuilder
@@ -127,7 +128,8 @@ class BatchedEnv:
     applied to each ManiSkill env (gym.make's result) first, e.g. a video recorder; on CPU workers
     it must be picklable (a module-level function or a functools.partial of one)."""
 
-    def __init__(self, env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None, **env_kwargs):
+    def __init__(self, env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None,
+                 in_process: bool = False, **env_kwargs):
         if env_id not in ENV_IDS:
             raise ValueError(f"unknown env id {env_id!r}; known: {', '.join(ENV_IDS)}")
         if backend not in BACKENDS:
@@ -140,13 +142,24 @@ class BatchedEnv:
             raise ValueError("backend='gpu' needs CUDA, which torch does not see; use backend='cpu'")
         env_kwargs.setdefault("obs_mode", "state")
         env_kwargs.setdefault("render_backend", "none")
+        if in_process and backend == "cpu" and num_envs != 1:
+            raise ValueError(f"in_process=True on physx_cpu runs one env in this process, not num_envs={num_envs}")
         self.env_id, self.num_envs, self.backend = env_id, num_envs, backend
-        if backend == "gpu":
-            self.device = torch.device(device or "cuda")
-            env = gym.make(env_id, num_envs=num_envs, sim_backend="physx_cuda", **env_kwargs)
+        # one ManiSkill env in this process (physx_cuda's sub-scenes, or one physx_cpu scene: benchmarks),
+        # or one worker process per env (physx_cpu)
+        self.workers = backend == "cpu" and not in_process
+        if not self.workers:
+            self.device = torch.device(device or ("cuda" if backend == "gpu" else "cpu"))
+            sim = "physx_cpu"
+            if backend == "gpu":  # on the policy's GPU (a torchrun rank's own, cuda:<local rank>)
+                sim = "physx_cuda" if self.device.index is None else f"physx_cuda:{self.device.index}"
+            # GPU PhysX reports full contact buffers only on stderr: watched, raised after the step
+            self._overflow = PhysxOverflowWatch().start() if backend == "gpu" else None
+            env = gym.make(env_id, num_envs=num_envs, sim_backend=sim, **env_kwargs)
             self._env = SceneObservation(wrap(env) if wrap is not None else env)
             static = self._env.o3f_static()
         else:
+            self._overflow = None
             self.device = torch.device(device or "cpu")
             self._env = gym.vector.AsyncVectorEnv([partial(_make_cpu_worker, env_id, env_kwargs, wrap)] * num_envs,
                                                   shared_memory=False,
@@ -175,7 +188,7 @@ class BatchedEnv:
             plan = [(int(s), dict(o)) for s, o in plan]
             self._plan_keys = [json.dumps(o, sort_keys=True) for _, o in plan]  # reset groups (GPU)
         self._plan = plan
-        if self.backend == "cpu":
+        if self.workers:
             self._env.set_attr("next_episode", plan if plan is not None else [None] * self.num_envs)
 
     def set_wrapper_attr(self, name: str, values: list) -> None:
@@ -183,7 +196,7 @@ class BatchedEnv:
         values: one list of all on the GPU, a list of one in each CPU worker."""
         if len(values) != self.num_envs:
             raise ValueError(f"set_wrapper_attr({name!r}): {len(values)} values for {self.num_envs} envs")
-        if self.backend == "cpu":
+        if self.workers:
             self._env.set_attr(name, [[v] for v in values])
         else:
             self._env.env.set_wrapper_attr(name, list(values))
@@ -191,13 +204,13 @@ class BatchedEnv:
     def remove_objects(self, mask: torch.Tensor) -> None:
         """Park the slots in `mask` (B, N) and mark them inactive (the task's `remove_objects`); the
         observations show it from the next step on."""
-        if self.backend == "gpu":
+        if not self.workers:
             self._env.unwrapped.remove_objects(mask.to(self.device))
         else:
             self._env.set_attr("removal", list(mask.bool().cpu().numpy()))
             self._env.call("apply_removal")
 
-    def _gpu_reset(self, env_idx: torch.Tensor | None, seeds: list | None) -> dict:
+    def _in_process_reset(self, env_idx: torch.Tensor | None, seeds: list | None) -> dict:
         if self._plan is None:
             options = {} if env_idx is None else dict(env_idx=env_idx)
             return self._env.reset(seed=seeds, options=options)[0]
@@ -219,8 +232,8 @@ class BatchedEnv:
         """Reset all envs (env i seeded with seed + i, or as planned) or only those in `mask`; returns all obs."""
         seeds = None if seed is None else [seed + i for i in range(self.num_envs)]
         if mask is None:
-            if self.backend == "gpu":
-                obs = self._gpu_reset(None, seeds)
+            if not self.workers:
+                obs = self._in_process_reset(None, seeds)
             else:
                 obs, _ = self._env.reset(seed=seeds)
                 obs = _to_torch(obs, self.device)
@@ -228,8 +241,8 @@ class BatchedEnv:
             mask = mask.to(self.device)
             if not mask.any():
                 return self._last_obs
-            if self.backend == "gpu":
-                obs = self._gpu_reset(mask.nonzero().flatten(), None)
+            if not self.workers:
+                obs = self._in_process_reset(mask.nonzero().flatten(), None)
             else:
                 fresh, _ = self._env.reset(options=dict(reset_mask=mask.cpu().numpy()))
                 fresh = _to_torch(fresh, self.device)
@@ -239,10 +252,12 @@ class BatchedEnv:
 
     def step(self, actions: torch.Tensor):
         """-> obs (post-reset for finished envs), reward, terminated, truncated, info, final_obs."""
-        if self.backend == "gpu":
+        if not self.workers:
             final, reward, term, trunc, info = self._env.step(actions)
+            if self._overflow is not None:
+                self._overflow.check()
             done = term | trunc
-            obs = self._gpu_reset(done.nonzero().flatten(), None) if done.any() else final
+            obs = self._in_process_reset(done.nonzero().flatten(), None) if done.any() else final
         else:
             obs, reward, term, trunc, info = self._env.step(actions.cpu().numpy())
             final = _to_torch(info["o3f_final_obs"], self.device)
@@ -253,16 +268,19 @@ class BatchedEnv:
 
     def close(self):
         self._env.close()
+        if self._overflow is not None:
+            self._overflow.stop()
 
 
 def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return mask.view(-1, *([1] * (like.ndim - 1)))
 
 
-def make_vec_env(env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None,
+def make_vec_env(env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None, in_process: bool = False,
                  **env_kwargs) -> BatchedEnv:
-    """num_envs envs of env_id on physx_cuda (one process) or physx_cpu (one worker process each)."""
-    return BatchedEnv(env_id, num_envs, backend, device, wrap, **env_kwargs)
+    """num_envs envs of env_id on physx_cuda (one process) or physx_cpu (one worker process each;
+    in_process=True: one env in this process)."""
+    return BatchedEnv(env_id, num_envs, backend, device, wrap, in_process, **env_kwargs)
 
 
 @dataclass
@@ -283,6 +301,8 @@ class SampledOptions:
 
     def next_options(self, venv: "ExecutorVecEnv", obs: dict, mask: torch.Tensor, new_episode: torch.Tensor,
                      outcome: dict | None, current: Option | None) -> Option:
+        if current is not None and not mask.any():  # most steps of a few CPU envs: every option runs on
+            return current
         self.sampler.new_episodes(new_episode)
         return self.sampler.sample(obs, mask, current=current)
 

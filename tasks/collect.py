@@ -118,7 +118,7 @@ class O3FCollectEnv(ClutterTableEnv):
         return info
 
     # ------------------------------------------------------------------ O3F task hooks
-    def o3f_task_info(self) -> torch.Tensor:
+    def o3f_task_info(self, info: dict) -> torch.Tensor:
         """The area (centre xy, size xy), objects inside / slots, active objects / slots, and per slot
         whether it is inside (inactive slots 0)."""
         centers, _ = self.object_poses()

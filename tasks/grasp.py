@@ -185,14 +185,14 @@ class O3FGraspEnv(LiftTargetEnv):
         return Layout(positions[:, :n], quats[:, :n], active[:, :n], torch.zeros(b, dtype=torch.long, device=dev), level)
 
     # ------------------------------------------------------------------ O3F task hooks, reward
-    def o3f_task_info(self) -> torch.Tensor:
+    def o3f_task_info(self, info: dict) -> torch.Tensor:
         """Target position (3), its height above its start (1), active objects / slots (1), highest
         object top above the table (1), target grasped (1)."""
         centers, _ = self.object_poses()
         target = centers[:, 0]
         h = self.object_half_sizes[:, 2]
         tops = torch.where(self.object_active, centers[..., 2] + h, torch.zeros_like(centers[..., 2]))
-        grasped = (self.agent.is_grasping(self.target) & self.fresh_contacts()).float()
+        grasped = info["grasped"].float()  # evaluate()'s, this step's
         return torch.cat([target, (target[:, 2] - self.target_start_z)[:, None],
                           self.object_active.float().mean(dim=1, keepdim=True), tops.amax(dim=1, keepdim=True),
                           grasped[:, None]], dim=1)

@@ -213,12 +213,12 @@ class O3FMobileGraspEnv(LiftTargetEnv):
                       torch.zeros(b, dtype=torch.long, device=dev))
 
     # ------------------------------------------------------------------ O3F task hooks, reward
-    def o3f_task_info(self) -> torch.Tensor:
+    def o3f_task_info(self, info: dict) -> torch.Tensor:
         """Bottle position (3), its rise above its start (1), active objects / slots (1), bottle grasped
         (1), the base's pose (x, y, cos yaw, sin yaw) in the world (4)."""
         centers, _ = self.object_poses()
         bottle = centers[:, 0]
-        grasped = (self.agent.is_grasping(self.target) & self.fresh_contacts()).float()
+        grasped = info["grasped"].float()  # evaluate()'s, this step's
         base = self.agent.base_link.pose
         yaw = 2 * torch.atan2(base.q[:, 3], base.q[:, 0])
         return torch.cat([bottle, (bottle[:, 2] - self.target_start_z)[:, None],

@@ -314,8 +314,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
 
     def link_boxes(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Robot links as oriented boxes: centres (B, L, 3), quats (B, L, 4), half sizes (B, L, 3)."""
-        p = torch.stack([link.pose.p for link in self.box_links], dim=1)
-        q = torch.stack([link.pose.q for link in self.box_links], dim=1)
+        raw = torch.stack([link.pose.raw_pose for link in self.box_links], dim=1)  # one pose read per link
+        p, q = raw[..., :3], raw[..., 3:]
         centers = p + quaternion_apply(q, self.link_box_offsets.expand_as(p))
         return centers, q, self.link_half_sizes.expand_as(p)
 
@@ -358,8 +358,9 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
 
     # ------------------------------------------------------------------ O3F task hooks
     @abc.abstractmethod
-    def o3f_task_info(self) -> torch.Tensor:
-        """(B, T) the task information of the paper's IV-B (what the planner needs of the task)."""
+    def o3f_task_info(self, info: dict) -> torch.Tensor:
+        """(B, T) the task information of the paper's IV-B (what the planner needs of the task);
+        `info` is this step's evaluate()."""
 
     @abc.abstractmethod
     def o3f_task_goal(self) -> torch.Tensor:
@@ -378,7 +379,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         """Everything the O3F layer reads each step, as one flat dict of batched tensors.
         `object_grasped` (B, N) only with report_object_grasps (it costs a contact query per slot)."""
         obs = self.get_scene_state()
-        obs.update(task_info=self.o3f_task_info(), task_goal=self.o3f_task_goal(),
+        obs.update(task_info=self.o3f_task_info(info), task_goal=self.o3f_task_goal(),
                    task_progress=self.o3f_task_progress(info))
         if self.cfg["report_object_grasps"]:
             obs["object_grasped"] = self.object_grasps()

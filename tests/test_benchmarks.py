@@ -13,12 +13,16 @@ def _run(script, *args):
                    cwd=REPO, timeout=300)
 
 
-def test_sim_throughput_writes_both_envs_and_their_ratio(tmp_path):
+def test_sim_throughput_writes_the_layers_share_for_every_task(tmp_path):
     out = tmp_path / "sim.json"
-    _run("sim_throughput.py", "--steps", "20", "--warmup", "2", "--out", str(out))
+    _run("sim_throughput.py", "--steps", "5", "--rounds", "1", "--out", str(out))
     r = json.loads(out.read_text())
-    assert r["o3f_grasp"]["env_steps_per_s"] > 0 and r["pick_cube"]["env_steps_per_s"] > 0
-    assert r["ratio_o3f_over_pickcube"] == r["o3f_grasp"]["env_steps_per_s"] / r["pick_cube"]["env_steps_per_s"]
+    assert set(r["tasks"]) == {"O3FGrasp-v0", "O3FCollect-v0", "O3FMobileGrasp-v0"}
+    assert r["pick_cube"]["raw_env_steps_per_s"] > 0
+    for row in r["tasks"].values():
+        assert row["raw_env_steps_per_s"] > 0 and row["o3f_env_steps_per_s"] > 0
+        assert row["layer_share_of_step"] < 1 and row["layer_target_met"] == (row["layer_share_of_step"] <= 0.10)
+    assert r["targets"]["o3f_layer_at_most_10pct_of_a_step"] == all(row["layer_target_met"] for row in r["tasks"].values())
 
 
 def test_oet_throughput_writes_rows_for_both_voxel_sizes(tmp_path):
@@ -49,12 +53,15 @@ def test_learning_smoke_runs_both_phases_and_writes_json_and_png(tmp_path):
     assert (out / "learning_smoke.png").stat().st_size > 1000
 
 
-def test_flat_ppo_throughput_writes_train_and_sim_rates(tmp_path):
-    out = tmp_path / "flat.json"
-    _run("flat_ppo_throughput.py", "--seconds", "4", "--num-envs", "1", "--out", str(out))
+def test_train_throughput_writes_train_and_sim_rates_per_agent(tmp_path):
+    out = tmp_path / "train.json"
+    _run("train_throughput.py", "--agents", "ppo_cpu", "o3f_cpu", "--seconds", "4", "--num-envs", "1", "--out", str(out))
     r = json.loads(out.read_text())
-    assert r["agent"] == "ppo_cpu" and r["iterations"] >= 1 and r["train_env_steps_per_s"] > 0
-    assert r["train_over_sim"] == r["train_env_steps_per_s"] / r["sim_only_env_steps_per_s"]
+    assert set(r["agents"]) == {"ppo_cpu", "o3f_cpu"} and r["sim_only_env_steps_per_s"] > 0
+    assert r["agents"]["ppo_cpu"]["mode"] == "flat" and r["agents"]["o3f_cpu"]["mode"] == "joint"
+    for row in r["agents"].values():
+        assert row["iterations"] >= 1 and row["train_over_sim"] == row["env_steps_per_s"] / r["sim_only_env_steps_per_s"]
+    assert r["targets"]["gpu_train_at_least_70pct_of_sim"] is None  # a GPU target, not judged on CPU
 
 
 def test_vpg_throughput_writes_train_and_primitive_rates(tmp_path):

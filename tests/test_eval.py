@@ -249,7 +249,7 @@ def test_oet_picture_of_a_known_scene(tmp_path):
     assert img.shape[0] > 400 and img.std() > 0.05
 
 
-def test_planned_gpu_resets_go_in_groups_of_equal_options_with_a_seed_per_env():
+def test_planned_in_process_resets_go_in_groups_of_equal_options_with_a_seed_per_env():
     """BatchedEnv's physx_cuda reset logic against a stand-in for the ManiSkill env (no GPU here):
     one reset per distinct reset options, over just those envs, each with every env's planned seed."""
     from o3f_maniskill.vec_env import BatchedEnv
@@ -263,6 +263,7 @@ def test_planned_gpu_resets_go_in_groups_of_equal_options_with_a_seed_per_env():
 
     env = BatchedEnv.__new__(BatchedEnv)
     env.backend, env.num_envs, env.device, env._env, env._last_obs = "gpu", 3, torch.device("cpu"), StandIn(), None
+    env.workers = False
     env.plan_episodes([(10, {"level": "easy"}), (11, {"layout": 4}), (12, {"level": "easy"})])
     env.reset()
     seeds = [10, 11, 12]
@@ -270,7 +271,7 @@ def test_planned_gpu_resets_go_in_groups_of_equal_options_with_a_seed_per_env():
     groups = {json.dumps({k: v for k, v in o.items() if k != "env_idx"}): (s, o["env_idx"].tolist()) for s, o in calls[1:]}
     assert groups == {'{"level": "easy"}': (seeds, [0, 2]), '{"layout": 4}': (seeds, [1])}
     calls.clear()
-    env._gpu_reset(torch.tensor([1]), None)  # an auto-reset of env 1 alone
+    env._in_process_reset(torch.tensor([1]), None)  # an auto-reset of env 1 alone
     assert len(calls) == 1 and calls[0][0] == seeds and calls[0][1]["layout"] == 4
     assert calls[0][1]["env_idx"].tolist() == [1]
 

@@ -52,3 +52,81 @@ def test_executor_vec_env_runs_on_cuda():
         assert rew.shape == (16,) and torch.isfinite(rew).all()
     finally:
         ex.env.close()
+
+
+@pytest.mark.parametrize("env_id", ["O3FGrasp-v0", "O3FCollect-v0", "O3FMobileGrasp-v0"])
+def test_every_task_steps_and_resets_subsets_on_cuda(env_id):
+    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+
+    env = make_vec_env(env_id, 8, backend="gpu")
+    try:
+        venv = ExecutorVecEnv(env, seed=0)
+        for _ in range(3):
+            venv.step(torch.zeros(8, venv.num_actions, device="cuda"))
+        before = env.reset(mask=torch.zeros(8, dtype=torch.bool, device="cuda"))["object_centers"].clone()
+        mask = torch.zeros(8, dtype=torch.bool, device="cuda")
+        mask[[1, 6]] = True
+        after = env.reset(mask=mask)["object_centers"]
+        assert torch.equal(after[~mask], before[~mask])  # partial resets leave the other envs alone
+        assert not torch.equal(after[mask], before[mask])
+        assert torch.isfinite(venv.get_observations()["option"]).all()
+    finally:
+        env.close()
+
+
+def test_a_full_contact_buffer_is_raised_not_ignored():
+    from o3f_maniskill.physx_watch import ContactBufferOverflow
+    from o3f_maniskill.vec_env import make_vec_env
+
+    tiny = dict(gpu_memory_config=dict(max_rigid_contact_count=64, max_rigid_patch_count=64))
+    env = make_vec_env("O3FGrasp-v0", 64, backend="gpu", level="hard", sim_config=tiny)
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ContactBufferOverflow, match="max_rigid_contact_count"):
+            for _ in range(20):  # 64 hard scenes, ~9 cubes each on the table: far over 64 contacts
+                env.step(torch.zeros(64, env.action_dim, device="cuda"))
+    finally:
+        env.close()
+
+
+def _primitive_outcomes(backend: str, seeds: list[int]) -> list[tuple]:
+    """Scripted primitives on one-free-cube easy scenes: grasp the target (contact-based success) in
+    even envs, drive the closed fingers 5 cm into the table (contact-based collision) in odd ones."""
+    import yaml
+    from pathlib import Path
+
+    from o3f_maniskill.config import load_o3f_config, task_defaults
+    from o3f_maniskill.primitives import GRASP, PUSH, PrimitiveVecEnv
+    from o3f_maniskill.vec_env import make_vec_env
+
+    cfg = yaml.safe_load((Path(__file__).parents[1] / "configs" / "agent" / "vpg.yaml").read_text())["primitives"]
+    levels = dict(task_defaults("O3FGrasp-v0", {})["levels"],
+                  easy={"on_top": [0, 0], "sides": [0, 0], "under": [0, 0], "free": [1, 1]})
+    out = []
+    for k, seed in enumerate(seeds):  # one env at a time: the same episode on both backends
+        env = make_vec_env("O3FGrasp-v0", 1, backend=backend, control_mode="pd_ee_delta_pose", level="easy",
+                           levels=levels, free_yaw=False, **({"in_process": True} if backend == "cpu" else {}))
+        try:
+            press = dict(cfg, push_height=-0.05) if k % 2 else cfg
+            venv = PrimitiveVecEnv(env, load_o3f_config("cpu"), press, seed=seed)
+            lo = torch.tensor(venv.heightmaps.grid.lower[:2])
+            xy = venv.scene_obs["object_centers"][0, 0, :2].cpu()
+            if k % 2:
+                xy = xy + torch.tensor([0.0, 0.12])  # bare table beside the target
+            i, j = ((xy - lo) / venv.heightmaps.voxel_size).floor().long().tolist()
+            action = torch.tensor([[PUSH if k % 2 else GRASP, 0, i, j]], device=env.device)
+            _, _, _, extras = venv.step(action)
+            ep = extras["episodes"]
+            out.append((bool(ep["success"][0]), bool(ep["fail_table_collision"][0])))
+        finally:
+            env.close()
+    return out
+
+
+def test_scripted_primitives_end_the_same_on_cpu_and_cuda():
+    """Identical episode semantics where PhysX allows: the same seeded scenes and scripted motions
+    give the same success / collision outcome on both backends (contact queries on merged actors)."""
+    seeds = [11, 12, 13, 14]
+    cpu, gpu = _primitive_outcomes("cpu", seeds), _primitive_outcomes("gpu", seeds)
+    assert cpu == gpu
+    assert [o[0] for o in cpu[::2]] == [True, True] and [o[1] for o in cpu[1::2]] == [True, True]

@@ -47,7 +47,7 @@ def test_scripted_top_down_pick_of_an_unblocked_target_succeeds():
         # the next episode starts clean: no grasp carried over from the last physics step
         _, info = env.reset(seed=4)
         assert not info["grasped"].item() and not info["success"].item()
-        assert u.o3f_task_info()[0, -1].item() == 0.0
+        assert u.o3f_observation(info)["task_info"][0, -1].item() == 0.0
     finally:
         env.close()
 

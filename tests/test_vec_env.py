@@ -47,6 +47,29 @@ def test_auto_reset_returns_the_true_final_observation():
         env.close()
 
 
+def test_one_env_in_process_steps_as_a_worker_does():
+    """in_process=True (one physx_cpu scene in this process, as the benchmarks use) gives the worker
+    path's episodes: same seeded scene, same trajectory, the same auto-reset."""
+    worker = make_vec_env("O3FGrasp-v0", 1, backend="cpu", max_episode_steps=5)
+    local = make_vec_env("O3FGrasp-v0", 1, backend="cpu", in_process=True, max_episode_steps=5)
+    try:
+        assert local.workers is False and worker.workers is True
+        a, b = worker.reset(seed=3), local.reset(seed=3)
+        assert torch.equal(a["object_centers"], b["object_centers"])
+        actions = torch.rand(5, 1, local.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+        for t in range(5):
+            a, _, _, trunc_a, _, final_a = worker.step(actions[t])
+            b, _, _, trunc_b, _, final_b = local.step(actions[t])
+            assert torch.allclose(final_a["tcp_pos"], final_b["tcp_pos"], atol=1e-5)
+        assert bool(trunc_a[0]) and bool(trunc_b[0])  # both hit the 5-step limit and reset
+        assert torch.allclose(a["object_centers"], b["object_centers"], atol=1e-5)
+        with pytest.raises(ValueError, match="in_process=True on physx_cpu runs one env"):
+            make_vec_env("O3FGrasp-v0", 2, backend="cpu", in_process=True)
+    finally:
+        worker.close()
+        local.close()
+
+
 def test_partial_reset_touches_only_the_masked_envs(two_workers):
     before = two_workers.reset(seed=3)
     after = two_workers.reset(mask=torch.tensor([False, True]))

@@ -191,13 +191,16 @@ def test_vpg_trains_through_train_py_resumes_and_evaluates_per_level(tmp_path):
     again = train(compose_cfg("train", [*TINY_VPG, "train.total_steps=36", f"run_dir={run}", "resume=true"]))
     assert again["env_steps"] == 36 and again["decisions"] == 3  # went on from 24 steps, with the replay kept
     res = evaluate(compose_cfg("eval", [*TINY_EVAL, "eval.num_envs=1", f"checkpoint={again['checkpoint']}",
-                                        "eval.episodes=1", "eval.suites=[easy,medium,hard]", "eval.oet_pictures=false",
+                                        "eval.episodes=1", "eval.suites=[easy,medium,hard]", "eval.video=true",
+                                        "eval.video_episodes=1", "eval.video_suites=[easy]", "eval.video_size=[64,64]",
                                         f"eval.out_dir={tmp_path / 'eval'}"]))
     md = (tmp_path / "eval" / "results.md").read_text()
     assert "| VPG |" in md and "| *VPG (paper)* | *45 ± 5.93* |" in md  # our row above the paper's
     ckpt = res["results"]["methods"]["VPG"]["checkpoints"][0]
     assert {s: v["episodes"] for s, v in ckpt["suites"].items()} == {"easy": 1, "medium": 1, "hard": 1}
     assert all(1 <= r["options"] <= 2 for r in ckpt["episodes"])
+    assert (tmp_path / "eval" / "oet_hard.png").is_file()  # the scene pictures as for O3F
+    assert len(list((tmp_path / "eval" / "videos").glob("easy_ep000_*.mp4"))) == 1  # the primitives, rendered
 
 
 def test_vpg_mode_only_with_the_vpg_agent(tmp_path):
