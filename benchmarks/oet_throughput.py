@@ -1,9 +1,9 @@
-"""OET voxelisation throughput: grids/s and bytes per grid at B = 1, 64, 1024 for 1 cm and 2 cm
+"""OET voxelisation throughput: grids/s and bytes per grid at B = 1, 64, 1024, 4096 for 1 cm and 2 cm
 voxels, against a reference that does what the authors' code did (a Python loop over boxes
 writing axis-aligned index-range slices into a numpy array, rotation ignored), measured side by
 side in one run; and the OET's share of an O3FGrasp-v0 env step. JSON out.
 
-    python benchmarks/oet_throughput.py [--device cpu|cuda] [--batches 1 64 1024]
+    python benchmarks/oet_throughput.py [--device cpu|cuda] [--batches 1 64 1024 4096]
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ def _targets(results: list, device: str) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    p.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])
+    p.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096])
     p.add_argument("--reference-max-batch", type=int, default=1024, help="skip the slow reference above this B")
     p.add_argument("--rounds", type=int, default=5, help="alternating measurement rounds (median)")
     p.add_argument("--seconds", type=float, default=0.2, help="seconds per contender and round")

@@ -120,8 +120,9 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
             before_step(venv, running)
         obs, _, option_over, extras = venv.step(agent.act(venv, obs))
         o = extras["options"]
+        # VPG's env returns episode ends as dones: each of its decisions ends an "option" (o["ended"])
         for key, flag in (("reached", o["reached"]), ("failed", o["failed"]), ("timed_out", o["out_of_time"]),
-                          ("ended", option_over)):
+                          ("ended", o.get("ended", option_over))):
             counts[key] = counts[key] + flag.long()
         ep = extras["episodes"]
         if not ep["ended"].any():

@@ -274,7 +274,7 @@ class PrimitiveVecEnv:
         self.episode_steps = torch.where(ended, after, torch.where(limit, 0, length))
         primitive = actions[:, 0].to(self.device)
         effective = (reward > 0) & ~flags["fail"]
-        options = dict(reached=effective, failed=flags["fail"], out_of_time=zeros, episode_over=done)
+        options = dict(reached=effective, failed=flags["fail"], out_of_time=zeros, episode_over=done, ended=~zeros)
         log = {}
         if done.any():
             k = done.sum().float()

@@ -198,7 +198,8 @@ def test_vpg_trains_through_train_py_resumes_and_evaluates_per_level(tmp_path):
     assert "| VPG |" in md and "| *VPG (paper)* | *45 ± 5.93* |" in md  # our row above the paper's
     ckpt = res["results"]["methods"]["VPG"]["checkpoints"][0]
     assert {s: v["episodes"] for s, v in ckpt["suites"].items()} == {"easy": 1, "medium": 1, "hard": 1}
-    assert all(1 <= r["options"] <= 2 for r in ckpt["episodes"])
+    assert all(1 <= r["options"] <= 2 and r["options_ended"] == r["options"] >= r["options_reached"]
+               for r in ckpt["episodes"])  # every decision is one "option"
     assert (tmp_path / "eval" / "oet_hard.png").is_file()  # the scene pictures as for O3F
     assert len(list((tmp_path / "eval" / "videos").glob("easy_ep000_*.mp4"))) == 1  # the primitives, rendered
 
