@@ -71,3 +71,16 @@ def test_vpg_throughput_writes_train_and_primitive_rates(tmp_path):
     assert r["agent"] == "vpg" and r["decisions"] >= 1 and r["train_decisions_per_s"] > 0
     assert r["steps_per_decision"] == 86 and r["primitives_only_env_steps_per_s"] > 0
     assert r["train_over_primitives"] == r["train_decisions_per_s"] / r["primitives_only_decisions_per_s"]
+
+
+def test_scaling_writes_rates_memory_storage_and_a_plot(tmp_path):
+    out = tmp_path / "scaling.json"
+    _run("scaling.py", "--num-envs", "1", "--seconds", "1", "--out", str(out))
+    r = json.loads(out.read_text())
+    row = r["rows"][0]
+    assert row["num_envs"] == 1 and row["env_steps_per_s"] > 0
+    assert row["peak_host_rss_bytes"] > 200 * 2**20  # this process and its sim worker
+    # the 2 cm OET is 25 x 35 x 17 uint8 voxels, and most of what a stored step costs
+    assert row["storage"]["oet_bytes_per_env_step"] == 25 * 35 * 17
+    assert 25 * 35 * 17 < row["storage"]["bytes_per_env_step"] < 2 * 25 * 35 * 17
+    assert Path(r["plot"]).stat().st_size > 1000
