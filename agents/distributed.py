@@ -66,6 +66,25 @@ def all_ranks(flag: bool) -> bool:
     return _reduce(flag, dist.ReduceOp.MIN)
 
 
+def least(value: int) -> int:
+    """The smallest of every rank's value."""
+    device = "cuda" if dist.get_backend() == "nccl" else "cpu"
+    t = torch.tensor([int(value)], device=device)
+    dist.all_reduce(t, op=dist.ReduceOp.MIN)
+    return int(t.item())
+
+
+def average_buffers(modules) -> None:
+    """Average the float buffers (BatchNorm's running statistics) over the ranks: the gradients are
+    averaged by rsl-rl, but each rank's BatchNorm saw only its own mini-batches."""
+    world = dist.get_world_size()
+    for m in modules:
+        for t in m.buffers():
+            if t.is_floating_point():
+                dist.all_reduce(t, op=dist.ReduceOp.SUM)
+                t /= world
+
+
 def broadcast(obj):
     """Rank 0's value of a picklable object on every rank."""
     box = [obj]

@@ -96,7 +96,7 @@ def _prepare(cfg: dict, env_id: str, ranks=None) -> dict:
         found = resolve_run_dir(cfg, env_id) if ranks.is_main else (None, None)
         found = distributed.broadcast([None if p is None else str(p) for p in found])
         run_dir, resume_ckpt = (None if p is None else Path(p) for p in found)
-    torch.manual_seed(cfg["seed"])
+    torch.manual_seed(cfg["seed"] + rank)  # each rank its own action noise (the weights come from rank 0)
     return dict(backend=backend, num_envs=num_envs, device=device, preset=preset, o3f_cfg=o3f_cfg, run_dir=run_dir,
                 resume_ckpt=resume_ckpt, env_seed=cfg["seed"] + rank * num_envs, main=rank == 0)
 

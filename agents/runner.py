@@ -330,6 +330,8 @@ class O3FRunner:
             losses = ex.update()
         elif learn_executor:
             ex.storage.clear()  # a rollout cut short by a signal: rsl-rl's storage wants full ones
+        if learn_executor and complete and self.ranks is not None:
+            distributed.average_buffers([ex.actor, ex.critic])
         if learn_planner and self._planner_update_due():
             planner_losses = self._update_planner()
         learn = time.time() - t0 - collect
@@ -346,10 +348,12 @@ class O3FRunner:
         full = int(self.buffer.cursor.max()) >= self.buffer_rows
         if self.ranks is None:
             return enough or full
-        due = distributed.all_ranks(enough) or distributed.any_rank(full)
-        if due and self.buffer.num_closed == 0:
-            raise RuntimeError(f"rank {self.ranks.rank}: the planner's update is due on another rank, but no decision "
-                               "closed here since the last one; raise agent.num_steps_per_env")
+        fewest = distributed.least(self.buffer.num_closed)  # every rank decides on the same numbers
+        due = fewest >= self.decisions_per_update or distributed.any_rank(full)
+        if due and fewest < 2:
+            raise RuntimeError(f"the planner's update is due (a rank's decision buffer is full), but a rank closed only "
+                               f"{fewest} decision(s) since the last one; raise agent.num_steps_per_env or "
+                               "agent.planner.buffer_rows_per_env")
         return due
 
     def _update_planner(self) -> dict:
@@ -366,7 +370,7 @@ class O3FRunner:
         st.actions_log_prob[0] = batch["log_probs"][:, None]
         st.returns[0] = batch["returns"][:, None]
         adv = batch["advantages"][:, None]
-        if not self.planner.normalize_advantage_per_mini_batch:
+        if not self.planner.normalize_advantage_per_mini_batch and n > 1:  # one decision has no spread
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         st.advantages[0] = adv
         st.distribution_params = tuple(p[None] for p in batch["params"])
@@ -374,6 +378,8 @@ class O3FRunner:
         self.planner.train_mode()
         losses = self.planner.update()
         self.planner.eval_mode()
+        if self.ranks is not None:
+            distributed.average_buffers([self.planner.actor, self.planner.critic])
         self.counters["planner_updates"] += 1
         self.counters["decisions"] += n
         losses["decision_reward"] = float(batch["rewards"].mean())

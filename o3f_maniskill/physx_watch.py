@@ -27,6 +27,25 @@ class ContactBufferOverflow(RuntimeError):
 
 
 class PhysxOverflowWatch:
+    """One per process (`acquire` / `release` count its users: stderr has one owner)."""
+
+    _shared: "PhysxOverflowWatch | None" = None
+    _users = 0
+
+    @classmethod
+    def acquire(cls) -> "PhysxOverflowWatch":
+        if cls._shared is None:
+            cls._shared = cls().start()
+        cls._users += 1
+        return cls._shared
+
+    @classmethod
+    def release(cls) -> None:
+        cls._users = max(0, cls._users - 1)
+        if cls._users == 0 and cls._shared is not None:
+            cls._shared.stop()
+            cls._shared = None
+
     def __init__(self):
         self.messages: list[str] = []
         self._saved = self._read = None  # the original stderr (a dup of fd 2), the pipe's read end
@@ -51,7 +70,10 @@ class PhysxOverflowWatch:
             chunk = os.read(self._read, 65536)
             if not chunk:
                 break
-            os.write(self._forward, chunk)
+            try:
+                os.write(self._forward, chunk)
+            except OSError:  # the original stderr is gone (a closed pipe): keep draining, keep watching
+                pass
             pending += chunk
             *lines, pending = pending.split(b"\n")
             found = [line.decode(errors="replace") for line in lines if OVERFLOW.search(line.decode(errors="replace"))]

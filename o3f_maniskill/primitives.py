@@ -110,9 +110,13 @@ class PrimitiveVecEnv:
         self.steps = [int(cfg["phase_steps"][p]) for p in PHASES]
         self.steps_per_decision = sum(self.steps)
         self.max_decisions = int(task["max_options"])
-        if self.steps_per_decision * self.max_decisions > (env.max_episode_steps or math.inf):
+        # an episode: its decisions, plus up to a decision's held steps carried over from the last one's
+        # (so the env's own step limit never cuts a decision, whose final heightmap bootstraps it)
+        longest = self.steps_per_decision * (self.max_decisions + 1) - 1
+        if longest > (env.max_episode_steps or math.inf):
             raise ValueError(f"phase_steps add up to {self.steps_per_decision} control steps a decision: "
-                             f"{self.max_decisions} decisions exceed the env's limit of {env.max_episode_steps} steps")
+                             f"{self.max_decisions} decisions (+ held steps) can take {longest}, over the env's "
+                             f"limit of {env.max_episode_steps} steps")
         oet = o3f_cfg["oet"]
         self.heightmaps = HeightmapBuilder(OETGrid.above_table(task["table_center"], task["table_size"], oet["height"],
                                                                oet["voxel_size"]))
@@ -259,13 +263,13 @@ class PrimitiveVecEnv:
                 ended |= now
                 self._obs = obs
         final = self.get_observations()["heightmap"]
+        moved = self._moved(plan) & ~plan["grasp"] & ~ended  # before a reset replaces the scene
         count = self.decisions + 1  # decisions in the episode so far, this one included
         limit = (count >= self.max_decisions) & ~ended
         if limit.any():
             self._obs = self.env.reset(mask=limit)
         done = ended | limit
         w = self.cfg["rewards"]
-        moved = self._moved(plan) & ~plan["grasp"] & ~ended
         reward = w["grasp"] * flags["success"].float() + w["push"] * moved.float() + w["obstacle_grasp"] * removed.float()
         time_outs = limit | flags["truncated"]
         episodes = dict(ended=done, success=flags["success"], options=count, fail_dropped=flags["fail_dropped"],

@@ -154,7 +154,7 @@ class BatchedEnv:
             if backend == "gpu":  # on the policy's GPU (a torchrun rank's own, cuda:<local rank>)
                 sim = "physx_cuda" if self.device.index is None else f"physx_cuda:{self.device.index}"
             # GPU PhysX reports full contact buffers only on stderr: watched, raised after the step
-            self._overflow = PhysxOverflowWatch().start() if backend == "gpu" else None
+            self._overflow = PhysxOverflowWatch.acquire() if backend == "gpu" else None
             env = gym.make(env_id, num_envs=num_envs, sim_backend=sim, **env_kwargs)
             self._env = SceneObservation(wrap(env) if wrap is not None else env)
             static = self._env.o3f_static()
@@ -269,7 +269,8 @@ class BatchedEnv:
     def close(self):
         self._env.close()
         if self._overflow is not None:
-            self._overflow.stop()
+            PhysxOverflowWatch.release()
+            self._overflow = None
 
 
 def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:

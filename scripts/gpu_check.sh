@@ -6,8 +6,10 @@
 #
 #   run(command="scripts/gpu_check.sh", carry=[".gpu_check"], timeout_s=600)
 #
-# Every step has its own time limit so that the whole stays under 10 minutes; status.json says what
-# ran, how long it took and how it ended. GPU_CHECK_STEPS="install tests" runs some steps only.
+# Every step has its own time limit, and none runs past GPU_CHECK_BUDGET_S (570) from the start, so
+# the whole stays under the device tool's 10 minutes; status.json says what ran, how long it took
+# and how it ended; the exit status is 1 if any step failed. GPU_CHECK_STEPS="install tests" runs
+# some steps only.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-$PWD/gpu_check_out}
@@ -15,6 +17,8 @@ PY=${PYTHON:-python3}
 SITE=${GPU_CHECK_SITE:-/tmp/o3f_site}
 CARRIED=${GPU_CHECK_DIR:-.gpu_check}
 STEPS=${GPU_CHECK_STEPS:-"install tests sim_1024 sim_4096 oet train_bench scaling train"}
+DEADLINE=$(( SECONDS + ${GPU_CHECK_BUDGET_S:-570} ))
+failed=0
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 # the installed o3f_maniskill (its tasks/ and agents/ mapped in), not the folder of that name here
@@ -36,12 +40,21 @@ step() {  # step NAME LIMIT_S COMMAND...: run with a time limit, log to $OUT/NAM
     local name=$1 limit=$2
     shift 2
     case " $STEPS " in *" $name "*) ;; *) return 0 ;; esac
+    local left=$(( DEADLINE - SECONDS ))
+    if [ "$left" -lt 15 ]; then
+        record "$name" 124 0 "skipped: the check's time budget is spent"
+        echo "[gpu_check] $name: skipped, out of time"
+        failed=1
+        return 124
+    fi
+    [ "$limit" -gt "$left" ] && limit=$left
     echo "[gpu_check] $name (limit ${limit}s)"
     local t0=$SECONDS
     timeout "$limit" "$@" > "$OUT/$name.log" 2>&1
     local rc=$?
     record "$name" "$rc" $(( SECONDS - t0 ))
     echo "[gpu_check] $name: rc $rc in $(( SECONDS - t0 ))s"
+    [ "$rc" -eq 0 ] || failed=1
     return $rc
 }
 
@@ -54,6 +67,7 @@ install_carried() {
     "$PY" -c "import torch; print('torch', torch.__version__, 'cuda', torch.cuda.is_available())" || return 1
     mkdir -p "$SITE"
     "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" "$CARRIED"/wheels/*.whl || return 1
+    # (the carried setuptools builds the project below: pyproject.toml's license string needs >= 77)
     tar -xJf "$CARRIED/sapien.tar.xz" -C "$SITE" && tar -xJf "$CARRIED/mani_skill.tar.xz" -C "$SITE" || return 1
     PYTHONPATH="$SITE" "$PY" -m pip install -q --no-index --no-deps --no-build-isolation --no-cache-dir --upgrade \
         --target "$SITE" . || return 1
@@ -84,7 +98,7 @@ install_carried() {
 
 export PY SITE CARRIED OUT HOME
 export -f install_carried
-step install 120 bash -c install_carried  # (timeout runs programs, not shell functions)
+step install 60 bash -c install_carried  # (timeout runs programs, not shell functions)
 rc=$?
 if [ $rc -ne 0 ]; then
     tail -5 "$OUT/install.log"
@@ -95,14 +109,15 @@ export PYTHONPATH=$SITE
 [ -f "$OUT/env.sh" ] && . "$OUT/env.sh"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/nvidia_smi.csv" 2>&1 || true
 
-step tests 150 "$PY" -m pytest -q -m gpu tests/test_gpu.py --junitxml "$OUT/gpu_tests.xml"
-step sim_1024 90 "$PY" benchmarks/sim_throughput.py --backend physx_cuda --num-envs 1024 --steps 50 --rounds 3 --out "$OUT/sim_1024.json"
-step sim_4096 90 "$PY" benchmarks/sim_throughput.py --backend physx_cuda --num-envs 4096 --steps 30 --rounds 3 --tasks O3FGrasp-v0 --out "$OUT/sim_4096.json"
-step oet 40 "$PY" benchmarks/oet_throughput.py --device cuda --batches 64 1024 4096 --out "$OUT/oet.json"
-step train_bench 120 "$PY" benchmarks/train_throughput.py --num-envs 1024 --seconds 30 --agents o3f ppo --out "$OUT/train_throughput.json"
-step scaling 90 "$PY" benchmarks/scaling.py --num-envs 64 1024 4096 --seconds 8 --out "$OUT/scaling.json"
-step train 220 "$PY" train.py env=O3FGrasp-v0 train.mode=executor train.num_envs=1024 train.time_limit_s=180 \
+step tests 90 "$PY" -m pytest -q -m gpu tests/test_gpu.py --junitxml "$OUT/gpu_tests.xml"
+step sim_1024 40 "$PY" benchmarks/sim_throughput.py --backend physx_cuda --num-envs 1024 --steps 30 --rounds 3 --out "$OUT/sim_1024.json"
+step sim_4096 40 "$PY" benchmarks/sim_throughput.py --backend physx_cuda --num-envs 4096 --steps 20 --rounds 3 --tasks O3FGrasp-v0 --out "$OUT/sim_4096.json"
+step oet 25 "$PY" benchmarks/oet_throughput.py --device cuda --batches 64 1024 4096 --out "$OUT/oet.json"
+step train_bench 75 "$PY" benchmarks/train_throughput.py --num-envs 1024 --seconds 20 --agents o3f ppo --out "$OUT/train_throughput.json"
+step scaling 50 "$PY" benchmarks/scaling.py --num-envs 64 1024 4096 --seconds 5 --out "$OUT/scaling.json"
+step train 200 "$PY" train.py env=O3FGrasp-v0 train.mode=executor train.num_envs=1024 train.time_limit_s=180 \
     train.progress=false run_dir="$OUT/train_executor"
 rm -f "$OUT"/train_executor/*.pt  # the figures come back, the weights need not
 echo "[gpu_check] done: $status"
 cat "$status"
+exit $failed

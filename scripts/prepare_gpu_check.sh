@@ -31,7 +31,15 @@ rm -rf "$OUT" && mkdir -p "$OUT/wheels" "$OUT/physx"
 tmp=$(mktemp -d) && trap 'rm -rf "$tmp"' EXIT
 
 echo "[prepare] the check's import closure (this venv, physx_cpu)"
-$VENV_PY scripts/gpu_check_closure.py 2>/dev/null | grep -v -i '^o3f-maniskill==' > "$tmp/closure.txt"
+if ! $VENV_PY scripts/gpu_check_closure.py > "$tmp/closure_all.txt" 2> "$tmp/closure.err"; then
+    tail -20 "$tmp/closure.err" >&2
+    echo "prepare_gpu_check: scripts/gpu_check_closure.py failed (above)" >&2
+    exit 1
+fi
+grep -v -i '^o3f-maniskill==' "$tmp/closure_all.txt" > "$tmp/closure.txt"
+# the project is built there from the tree, with this venv's setuptools (pyproject.toml needs >= 77)
+echo "setuptools==$($VENV_PY -c 'import setuptools; print(setuptools.__version__)')" >> "$tmp/closure.txt"
+sort -u -f -o "$tmp/closure.txt" "$tmp/closure.txt"
 present=$(grep -v '^#' scripts/gpu_image_packages.txt | tr 'A-Z_.' 'a-z--')
 : > "$OUT/carried.txt"
 while IFS= read -r req; do
@@ -41,7 +49,7 @@ while IFS= read -r req; do
         torch|triton|nvidia-*|sapien|mani-skill) continue ;;  # torch is there; sapien, mani_skill below
         opencv-python) continue ;;  # cv2: the image's opencv-python-headless provides it
     esac
-    if echo "$present" | grep -qx "$norm"; then continue; fi
+    if [ "$norm" != setuptools ] && echo "$present" | grep -qx "$norm"; then continue; fi
     echo "$req" >> "$OUT/carried.txt"
 done < "$tmp/closure.txt"
 echo "[prepare] wheels for Python $PYVER: $(tr '\n' ' ' < "$OUT/carried.txt")"

@@ -278,8 +278,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
 
     def remove_objects(self, mask: torch.Tensor) -> None:
         """Take the slots in `mask` (B, N) bool out of the scene: parked at rest behind the robot and
-        inactive from now on (VPG's grasped obstacles leave the workspace, agents/vpg.py). The new
-        poses take effect in the physics at the next step."""
+        inactive from now on (VPG's grasped obstacles leave the workspace, agents/vpg.py). The
+        observations show it after the next step."""
         mask = torch.as_tensor(mask, device=self.device).bool()
         if tuple(mask.shape) != (self.num_envs, self.num_slots):
             raise ValueError(f"remove_objects: mask must be ({self.num_envs}, {self.num_slots}), got {tuple(mask.shape)}")
@@ -299,6 +299,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             obj.set_angular_velocity(torch.where(rows, zeros, obj.angular_velocity))
         if reset_mask is not None:
             self.scene._reset_mask[:] = reset_mask
+            # the setters wrote the GPU buffer only; a step applies just the robot's targets to PhysX
+            self.scene.px.gpu_apply_rigid_dynamic_data()
         self.object_active &= ~mask
 
     def _batched_uniform(self, env_idx: torch.Tensor, count: int) -> torch.Tensor:

@@ -130,3 +130,20 @@ def test_scripted_primitives_end_the_same_on_cpu_and_cuda():
     cpu, gpu = _primitive_outcomes("cpu", seeds), _primitive_outcomes("gpu", seeds)
     assert cpu == gpu
     assert [o[0] for o in cpu[::2]] == [True, True] and [o[1] for o in cpu[1::2]] == [True, True]
+
+
+def test_removed_objects_leave_the_gpu_scene():
+    """VPG's obstacle removal on physx_cuda: parked after the next step, in that env only."""
+    from o3f_maniskill.vec_env import make_vec_env
+
+    env = make_vec_env("O3FGrasp-v0", 2, backend="gpu", level="easy")
+    try:
+        before = env.reset(seed=0)["object_centers"].clone()
+        mask = torch.zeros(2, before.shape[1], dtype=torch.bool, device="cuda")
+        mask[0, 1] = True
+        env.remove_objects(mask)
+        after = env.step(torch.zeros(2, env.action_dim, device="cuda"))[0]
+        assert float(after["object_centers"][0, 1, 2]) < 0 and not bool(after["object_active"][0, 1])
+        assert torch.allclose(after["object_centers"][1], before[1], atol=2e-3)  # env 1 untouched
+    finally:
+        env.close()

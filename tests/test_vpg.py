@@ -92,6 +92,24 @@ def test_push_moves_the_cube_it_hits_and_grasp_lifts_an_unblocked_cube(venv):
     assert abs(math.remainder(float(closing_angle(venv.scene_obs["tcp_quat"])[1]) - math.pi / 2, math.pi)) < 0.1
 
 
+def test_the_decision_limit_resets_without_paying_for_the_new_scene(venv):
+    """A push into thin air on the last allowed decision: the episode ends (truncated, bootstrapped
+    from the heightmap it ended on), and the reset's new scene is not mistaken for a moved object."""
+    venv.reset()
+    limit = venv.max_decisions
+    try:
+        venv.max_decisions = int(venv.decisions.max()) + 1
+        before = venv.get_observations()["heightmap"]
+        corner = torch.tensor([[PUSH, 8, 0, 0], [PUSH, 8, 0, 0]])  # from the far corner, away from the cubes
+        obs, reward, done, extras = venv.step(corner)
+    finally:
+        venv.max_decisions = limit
+    assert done.all() and extras["time_outs"].all() and not extras["terminal"].any()
+    assert reward.tolist() == [0.0, 0.0] and not extras["pushed_moved"].any()
+    assert torch.equal(extras["final_obs"][:, 1], before[:, 1])  # the old scene's target, not the new one's
+    assert not torch.equal(obs["heightmap"], extras["final_obs"])  # the new episodes' scenes
+
+
 def test_top_down_orientation_and_closing_angle_agree():
     angles = torch.tensor([0.0, 0.7, -2.0, 3.0])
     q = top_down_quat(angles)
