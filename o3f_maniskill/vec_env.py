@@ -153,9 +153,9 @@ class BatchedEnv:
             sim = "physx_cpu"
             if backend == "gpu":  # on the policy's GPU (a torchrun rank's own, cuda:<local rank>)
                 sim = "physx_cuda" if self.device.index is None else f"physx_cuda:{self.device.index}"
+            env = gym.make(env_id, num_envs=num_envs, sim_backend=sim, **env_kwargs)
             # GPU PhysX reports full contact buffers only on stderr: watched, raised after the step
             self._overflow = PhysxOverflowWatch.acquire() if backend == "gpu" else None
-            env = gym.make(env_id, num_envs=num_envs, sim_backend=sim, **env_kwargs)
             self._env = SceneObservation(wrap(env) if wrap is not None else env)
             static = self._env.o3f_static()
         else:
