@@ -8,8 +8,10 @@ signature differs from the current run's is refused with the differences named.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
+import signal
 from pathlib import Path
 
 import torch
@@ -75,3 +77,31 @@ def prune_checkpoints(run_dir: str | Path, keep: int) -> None:
     if keep > 0:
         for p in list_checkpoints(run_dir)[:-keep]:
             p.unlink(missing_ok=True)
+
+
+class SavesOnStop:
+    """For a runner with `save()`, `log_dir` and a `_stop_signal` its loop checks each iteration:
+    Ctrl-C / SIGTERM ask it to stop (and save) at the next boundary, a second Ctrl-C stops at once,
+    and an exception saves the weights before it propagates (training never loses more than one
+    checkpoint interval of work)."""
+
+    _stop_signal: str | None = None
+
+    def _on_signal(self, signum, _frame):
+        if self._stop_signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: stop now, without the checkpoint
+        self._stop_signal = signal.Signals(signum).name
+
+    @contextlib.contextmanager
+    def stoppable(self):
+        self._stop_signal = None
+        handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        except Exception:
+            if self.log_dir is not None:  # the weights are fine whatever failed: keep this interval's work
+                print(f"[o3f] training failed; saved {self.save()} before re-raising", flush=True)
+            raise
+        finally:
+            for s, h in handlers.items():
+                signal.signal(s, h)

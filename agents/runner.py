@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import signal
 import time
 from collections import deque
 from pathlib import Path
@@ -36,8 +35,8 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils.logger import Logger
 
-from o3f_maniskill.agents.checkpoint import (check_signature, load_checkpoint, newest_checkpoint, prune_checkpoints,
-                                             save_checkpoint)
+from o3f_maniskill.agents.checkpoint import (SavesOnStop, check_signature, load_checkpoint, newest_checkpoint,
+                                             prune_checkpoints, save_checkpoint)
 from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.smdp import DecisionBuffer
 from o3f_maniskill.options import OPTION_DIM, Option
@@ -114,7 +113,7 @@ class RandomOptions:
         return option if current is None else option.where(mask, current)
 
 
-class O3FRunner:
+class O3FRunner(SavesOnStop):
     """Trains the option policy on an ExecutorVecEnv; see the module docstring for the modes."""
 
     def __init__(self, venv: ExecutorVecEnv, cfg: dict, log_dir: str | Path | None = None, device="cpu",
@@ -233,16 +232,10 @@ class O3FRunner:
             self.load(path)
         return path
 
-    def _on_signal(self, signum, _frame):
-        if self._stop_signal is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt  # a second Ctrl-C: stop now, without the checkpoint
-        self._stop_signal = signal.Signals(signum).name
-
     # ------------------------------------------------------------------ training
     def learn(self, total_steps: int, progress: bool = True, time_limit_s: float | None = None) -> dict:
         """Train until `total_steps` env steps (counted over all envs and both stages), `time_limit_s`
         seconds, or a signal; Ctrl-C / SIGTERM save a checkpoint and return."""
-        self._stop_signal = None
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             logger_cfg = dict(num_steps_per_env=self.num_steps, algorithm=self.cfg["executor"]["algorithm"],
@@ -251,11 +244,10 @@ class O3FRunner:
                                  str(self.device))
             with self._quiet():
                 self.logger.init_logging_writer()
-        handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         bar = tqdm(total=total_steps, initial=min(self.counters["env_steps"], total_steps), unit="step",
                    disable=not progress, dynamic_ncols=True, smoothing=0.1)
         start, steps0 = time.time(), self.counters["env_steps"]
-        try:
+        with self.stoppable(), bar:
             while True:
                 if time_limit_s is not None and time.time() - start >= time_limit_s and self._stop_signal is None:
                     self._stop_signal = "time_limit"
@@ -272,14 +264,6 @@ class O3FRunner:
                                 option=_fmt(row.get("option_success")))
                 if self.log_dir is not None and self.counters["iteration"] % int(self.cfg["save_interval"]) == 0:
                     self.save()
-        except Exception:
-            if self.log_dir is not None:  # the weights are fine whatever failed: keep this interval's work
-                print(f"[o3f] training failed; saved {self.save()} before re-raising", flush=True)
-            raise
-        finally:
-            bar.close()
-            for s, h in handlers.items():
-                signal.signal(s, h)
         elapsed = time.time() - start
         summary = self.summary(elapsed, self.counters["env_steps"] - steps0)
         if self.ranks is not None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import math
-import signal
+import copy
 import time
 from collections import deque
 from pathlib import Path
@@ -26,7 +26,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from o3f_maniskill.agents.checkpoint import check_signature, load_checkpoint, prune_checkpoints, save_checkpoint
+from o3f_maniskill.agents.checkpoint import (SavesOnStop, check_signature, load_checkpoint, prune_checkpoints,
+                                             save_checkpoint)
 
 
 # ---------------------------------------------------------------------- rotations
@@ -195,10 +196,7 @@ class VPGLearner:
                                float(net["height_scale"]), venv.heightmaps.voxel_size).to(self.device)
         self.target = None
         if int(dqn["target_update"]) > 0:
-            self.target = PushGraspQNet(venv.map_shape, venv.num_rotations, list(net["channels"]),
-                                        list(net["dilations"]), float(net["height_scale"]),
-                                        venv.heightmaps.voxel_size).to(self.device)
-            self.target.load_state_dict(self.q.state_dict())
+            self.target = copy.deepcopy(self.q)
         optimizers = dict(adam=torch.optim.Adam, sgd=lambda p, lr, weight_decay: torch.optim.SGD(
             p, lr=lr, momentum=0.9, weight_decay=weight_decay))  # sgd: VPG's, momentum 0.9
         if dqn["optimizer"] not in optimizers:
@@ -265,7 +263,7 @@ def signature(env_id: str, venv, cfg: dict) -> dict:
                                       network=cfg["network"], voxel_size=venv.heightmaps.voxel_size)))
 
 
-class VPGRunner:
+class VPGRunner(SavesOnStop):
     """Trains VPG on a PrimitiveVecEnv: one batched decision, its transitions into the replay, then
     `updates_per_decision` DQN updates. `total_steps` counts control steps over all envs, as O3F's."""
 
@@ -316,27 +314,20 @@ class VPGRunner:
                 ln.replay.load_state_dict(load_checkpoint(replay, self.device)["replay"])
         return state
 
-    def _on_signal(self, signum, _frame):
-        if self._stop_signal is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self._stop_signal = signal.Signals(signum).name
-
     # ------------------------------------------------------------------ training
     def learn(self, total_steps: int, progress: bool = True, time_limit_s: float | None = None) -> dict:
         """Train until `total_steps` control steps (all envs), `time_limit_s` or a signal (which saves)."""
-        self._stop_signal = None
         if self.log_dir is not None:
             from torch.utils.tensorboard import SummaryWriter
 
             self.log_dir.mkdir(parents=True, exist_ok=True)
             self.writer = SummaryWriter(str(self.log_dir))
-        handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         c, venv, ln = self.counters, self.venv, self.learner
         bar = tqdm(total=total_steps, initial=min(c["env_steps"], total_steps), unit="step", disable=not progress,
                    dynamic_ncols=True)
         start, steps0 = time.time(), c["env_steps"]
         obs = venv.get_observations()["heightmap"]
-        try:
+        with self.stoppable(), bar:
             while c["env_steps"] < total_steps and self._stop_signal is None:
                 if time_limit_s is not None and time.time() - start >= time_limit_s:
                     self._stop_signal = "time_limit"
@@ -369,14 +360,6 @@ class VPGRunner:
                 bar.set_postfix(task=_fmt(row["task_success"]), eps=f"{eps:.2f}")
                 if self.log_dir is not None and c["iteration"] % int(self.cfg["save_interval"]) == 0:
                     self.save()
-        except Exception:
-            if self.log_dir is not None:
-                print(f"[o3f] training failed; saved {self.save()} before re-raising", flush=True)
-            raise
-        finally:
-            bar.close()
-            for s, h in handlers.items():
-                signal.signal(s, h)
         elapsed = time.time() - start
         summary = dict(mode="vpg", stage="vpg", env_steps=c["env_steps"], iterations=c["iteration"],
                        decisions=c["decisions"], updates=c["updates"],

@@ -21,12 +21,12 @@ from rsl_rl.env import VecEnv
 
 from o3f_maniskill.config import load_o3f_config
 from o3f_maniskill.states import StateBuilder
-from o3f_maniskill.vec_env import BatchedEnv, check_actions
+from o3f_maniskill.vec_env import BatchedEnv, WithoutOptions, check_actions
 
 REWARDS = ("planner", "dense")
 
 
-class FlatVecEnv(VecEnv):
+class FlatVecEnv(WithoutOptions, VecEnv):
     """rsl-rl VecEnv over a BatchedEnv: `dones` at episode ends, `time_outs` at the episode limit;
     `extras["episodes"]` as ExecutorVecEnv's (eval.py reads it), no options."""
 
@@ -51,13 +51,6 @@ class FlatVecEnv(VecEnv):
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self._progress = self._obs["task_progress"].float()
         return self.get_observations()
-
-    def restart(self, source=None) -> None:
-        """Nothing to restart: there are no options (eval.py's agents call it)."""
-
-    @property
-    def scene_obs(self) -> dict:
-        return self._obs
 
     def get_observations(self) -> TensorDict:
         return self.states.planner_obs(self._obs)

@@ -76,7 +76,7 @@ class PhysxOverflowWatch:
                 pass
             pending += chunk
             *lines, pending = pending.split(b"\n")
-            found = [line.decode(errors="replace") for line in lines if OVERFLOW.search(line.decode(errors="replace"))]
+            found = [text for text in (line.decode(errors="replace") for line in lines) if OVERFLOW.search(text)]
             if found:
                 with self._lock:
                     self.messages.extend(found)

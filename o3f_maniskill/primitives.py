@@ -35,7 +35,7 @@ from mani_skill.utils.geometry.rotation_conversions import (matrix_to_quaternion
 from o3f_maniskill.oet import Code, OETGrid, voxelize
 from o3f_maniskill.states import StateBuilder
 from o3f_maniskill.tasks.table import PANDA_BASE_POSE
-from o3f_maniskill.vec_env import BatchedEnv
+from o3f_maniskill.vec_env import BatchedEnv, WithoutOptions
 
 PUSH, GRASP = 0, 1
 PRIMITIVES = ("push", "grasp")
@@ -90,7 +90,7 @@ def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
 
 
-class PrimitiveVecEnv:
+class PrimitiveVecEnv(WithoutOptions):
     """VPG's decision-level env over a BatchedEnv (module docstring). `step(actions)` returns
     (obs, reward, done, extras) as an rsl-rl VecEnv, one decision per call; extras["episodes"] and
     extras["options"] are ExecutorVecEnv's (eval.py reads them), extras["final_obs"] the heightmaps
@@ -129,6 +129,7 @@ class PrimitiveVecEnv:
         self.wrist_mid = float(wrist.mean())
         self.base_xy = PANDA_BASE_POSE.p[:2].tolist()
         self.rot_scale = float(cfg["controller_rot_scale"])
+        self._heightmap_of = None
         self.reset()
 
     # ------------------------------------------------------------------ episodes
@@ -138,15 +139,14 @@ class PrimitiveVecEnv:
         self.episode_steps = torch.zeros_like(self.decisions)
         return self.get_observations()
 
-    def restart(self, source=None) -> None:
-        """No options to restart (eval.py's agents call it)."""
-
-    @property
-    def scene_obs(self) -> dict:
-        return self._obs
+    def _heightmap(self) -> torch.Tensor:
+        """The current scene's heightmap, voxelised once per scene (the agent's and the plan's)."""
+        if self._heightmap_of is not self._obs:
+            self._heightmap_cache, self._heightmap_of = self.heightmaps(self._obs), self._obs
+        return self._heightmap_cache
 
     def get_observations(self) -> TensorDict:
-        return TensorDict(heightmap=self.heightmaps(self._obs), batch_size=[self.num_envs])
+        return TensorDict(heightmap=self._heightmap(), batch_size=[self.num_envs])
 
     # ------------------------------------------------------------------ one decision
     def check_actions(self, actions: torch.Tensor) -> None:
@@ -164,7 +164,7 @@ class PrimitiveVecEnv:
         """Where this decision's primitive goes, per env, from the heightmap it was chosen on."""
         c, obs = self.cfg, self._obs
         prim, rot, i, j = actions.to(self.device).unbind(dim=1)
-        hm = self.heightmaps(obs)
+        hm = self._heightmap()
         rows = torch.arange(self.num_envs, device=self.device)
         surface = hm[rows, 0, i, j].float() * self.heightmaps.voxel_size  # column top above the table (m)
         xy = self.heightmaps.pixel_xy(i, j)
@@ -184,7 +184,7 @@ class PrimitiveVecEnv:
         grasp_angle = now + turns[rows, pick]
         direction = torch.stack([torch.cos(angle), torch.sin(angle)], dim=1)
         return dict(grasp=grasp, start=torch.cat([xy, z[:, None]], dim=1), direction=direction,
-                    yaw=torch.where(grasp, grasp_angle, now), tcp0=obs["tcp_pos"].clone(),
+                    orientation=top_down_quat(torch.where(grasp, grasp_angle, now)), tcp0=obs["tcp_pos"].clone(),
                     centers0=obs["object_centers"].clone(), active0=obs["object_active"].clone())
 
     def _action(self, plan: dict, phase: str, t: int) -> torch.Tensor:
@@ -210,7 +210,7 @@ class PrimitiveVecEnv:
         move = ((goal - tcp) * c["gain"] / c["action_scale"]).clamp(-c["max_action"], c["max_action"])
         # orientation: the rotation taking the TCP to top-down at the planned yaw (world frame, as the
         # controller's root-aligned rotation), at most one action unit a step
-        err = quaternion_multiply(top_down_quat(plan["yaw"]), _conjugate(obs["tcp_quat"]))
+        err = quaternion_multiply(plan["orientation"], _conjugate(obs["tcp_quat"]))
         turn = quaternion_to_axis_angle(torch.where(err[:, :1] < 0, -err, err)) / self.rot_scale
         turn = turn / turn.norm(dim=1, keepdim=True).clamp(min=1.0)
         # grasp: open on the way down, closed from the grasp through the lift, open again to settle;

@@ -277,6 +277,20 @@ def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return mask.view(-1, *([1] * (like.ndim - 1)))
 
 
+class WithoutOptions:
+    """What eval.py asks of an env without options (flat PPO's, VPG's): no option source to restart,
+    and the current O3F observation dict as `scene_obs`."""
+
+    _obs: dict
+
+    def restart(self, source=None) -> None:
+        """Nothing to restart: there are no options."""
+
+    @property
+    def scene_obs(self) -> dict:
+        return self._obs
+
+
 def make_vec_env(env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None, in_process: bool = False,
                  **env_kwargs) -> BatchedEnv:
     """num_envs envs of env_id on physx_cuda (one process) or physx_cpu (one worker process each;
