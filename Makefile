@@ -37,7 +37,7 @@ bench: install vulkan
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/vpg_throughput.py
 
-# the learning evidence of the README (~40 minutes on 2 cores)
+# the learning evidence of docs/results.md (~40 minutes on 2 cores)
 smoke: install vulkan
 	$(PY) benchmarks/learning_smoke.py
 

@@ -1,6 +1,6 @@
 """Checkpoints of the two-level option policy: written atomically, read with clear errors.
 
-One file per save, `model_<iteration>.pt` in the run folder, holding both levels (rsl-rl's PPO
+One file per save, `model_<iteration>.pt` in the run folder, holding both policies (rsl-rl's PPO
 state: actor, critic, optimiser), the run's resolved config, the step counters and a signature
 of what the networks were built for (env, observation shapes, action sizes). A checkpoint whose
 signature differs from the current run's is refused with the differences named.

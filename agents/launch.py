@@ -17,14 +17,17 @@ import yaml
 
 from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
-from o3f_maniskill.agents.runner import MODES, O3FRunner
+from o3f_maniskill.agents.flat_runner import FlatRunner
+from o3f_maniskill.agents.modes import resolve_mode
+from o3f_maniskill.agents.o3f_runner import O3FRunner
 from o3f_maniskill.agents.scripted import ScriptedExecutor
+from o3f_maniskill.batched_env import make_vec_env
 from o3f_maniskill.config import deep_update, load_o3f_config
+from o3f_maniskill.executor_env import ExecutorVecEnv
 from o3f_maniskill.flat_env import FlatVecEnv
-from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
 from o3f_maniskill.primitives import PrimitiveVecEnv
 
-GPU_DEFAULT_ENVS = 2048  # ours: thousands of sub-scenes in one physx_cuda process (DESIGN.md "Hardware")
+GPU_DEFAULT_ENVS = 2048  # ours: thousands of sub-scenes in one physx_cuda process (docs/design.md "Hardware")
 
 
 def resolve_backend(train: dict) -> tuple[str, int, str]:
@@ -122,25 +125,10 @@ def train(cfg: dict) -> dict:
     """Train as configured; returns the summary (also written to <run>/summary.json)."""
     cfg = copy.deepcopy(cfg)
     env_id, train_cfg, agent = cfg["env"]["env_id"], cfg["train"], cfg["agent"]
-    mode = train_cfg["mode"]
-    if (mode == "vpg") != (agent["mode"] == "vpg"):
-        raise ValueError(f"train.mode={mode!r} with agent {agent['name']!r} (mode {agent['mode']!r}): vpg is the VPG "
-                         "baseline's only mode (agent=vpg)")
+    mode = resolve_mode(train_cfg, agent)  # every mode rule lives there
     if mode == "vpg":
         return train_vpg(cfg)
-    if mode not in MODES:
-        raise ValueError(f"train.mode={mode!r}; allowed: {MODES}")
     executor_kind = train_cfg.get("executor", "learned")
-    if executor_kind not in ("learned", "scripted"):
-        raise ValueError(f"train.executor={executor_kind!r}; allowed: learned, scripted")
-    if (mode == "flat") != (agent["mode"] == "flat"):
-        raise ValueError(f"train.mode={mode!r} with agent {agent['name']!r} (mode {agent['mode']!r}): flat is the "
-                         "flat baseline's only mode (agent=ppo), and the O3F agents' modes are two-level")
-    if mode == "flat" and (train_cfg["executor_checkpoint"] or executor_kind == "scripted"):
-        raise ValueError(f"agent {agent['name']!r} is a flat policy (mode flat): train.executor_checkpoint and "
-                         "train.executor=scripted belong to O3F's two levels")
-    if (train_cfg["executor_checkpoint"] or executor_kind == "scripted") and mode == "sequential":
-        mode = "planner"  # the executor is given: only the planner's stage is left
     agent["mode"] = mode
     ranks = None
     if train_cfg.get("distributed"):
@@ -171,18 +159,22 @@ def train(cfg: dict) -> dict:
     env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
     try:
         seed = setup["env_seed"]
-        venv = (FlatVecEnv(env, o3f_cfg, seed=seed, reward=flat_reward) if mode == "flat"
-                else ExecutorVecEnv(env, o3f_cfg, seed=seed))
-        scripted = ScriptedExecutor(agent["scripted_executor"]).check(venv) if executor_kind == "scripted" else None
-        runner = O3FRunner(venv, agent, log_dir=run_dir if setup["main"] else None, device=device, env_id=env_id,
-                           scripted_executor=scripted, ranks=ranks)
+        log_dir = run_dir if setup["main"] else None
+        if mode == "flat":
+            venv = FlatVecEnv(env, o3f_cfg, seed=seed, reward=flat_reward)
+            runner = FlatRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, ranks=ranks)
+        else:
+            venv = ExecutorVecEnv(env, o3f_cfg, seed=seed)
+            scripted = ScriptedExecutor(agent["scripted_executor"]).check(venv) if executor_kind == "scripted" else None
+            runner = O3FRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, scripted_executor=scripted,
+                               ranks=ranks, seed=seed)
         resume_ckpt = setup["resume_ckpt"]
         if resume_ckpt is not None:
             runner.load(resume_ckpt)
             if setup["main"]:
                 print(f"[o3f] resumed from {resume_ckpt} at {runner.counters['env_steps']} env steps")
         elif train_cfg["executor_checkpoint"]:
-            runner.load(train_cfg["executor_checkpoint"], levels=("executor",), counters=False)
+            runner.load_executor(train_cfg["executor_checkpoint"])
             if setup["main"]:
                 print(f"[o3f] executor from {train_cfg['executor_checkpoint']} (frozen unless train.mode=joint)")
         if setup["main"]:
@@ -206,12 +198,6 @@ def train_vpg(cfg: dict) -> dict:
     from o3f_maniskill.agents.vpg import VPGRunner
 
     env_id, train_cfg, agent = cfg["env"]["env_id"], cfg["train"], cfg["agent"]
-    if train_cfg["executor_checkpoint"] or train_cfg.get("executor", "learned") == "scripted":
-        raise ValueError("agent 'vpg' has no option executor: train.executor_checkpoint and train.executor=scripted "
-                         "belong to O3F's two levels")
-    if train_cfg.get("distributed"):
-        raise ValueError("train.distributed=true is rsl-rl's multi-GPU PPO (agents o3f*, ppo*); agent 'vpg' "
-                         "trains in one process")
     setup = _prepare(cfg, env_id)
     backend, num_envs, device, o3f_cfg = setup["backend"], setup["num_envs"], setup["device"], setup["o3f_cfg"]
     print(f"[o3f] {env_id}: VPG, backend {backend}, {num_envs} envs, Q-nets on {device}, "

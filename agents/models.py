@@ -3,7 +3,7 @@
 Each 5-D observation group (B, 1, X, Y, Z) of voxel codes is turned into floats here (scalar
 codes / 6 as the authors' code, or one-hot channels), encoded by a Conv3d stack, and concatenated
 with the 1-D groups (normalised and, as the authors did, passed through their own linear layer)
-before rsl-rl's MLP head. Default sizes: the authors' networks (official-code-notes "Networks").
+before rsl-rl's MLP head. Default sizes: the authors' networks (docs/sources.md "Networks").
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 """OptionPolicy: a trained planner + executor for inference (eval.py, videos, deployment).
 
-    policy = OptionPolicy.load("runs/.../model_500.pt", venv)   # venv: an ExecutorVecEnv
-    venv.restart(policy.options(venv))      # the planner, deterministic, picks every env's option
-    obs = venv.get_observations()
-    obs, _, _, extras = venv.step(policy.act(obs))   # envs whose option ended ask the planner again
+    policy = OptionPolicy.load("runs/.../model_500.pt", venv)   # venv: an ExecutorVecEnv (or a run folder)
+    obs = policy.begin(venv)                # new episodes; the planner picks every env's first option
+    obs, rewards, option_over, extras = policy.step(venv, obs)   # the executor acts; ended options
+                                            # get the planner's next (deterministic: the Beta mean)
 
-The env keeps each env's current option and asks `policy.options()` only for the envs whose option
-ended (beta, failure, T_max, episode reset). `export` writes ONNX files of both levels.
+A flat policy (agent=ppo, on a FlatVecEnv) has no planner: `step` is one action per control step.
+`export` writes ONNX files of both policies.
 """
 
 from __future__ import annotations
@@ -19,15 +19,16 @@ from tensordict import TensorDict
 
 from rsl_rl.utils import resolve_class
 
-from o3f_maniskill.agents.checkpoint import check_signature, load_checkpoint
-from o3f_maniskill.agents.runner import PlannerOptions
-from o3f_maniskill.options import OPTION_DIM
-from o3f_maniskill.vec_env import ExecutorVecEnv
+from o3f_maniskill.agents.checkpoint import CheckpointError, check_signature, load_checkpoint, newest_checkpoint
+from o3f_maniskill.agents.ppo_runner import obs_shapes, used_groups
+from o3f_maniskill.agents.proposers import PlannerOptions, give_options, start_options
+from o3f_maniskill.executor_env import ExecutorVecEnv
+from o3f_maniskill.options import OPTION_DIM, Option
 
 
-def _build_actor(level_cfg: dict, obs: TensorDict, num_actions: int) -> nn.Module:
-    actor_class, actor_cfg = resolve_class(dict(level_cfg["actor"]))
-    return actor_class(obs, dict(level_cfg["obs_groups"]), "actor", num_actions, **actor_cfg)
+def _build_actor(policy_cfg: dict, obs: TensorDict, num_actions: int) -> nn.Module:
+    actor_class, actor_cfg = resolve_class(dict(policy_cfg["actor"]))
+    return actor_class(obs, dict(policy_cfg["obs_groups"]), "actor", num_actions, **actor_cfg)
 
 
 class OptionPolicy:
@@ -36,21 +37,31 @@ class OptionPolicy:
     def __init__(self, executor: nn.Module, planner: nn.Module | None, cfg: dict, device):
         self.executor, self.cfg, self.device = executor.eval(), cfg, torch.device(device)
         self.planner = planner.eval() if planner is not None else None  # None: a flat policy (agent=ppo)
+        self._proposer = None  # begin() makes it for its venv
 
     @classmethod
     def load(cls, path: str | Path, venv: ExecutorVecEnv, device=None) -> "OptionPolicy":
-        """Both levels of checkpoint `path` (a flat policy's one), built for `venv`'s observations
-        (checked against it): an ExecutorVecEnv, or a FlatVecEnv for a flat policy."""
+        """Both policies of checkpoint `path` (a model_<i>.pt, or a run folder: its newest) (a flat
+        policy's one), built for `venv`'s observations (checked against it): an ExecutorVecEnv, or a
+        FlatVecEnv for a flat policy."""
         device = device or venv.device
+        if Path(path).is_dir():
+            newest = newest_checkpoint(path)
+            if newest is None:
+                raise CheckpointError(f"{str(path)!r}: a folder without any model_<i>.pt")
+            path = newest
         state = load_checkpoint(path, device)
         cfg = state["cfg"]
         flat = cfg["mode"] == "flat"
-        exec_obs = venv.get_observations()
-        p_obs = None if flat else venv.states.planner_obs(venv.scene_obs)
+        p_obs = None if flat else venv.planner_observations()
+        exec_obs = venv.get_observations() if flat else venv.states.executor_obs(venv.scene(), _any_option(venv))
         shapes = dict(env_id=venv.env.env_id, num_actions=venv.num_actions, option_dim=OPTION_DIM,
-                      executor_obs={k: list(v.shape[1:]) for k, v in exec_obs.items()},
-                      planner_obs=None if flat else {k: list(v.shape[1:]) for k, v in p_obs.items()})
-        check_signature(path, state["signature"], shapes, sorted(shapes))
+                      executor_obs=obs_shapes(exec_obs, cfg["executor"]),
+                      planner_obs=None if flat else obs_shapes(p_obs, cfg["planner"]))
+        saved = dict(state["signature"], executor_obs=used_groups(state["signature"].get("executor_obs"), cfg["executor"]))
+        if not flat:
+            saved["planner_obs"] = used_groups(saved.get("planner_obs"), cfg["planner"])
+        check_signature(path, saved, shapes, sorted(shapes))
         executor = _build_actor(cfg["executor"], exec_obs, venv.num_actions).to(device)
         executor.load_state_dict(state["executor"]["actor_state_dict"])
         planner = None
@@ -59,12 +70,30 @@ class OptionPolicy:
             planner.load_state_dict(state["planner"]["actor_state_dict"])
         return cls(executor, planner, cfg, device)
 
-    def options(self, venv: ExecutorVecEnv) -> PlannerOptions:
-        """The planner as the env's option source: deterministic (Beta mean), nothing recorded."""
+    def proposer(self, venv: ExecutorVecEnv) -> PlannerOptions:
+        """The planner as an option proposer for `venv`: deterministic (the Beta mean)."""
         if self.planner is None:
-            raise ValueError("a flat policy (agent=ppo) has no planner: it needs no option source")
-        return PlannerOptions(self.planner, None, None, venv.cfg["rewards"]["planner"], venv.max_options,
-                              venv.num_envs, self.device, stochastic=False)
+            raise ValueError("a flat policy (agent=ppo) has no planner: it proposes no options")
+        return PlannerOptions.for_env(self.planner, venv, stochastic=False)
+
+    def begin(self, venv) -> TensorDict:
+        """New episodes in every env and, for an option policy, the planner's first options;
+        returns the observations the executor (or flat policy) acts on."""
+        if self.planner is None:
+            return venv.reset()
+        venv.reset()
+        self._proposer = self.proposer(venv)
+        return start_options(venv, self._proposer)
+
+    def step(self, venv, obs: TensorDict, actions: torch.Tensor | None = None):
+        """One control step: the executor acts (or `actions`, e.g. a scripted executor's), the envs
+        whose option ended get the planner's next. -> (obs, rewards, dones, extras), as venv.step."""
+        if self.planner is not None and self._proposer is None:
+            raise RuntimeError("OptionPolicy.step before begin(venv): the planner has not proposed options yet")
+        obs, rewards, dones, extras = venv.step(self.act(obs) if actions is None else actions)
+        if self.planner is not None:
+            obs = give_options(venv, self._proposer, dones, extras["outcome"].episode_over)
+        return obs, rewards, dones, extras
 
     @torch.inference_mode()
     def act(self, obs: TensorDict, stochastic: bool = False) -> torch.Tensor:
@@ -88,3 +117,11 @@ class OptionPolicy:
                               dynamo=False)
             paths[name] = path
         return paths
+
+
+def _any_option(venv: ExecutorVecEnv):
+    """Some option per env (each env's first object, no goal move), to build observations of the
+    right shapes before the planner has chosen."""
+    scene = venv.scene()
+    zero = torch.zeros(venv.num_envs, dtype=torch.long, device=venv.device)
+    return Option(zero, scene["object_centers"][:, 0], torch.zeros_like(zero, dtype=torch.bool))

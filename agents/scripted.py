@@ -1,6 +1,7 @@
 """A scripted pick-and-place executor: an oracle option executor for the planner.
 
-It reads the privileged scene state (gripper, option object, goal), not the OET, and moves the
+It reads the privileged state of the executor observation's "teacher" group (gripper, option
+object, goal: states.TEACHER), not the OET, and moves the
 option's object with a fixed top-down grasp: over the object, down, close, carry to above the goal,
 down, open, back up. Batched over envs, stateless (each step's phase follows from the state).
 
@@ -14,13 +15,15 @@ from __future__ import annotations
 
 import torch
 
-from o3f_maniskill.options import gather_slot
+from tensordict import TensorDict
+
+from o3f_maniskill.states import TEACHER
 
 OPEN, CLOSE = 1.0, -1.0  # pd_ee_delta_pos gripper command
 
 
 class ScriptedExecutor:
-    """`actions = ScriptedExecutor(cfg)(venv)`: (B, 4) pd_ee_delta_pos actions for the current options."""
+    """`actions = ScriptedExecutor(cfg)(obs)`: (B, 4) pd_ee_delta_pos actions from executor observations."""
 
     def __init__(self, cfg: dict):
         self.cfg = cfg
@@ -33,14 +36,12 @@ class ScriptedExecutor:
                              f"{venv.env.env_id} has {robot!r} with {venv.num_actions}-D actions: use the learned executor")
         return self
 
-    def __call__(self, venv) -> torch.Tensor:
+    def __call__(self, obs: TensorDict) -> torch.Tensor:
         c = self.cfg
-        obs, option = venv.scene_obs, venv.option
-        tcp = obs["tcp_pos"]
-        obj = gather_slot(obs["object_centers"], option.object_index)
-        half = gather_slot(obs["object_half_sizes"], option.object_index)[:, 2]
-        goal = option.goal
-        width = obs["qpos"][:, -2:].sum(dim=1)  # Panda finger opening (m), ~0.08 open
+        teacher = dict(zip([name for name, _ in TEACHER], obs["teacher"].split([n for _, n in TEACHER], dim=1)))
+        tcp, obj, goal = teacher["tcp"], teacher["object"], teacher["goal"]
+        half, width = teacher["half_height"][:, 0], teacher["finger_width"][:, 0]  # Panda fingers: ~0.08 m open
+        is_task = teacher["is_task"][:, 0].bool()
 
         xy_off = (tcp[:, :2] - obj[:, :2]).norm(dim=1)
         at_object = (tcp - obj).norm(dim=1) < c["grasp_radius"]
@@ -48,7 +49,7 @@ class ScriptedExecutor:
         over_goal = (obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_radius"]
         # let go once on the goal, or just above it (the arm cannot reach down everywhere near its base)
         # (never for the task's own move: the grasp task wants its target held up there)
-        placed = over_goal & (obj[:, 2] - goal[:, 2] < c["release_drop"]) & ~option.is_task
+        placed = over_goal & (obj[:, 2] - goal[:, 2] < c["release_drop"]) & ~is_task
 
         hover = obj.clone()
         hover[:, 2] = obj[:, 2] + half + c["hover"]
@@ -60,7 +61,7 @@ class ScriptedExecutor:
         reach = torch.where((xy_off <= c["align"])[:, None], obj, approach)
         # holding: over the goal at carry height, then down onto it
         # the task's own move aims a little past its goal: position tracking stops short by ~1 cm
-        goal = torch.where(option.is_task[:, None], goal + torch.tensor([0.0, 0.0, c["task_overshoot"]], device=goal.device), goal)
+        goal = torch.where(is_task[:, None], goal + torch.tensor([0.0, 0.0, c["task_overshoot"]], device=goal.device), goal)
         carry = goal.clone()
         carry[:, 2] = torch.maximum(goal[:, 2], obj[:, 2]).clamp(min=c["carry_height"])
         to_goal = torch.where(((tcp[:, :2] - goal[:, :2]).norm(dim=1) <= c["align"])[:, None], goal, carry)

@@ -44,13 +44,6 @@ def smdp_advantages(rewards: torch.Tensor, durations: torch.Tensor, values: torc
     return advantages, returns
 
 
-def discounted_option_reward(step_rewards: torch.Tensor, gamma: float) -> torch.Tensor:
-    """(k, B) per-step rewards within one option -> (B,) sum of gamma^i r_i (for rewards that
-    accrue per executor step; the paper's planner reward is given once per decision)."""
-    powers = gamma ** torch.arange(step_rewards.shape[0], dtype=step_rewards.dtype, device=step_rewards.device)
-    return (powers[:, None] * step_rewards).sum(dim=0)
-
-
 class DecisionBuffer:
     """The planner's decisions as a (capacity, B) table with one write cursor per env (rsl-rl's
     RolloutStorage has one cursor for all envs, and the planner decides at different times in
@@ -79,11 +72,6 @@ class DecisionBuffer:
     @property
     def num_closed(self) -> int:
         return int(self.closed.sum())
-
-    @property
-    def full(self) -> bool:
-        """Some env has used its last row: call batch() and restart() before it decides again."""
-        return bool((self.cursor >= self.capacity - 1).any())
 
     def open(self, envs: torch.Tensor, obs: TensorDict, actions, values, log_probs, params) -> None:
         """Record new decisions of envs `envs` (index tensor); obs etc. are rows for those envs."""

@@ -18,16 +18,14 @@ import json
 import math
 import copy
 import time
-from collections import deque
 from pathlib import Path
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-from tqdm import tqdm
 
-from o3f_maniskill.agents.checkpoint import (SavesOnStop, check_signature, load_checkpoint, prune_checkpoints,
-                                             save_checkpoint)
+from o3f_maniskill.agents.checkpoint import check_signature, load_checkpoint, save_checkpoint
+from o3f_maniskill.agents.runner import Runner, _fmt, _mean
 
 
 # ---------------------------------------------------------------------- rotations
@@ -263,117 +261,79 @@ def signature(env_id: str, venv, cfg: dict) -> dict:
                                       network=cfg["network"], voxel_size=venv.heightmaps.voxel_size)))
 
 
-class VPGRunner(SavesOnStop):
-    """Trains VPG on a PrimitiveVecEnv: one batched decision, its transitions into the replay, then
-    `updates_per_decision` DQN updates. `total_steps` counts control steps over all envs, as O3F's."""
+class VPGRunner(Runner):
+    """Trains VPG on a PrimitiveVecEnv: one iteration is one batched decision, its transitions into
+    the replay, then `updates_per_decision` DQN updates. `total_steps` counts control steps over all
+    envs, as O3F's. The replay is saved beside the checkpoints (replay.pt), so a resume keeps it."""
 
     def __init__(self, venv, cfg: dict, log_dir: str | Path | None = None, device="cpu", env_id: str = "",
                  seed: int = 0):
-        for key in ("save_interval",):
-            if not isinstance(cfg[key], int) or cfg[key] < 1:
-                raise ValueError(f"agent {key}={cfg[key]!r}: a positive int")
-        self.venv, self.cfg, self.device = venv, cfg, torch.device(device)
-        self.log_dir = Path(log_dir) if log_dir is not None else None
+        super().__init__(venv, cfg, log_dir, device)
         self.learner = VPGLearner(venv, cfg, device, seed)
         self.signature = signature(env_id, venv, cfg)
-        self.counters = dict(env_steps=0, iteration=0, decisions=0, updates=0, stage="vpg")
-        self.episodes: deque = deque(maxlen=100)
-        self.history: list[dict] = []
-        self.writer = None
-        self._stop_signal: str | None = None
+        self.counters.update(decisions=0, updates=0)
+        self._obs = venv.get_observations()["heightmap"]
 
     # ------------------------------------------------------------------ checkpoints
-    def save(self, path: str | Path | None = None) -> Path:
-        path = Path(path) if path is not None else self.log_dir / f"model_{self.counters['iteration']}.pt"
+    def state_dict(self) -> dict:
         ln = self.learner
-        state = dict(kind="vpg", q=ln.q.state_dict(), target=ln.target.state_dict() if ln.target else None,
-                     optimizer=ln.optimizer.state_dict(), cfg=self.cfg, counters=dict(self.counters),
-                     signature=self.signature, history=self.history)
-        saved = save_checkpoint(path, state)
+        return dict(kind="vpg", q=ln.q.state_dict(), target=ln.target.state_dict() if ln.target else None,
+                    optimizer=ln.optimizer.state_dict())
+
+    def save(self, path: str | Path | None = None) -> Path:
+        saved = super().save(path)
         # the replay beside it (one file, replaced each time): a resume continues with what it had
-        save_checkpoint(path.parent / "replay.pt", dict(kind="vpg-replay", replay=ln.replay.state_dict()))
-        if path.parent == self.log_dir:
-            prune_checkpoints(self.log_dir, int(self.cfg.get("keep_checkpoints", 0)))
+        save_checkpoint(saved.parent / "replay.pt", dict(kind="vpg-replay", replay=self.learner.replay.state_dict()))
         return saved
 
-    def load(self, path: str | Path, counters: bool = True) -> dict:
-        state = load_checkpoint(path, self.device)
-        if state.get("kind") != "vpg":
-            raise ValueError(f"checkpoint {str(path)!r} is not a VPG checkpoint (agent=vpg)")
-        check_signature(path, state["signature"], self.signature)
+    def check_kind(self, state: dict, path: Path) -> None:
+        _check_vpg(state, path)
+
+    def load_state_dict(self, state: dict, path: Path) -> None:
         ln = self.learner
         ln.q.load_state_dict(state["q"])
         if ln.target is not None and state.get("target") is not None:
             ln.target.load_state_dict(state["target"])
         ln.optimizer.load_state_dict(state["optimizer"])
+
+    def load(self, path: str | Path, counters: bool = True) -> dict:
+        state = super().load(path, counters)
         replay = Path(path).parent / "replay.pt"
-        if counters:
-            self.counters.update(state["counters"])
-            self.history = list(state.get("history", []))
-            if replay.is_file():
-                ln.replay.load_state_dict(load_checkpoint(replay, self.device)["replay"])
+        if counters and replay.is_file():
+            self.learner.replay.load_state_dict(load_checkpoint(replay, self.device)["replay"])
         return state
 
-    # ------------------------------------------------------------------ training
-    def learn(self, total_steps: int, progress: bool = True, time_limit_s: float | None = None) -> dict:
-        """Train until `total_steps` control steps (all envs), `time_limit_s` or a signal (which saves)."""
-        if self.log_dir is not None:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.log_dir.mkdir(parents=True, exist_ok=True)
-            self.writer = SummaryWriter(str(self.log_dir))
+    # ------------------------------------------------------------------ one decision
+    def iteration(self, total_steps: int) -> dict:
         c, venv, ln = self.counters, self.venv, self.learner
-        bar = tqdm(total=total_steps, initial=min(c["env_steps"], total_steps), unit="step", disable=not progress,
-                   dynamic_ncols=True)
-        start, steps0 = time.time(), c["env_steps"]
-        obs = venv.get_observations()["heightmap"]
-        with self.stoppable(), bar:
-            while c["env_steps"] < total_steps and self._stop_signal is None:
-                if time_limit_s is not None and time.time() - start >= time_limit_s:
-                    self._stop_signal = "time_limit"
-                    break
-                eps = ln.epsilon(c["decisions"])
-                actions = ln.act(obs, eps)
-                t0 = time.time()
-                next_td, reward, done, extras = venv.step(actions)
-                collect = time.time() - t0
-                next_obs = next_td["heightmap"]
-                # bootstrap from where the decision ended, also for the envs that reset after it
-                ln.replay.add(obs, actions, reward, extras["final_obs"], extras["terminal"])
-                obs = next_obs
-                c["decisions"] += venv.num_envs
-                c["env_steps"] += venv.num_envs * venv.steps_per_decision
-                c["iteration"] += 1
-                ep = extras["episodes"]
-                self.episodes.extend(ep["success"][ep["ended"]].float().tolist())
-                t1, losses = time.time(), []
-                if ln.replay.size >= int(ln.dqn["learning_starts"]):
-                    for _ in range(int(ln.dqn["updates_per_decision"])):
-                        losses.append(ln.update())
-                        c["updates"] += 1
-                        if ln.target is not None and c["updates"] % int(ln.dqn["target_update"]) == 0:
-                            ln.sync_target()
-                row = self._log(extras, reward, losses, eps, collect, time.time() - t1)
-                self.history.append(row)
-                bar.update(min(c["env_steps"], total_steps) - min(c["env_steps"] - venv.num_envs * venv.steps_per_decision,
-                                                                   total_steps))
-                bar.set_postfix(task=_fmt(row["task_success"]), eps=f"{eps:.2f}")
-                if self.log_dir is not None and c["iteration"] % int(self.cfg["save_interval"]) == 0:
-                    self.save()
-        elapsed = time.time() - start
-        summary = dict(mode="vpg", stage="vpg", env_steps=c["env_steps"], iterations=c["iteration"],
-                       decisions=c["decisions"], updates=c["updates"],
-                       task_success_last_100_episodes=_mean(self.episodes), episodes_counted=len(self.episodes),
-                       seconds=elapsed, env_steps_per_s=(c["env_steps"] - steps0) / elapsed if elapsed > 0 else None,
-                       decisions_per_s=(c["env_steps"] - steps0) / venv.steps_per_decision / elapsed if elapsed > 0
-                       else None, stopped_by=self._stop_signal)
-        if self.log_dir is not None:
-            summary["checkpoint"] = str(self.save())
-            (self.log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-            (self.log_dir / "history.json").write_text(json.dumps(self.history))
-            self.writer.flush()
-            self.writer.close()
-        return summary
+        eps = ln.epsilon(c["decisions"])
+        actions = ln.act(self._obs, eps)
+        t0 = time.time()
+        next_td, reward, done, extras = venv.step(actions)
+        collect = time.time() - t0
+        # bootstrap from where the decision ended, also for the envs that reset after it
+        ln.replay.add(self._obs, actions, reward, extras["final_obs"], extras["terminal"])
+        self._obs = next_td["heightmap"]
+        c["decisions"] += venv.num_envs
+        c["env_steps"] += venv.num_envs * venv.steps_per_decision
+        c["iteration"] += 1
+        self.count(extras["outcome"])
+        t1, losses = time.time(), []
+        if ln.replay.size >= int(ln.dqn["learning_starts"]):
+            for _ in range(int(ln.dqn["updates_per_decision"])):
+                losses.append(ln.update())
+                c["updates"] += 1
+                if ln.target is not None and c["updates"] % int(ln.dqn["target_update"]) == 0:
+                    ln.sync_target()
+        return self._log(extras, reward, losses, eps, collect, time.time() - t1)
+
+    def postfix(self, row: dict) -> dict:
+        return dict(task=_fmt(row["task_success"]), eps=f"{row['epsilon']:.2f}")
+
+    def summary_fields(self, elapsed: float, steps: int) -> dict:
+        c = self.counters
+        return dict(decisions=c["decisions"], updates=c["updates"],
+                    decisions_per_s=steps / self.venv.steps_per_decision / elapsed if elapsed > 0 else None)
 
     def _log(self, extras: dict, reward: torch.Tensor, losses: list, eps: float, collect: float, learn: float) -> dict:
         c = self.counters
@@ -404,24 +364,22 @@ class VPGAgent:
     def load(cls, path: str | Path, venv, cfg: dict, env_id: str) -> "VPGAgent":
         learner = VPGLearner(venv, cfg, venv.device)
         state = load_checkpoint(path, venv.device)
-        if state.get("kind") != "vpg":
-            raise ValueError(f"checkpoint {str(path)!r} is not a VPG checkpoint (agent=vpg)")
+        _check_vpg(state, Path(path))
         check_signature(path, state["signature"], signature(env_id, venv, cfg))
         learner.q.load_state_dict(state["q"])
         learner.q.eval()
         return cls(learner)
 
-    def begin(self, venv) -> None:
-        pass
+    def begin(self, venv):
+        """New episodes in every env; their observations."""
+        return venv.reset()
 
-    def act(self, venv, obs):
-        return self.learner.act(obs["heightmap"])
-
-
-def _mean(values) -> float | None:
-    values = list(values)
-    return sum(values) / len(values) if values else None
+    def step(self, venv, obs):
+        """One greedy decision in every env: (observations, extras)."""
+        obs, _, _, extras = venv.step(self.learner.act(obs["heightmap"]))
+        return obs, extras
 
 
-def _fmt(x) -> str:
-    return "-" if x is None else f"{x:.2f}"
+def _check_vpg(state: dict, path: Path) -> None:
+    if state.get("kind") != "vpg":
+        raise ValueError(f"checkpoint {str(path)!r} is not a VPG checkpoint (agent=vpg)")

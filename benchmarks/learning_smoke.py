@@ -30,7 +30,7 @@ from omegaconf import OmegaConf
 
 ONE_CUBE = [f"env.task.levels.{lv}.{k}=[0,0]" for lv in ("easy", "medium", "hard")
             for k in ("on_top", "sides", "under", "free")]
-# PPO as the authors' released code (official-code-notes "PPO settings"), fewer epochs for 2 cores
+# PPO as the authors' released code (docs/sources.md "PPO settings"), fewer epochs for 2 cores
 PPO = [f"++agent.{lv}.algorithm.{k}={v}" for lv in ("executor", "planner") for k, v in
        (("entropy_coef", 0.0), ("value_loss_coef", 0.5), ("max_grad_norm", 0.5), ("num_learning_epochs", 4),
         ("schedule", "adaptive"), ("desired_kl", 0.01))]
@@ -58,10 +58,11 @@ def measure(run_dir: Path, checkpoint: str, steps: int, options: str, scripted: 
     sampler ("sampled"), the planner ("planner", deterministic) or uniform ("random"); the executor is
     the checkpoint's (its mean action, or sampled with `stochastic`) or the scripted one."""
     from o3f_maniskill.agents.policy import OptionPolicy
-    from o3f_maniskill.agents.runner import RandomOptions
+    from o3f_maniskill.agents.proposers import RandomOptions, SampledOptions, give_options, start_options
     from o3f_maniskill.agents.scripted import ScriptedExecutor
-    from o3f_maniskill.rewards import planner_reward
-    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+    from o3f_maniskill.rewards import decision_reward
+    from o3f_maniskill.batched_env import make_vec_env
+    from o3f_maniskill.executor_env import ExecutorVecEnv
 
     cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
     env_kwargs = dict(cfg["env"]["task"])
@@ -70,33 +71,30 @@ def measure(run_dir: Path, checkpoint: str, steps: int, options: str, scripted: 
     try:
         venv = ExecutorVecEnv(env, cfg["o3f"], seed=EVAL_SEED)
         policy = OptionPolicy.load(checkpoint, venv)
-        if options == "planner":
-            venv.restart(policy.options(venv))
-        elif options == "random":
-            venv.restart(RandomOptions(venv.max_options, venv.num_envs, venv.device, seed=EVAL_SEED))
+        proposer = (policy.proposer(venv) if options == "planner" else
+                    RandomOptions(venv.option_space, venv.max_options, venv.device, seed=EVAL_SEED) if options == "random"
+                    else SampledOptions.for_env(venv, seed=EVAL_SEED))
+        obs = start_options(venv, proposer)
         if scripted:
-            script = ScriptedExecutor(cfg["agent"]["scripted_executor"])
-            act = lambda _obs: script(venv)  # noqa: E731
+            act = ScriptedExecutor(cfg["agent"]["scripted_executor"])
         else:
             torch.manual_seed(EVAL_SEED)  # the sampled actions, too, are the same every run
             act = lambda obs: policy.act(obs, stochastic=stochastic)  # noqa: E731
         counts = dict(options=0, reached=0, failed=0, timeout=0, task_failed=0, episodes=0, task_success=0)
         decision_rewards = []
-        obs = venv.get_observations()
         for _ in range(steps):
-            obs, _, over, extras = venv.step(act(obs))
-            o = extras["options"]
+            _, _, over, extras = venv.step(act(obs))
+            o = extras["outcome"]
+            obs = give_options(venv, proposer, over, o.episode_over)
             counts["options"] += int(over.sum())
-            counts["reached"] += int((o["reached"] & over).sum())
-            counts["failed"] += int((o["failed"] & over).sum())
-            counts["timeout"] += int((o["out_of_time"] & over).sum())
-            counts["task_failed"] += int(o["task_failed"].sum())
-            counts["episodes"] += int(o["episode_over"].sum())
-            counts["task_success"] += int(o["task_success"].sum())
+            counts["reached"] += int((o.option_reached & over).sum())
+            counts["failed"] += int((o.option_failed & over).sum())
+            counts["timeout"] += int((o.option_out_of_time & over).sum())
+            counts["task_failed"] += int(o.failure.sum())
+            counts["episodes"] += int(o.episode_over.sum())
+            counts["task_success"] += int(o.success.sum())
             if over.any():
-                r = planner_reward(cfg["o3f"]["rewards"]["planner"], o["task_success"], o["task_failed"],
-                                   o["decision_limit"] | o["truncated"], o["task_progress"])
-                decision_rewards += r[over].tolist()
+                decision_rewards += decision_reward(cfg["o3f"]["rewards"]["planner"], o)[over].tolist()
     finally:
         env.close()
     n = max(counts["options"], 1)

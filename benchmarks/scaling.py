@@ -55,7 +55,7 @@ def storage_bytes_per_step(venv, agent: str, num_steps: int = 8) -> dict:
     from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf
 
-    from o3f_maniskill.agents.runner import build_ppo
+    from o3f_maniskill.agents.ppo_runner import build_ppo
 
     with initialize_config_module(config_module="o3f_maniskill.configs", version_base=None):
         cfg = OmegaConf.to_container(compose("train", overrides=[f"agent={agent}"]), resolve=True)["agent"]
@@ -78,7 +78,9 @@ def storage_bytes_per_step(venv, agent: str, num_steps: int = 8) -> dict:
 def _measure(num_envs: int, backend: str, seconds: float, agent: str, queue) -> None:
     import psutil
 
-    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
+    from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_options
+    from o3f_maniskill.executor_env import ExecutorVecEnv
 
     try:
         me = psutil.Process()
@@ -94,12 +96,18 @@ def _measure(num_envs: int, backend: str, seconds: float, agent: str, queue) -> 
         sampler.start()
         env = make_vec_env("O3FGrasp-v0", num_envs, backend=backend, level="hard")
         venv = ExecutorVecEnv(env, seed=0)
-        rand = lambda: torch.rand(num_envs, venv.num_actions, device=venv.device) * 2 - 1  # noqa: E731
+        proposer = SampledOptions.for_env(venv)
+        start_options(venv, proposer)
+
+        def step():  # one executor step, the sampler's next options for the ended ones
+            _, _, over, extras = venv.step(torch.rand(num_envs, venv.num_actions, device=venv.device) * 2 - 1)
+            give_options(venv, proposer, over, extras["outcome"].episode_over)
+
         for _ in range(3):
-            venv.step(rand())
+            step()
         steps, start = 0, time.time()
         while time.time() - start < seconds:
-            venv.step(rand())
+            step()
             steps += 1
         if backend == "gpu":
             torch.cuda.synchronize()

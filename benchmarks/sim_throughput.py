@@ -44,13 +44,17 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
     import gymnasium as gym
     import mani_skill.envs  # noqa: F401  (PickCube-v1)
 
-    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
+    from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_options
+    from o3f_maniskill.executor_env import ExecutorVecEnv
 
     try:
         gpu = backend == "physx_cuda"
         if env_id.startswith("O3F"):
             env = make_vec_env(env_id, num_envs, backend="gpu" if gpu else "cpu", in_process=True, **kwargs)
             venv = ExecutorVecEnv(env, seed=0)
+            proposer = SampledOptions.for_env(venv)
+            start_options(venv, proposer)
             maniskill = env._env.env  # under the SceneObservation wrapper: the plain ManiSkill env
         else:
             maniskill = gym.make(env_id, num_envs=num_envs, sim_backend=backend, obs_mode="state",
@@ -64,7 +68,8 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
         def o3f_round() -> float:
             start = time.perf_counter()
             for _ in range(steps):
-                venv.step((low + torch.rand(num_envs, len(low)) * (high - low)).to(device))
+                _, _, over, extras = venv.step((low + torch.rand(num_envs, len(low)) * (high - low)).to(device))
+                give_options(venv, proposer, over, extras["outcome"].episode_over)
             return time.perf_counter() - start
 
         _raw_round(maniskill, 5)  # warm-up

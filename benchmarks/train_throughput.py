@@ -22,7 +22,7 @@ GPU_TARGET = 0.70  # issue 8: training at >= 70% of sim-only env steps/s on the 
 
 def sim_only(env_id: str, backend: str, num_envs: int, seconds: float) -> float:
     """Random actions through BatchedEnv (the O3F scene state included, nothing else)."""
-    from o3f_maniskill.vec_env import make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
 
     env = make_vec_env(env_id, num_envs, backend=backend)
     try:
@@ -49,7 +49,7 @@ def train_rate(env_id: str, agent: str, backend: str, num_envs: int, seconds: fl
         if backend == "cpu":
             overrides.append("train.torch_threads=1")  # the cores belong to the sim workers
         if agent.startswith("o3f"):
-            overrides.append("train.mode=joint")  # both levels act and learn: the costliest stage
+            overrides.append("train.mode=joint")  # both policies act and learn: the costliest stage
         summary = train(OmegaConf.to_container(compose("train", overrides=overrides), resolve=True))
     return dict(env_steps_per_s=summary["env_steps_per_s"], env_steps=summary["env_steps"],
                 iterations=summary["iterations"], mode=summary["mode"])

@@ -23,7 +23,7 @@ def primitives_only(env_id: str, num_envs: int, seconds: float, agent: dict) -> 
     """Random primitives (uniform primitive, rotation and pixel): the simulator's share alone."""
     from o3f_maniskill.config import load_o3f_config
     from o3f_maniskill.primitives import PrimitiveVecEnv
-    from o3f_maniskill.vec_env import make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
 
     env = make_vec_env(env_id, num_envs, backend="cpu", control_mode=agent["control_mode"])
     try:

@@ -13,7 +13,7 @@ checkpoint: ???
 seed: 0                     # the test-set seed: episode seeds 2**31 + seed * 100000 + ..., never a training seed
 
 eval:
-  episodes: 100             # per random suite (level); paper: 100-episode success rates (official-code-notes: last 100 episodes)
+  episodes: 100             # per random suite (level); paper: 100-episode success rates (authors' code: the mean of the last 100 episodes, docs/sources.md "Evaluation")
   fixed_episodes: 10        # per fixed layout (ours: only the robot's start noise varies between them)
   suites: null              # null: all of env.test_suites; or a list, e.g. [easy,hard]
   num_envs: null            # null: 2048 on physx_cuda (capped at the test set's size), one per CPU core on CPU workers

@@ -21,14 +21,15 @@ from rsl_rl.env import VecEnv
 
 from o3f_maniskill.config import load_o3f_config
 from o3f_maniskill.states import StateBuilder
-from o3f_maniskill.vec_env import BatchedEnv, WithoutOptions, check_actions
+from o3f_maniskill.batched_env import BatchedEnv, check_actions
+from o3f_maniskill.outcome import Outcome
 
 REWARDS = ("planner", "dense")
 
 
-class FlatVecEnv(WithoutOptions, VecEnv):
+class FlatVecEnv(VecEnv):
     """rsl-rl VecEnv over a BatchedEnv: `dones` at episode ends, `time_outs` at the episode limit;
-    `extras["episodes"]` as ExecutorVecEnv's (eval.py reads it), no options."""
+    `extras["outcome"]` with episodes only (no options)."""
 
     def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, reward: str = "planner"):
         if reward not in REWARDS:
@@ -51,6 +52,18 @@ class FlatVecEnv(WithoutOptions, VecEnv):
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self._progress = self._obs["task_progress"].float()
         return self.get_observations()
+
+    def scene(self) -> dict:
+        """The task's scene state now (post-reset where an episode just ended)."""
+        return self._obs
+
+    def current_options(self) -> None:
+        """A flat policy has no options."""
+        return None
+
+    def episode_progress(self) -> tuple[str, torch.Tensor, int]:
+        """(unit, (B,) count in the running episode, its limit): control steps."""
+        return "step", self.episode_length_buf, self.max_episode_length
 
     def get_observations(self) -> TensorDict:
         return self.states.planner_obs(self._obs)
@@ -76,17 +89,10 @@ class FlatVecEnv(WithoutOptions, VecEnv):
             reward = -w["time"] / self.option_steps + w["task"] * task_term + w["success"] * r_success
         self._progress = torch.where(done, obs["task_progress"].float(), final["task_progress"].float())
         zeros = torch.zeros_like(done)
-        episodes = dict(ended=done, success=success, options=torch.zeros_like(self.episode_length_buf),
-                        fail_dropped=info.get("fail_dropped", zeros).bool() & done,
-                        fail_table_collision=info.get("fail_table_collision", zeros).bool() & done,
-                        decision_limit=trunc & ~term, length=self.episode_length_buf.clone())
+        outcome = Outcome.without_options(done, success, failed, info.get("fail_dropped", zeros).bool() & done,
+                                          info.get("fail_table_collision", zeros).bool() & done, trunc & ~term,
+                                          self.episode_length_buf.clone())
         self.episode_length_buf = torch.where(done, 0, self.episode_length_buf)
-        log = {}
-        if done.any():
-            n = done.sum().float()
-            log = {f"/episode/{k}_rate": episodes[k].sum() / n
-                   for k in ("success", "fail_dropped", "fail_table_collision", "decision_limit")}
-        options = dict(reached=zeros, failed=zeros, out_of_time=zeros, episode_over=zeros)  # none: a flat policy
         self._obs = obs
-        extras = {"time_outs": trunc & ~term, "log": log, "episodes": episodes, "options": options}
+        extras = {"time_outs": trunc & ~term, "log": outcome.log(options=False), "outcome": outcome}
         return self.get_observations(), reward.float(), done, extras

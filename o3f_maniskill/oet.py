@@ -27,7 +27,7 @@ import torch
 
 class Code(IntEnum):
     """Voxel codes; higher wins where boxes overlap. Order from the authors' code, whose later
-    writes overwrote earlier ones: other objects outrank the option object (official-code-notes)."""
+    writes overwrote earlier ones: other objects outrank the option object (docs/sources.md "Object encoding tensor")."""
 
     AIR = 0
     TABLE = 1

@@ -29,6 +29,10 @@ class Option:
                       torch.where(mask[:, None], self.goal, other.goal),
                       torch.where(mask, self.is_task, other.is_task))
 
+    def rows(self, index: torch.Tensor) -> "Option":
+        """The options of the envs in `index` (long)."""
+        return Option(self.object_index[index], self.goal[index], self.is_task[index])
+
 
 @dataclass
 class OptionSpace:
@@ -44,21 +48,17 @@ class OptionSpace:
         upper = torch.tensor([cx + sx / 2 - margin, cy + sy / 2 - margin, height], device=device)
         return cls(lower, upper)
 
-    @property
-    def low(self) -> torch.Tensor:
-        """(6,) lower bound of an option."""
-        return torch.cat([self.lower, self.lower])
-
-    @property
-    def high(self) -> torch.Tensor:
-        return torch.cat([self.upper, self.upper])
-
     def check(self, options: torch.Tensor, num_envs: int) -> None:
         if options.shape != (num_envs, OPTION_DIM):
             raise ValueError(f"options must have shape ({num_envs}, {OPTION_DIM}), got {tuple(options.shape)}")
         if not torch.isfinite(options).all():
             bad = (~torch.isfinite(options)).any(dim=1).nonzero().flatten().tolist()
             raise ValueError(f"options must be finite; NaN or inf in envs {bad}")
+
+    def from_unit(self, unit: torch.Tensor, obs: dict) -> Option:
+        """The planner's Beta output (B, 6) in [0, 1] -> Option: both points scaled onto the workspace box."""
+        lower, upper = torch.cat([self.lower, self.lower]), torch.cat([self.upper, self.upper])
+        return self.map(lower + unit * (upper - lower), obs)
 
     def map(self, options: torch.Tensor, obs: dict) -> Option:
         """Planner output (B, 6) -> Option. Inactive slots are never chosen."""

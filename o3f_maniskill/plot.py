@@ -23,7 +23,7 @@ from matplotlib.colors import ListedColormap  # noqa: E402
 
 from o3f_maniskill.oet import Code  # noqa: E402
 
-DEFAULT_TAG = "O3F/task_success"  # agents/runner.py logs it against env steps
+DEFAULT_TAG = "O3F/task_success"  # every runner (agents/ppo_runner.py, agents/vpg.py) logs it against env steps
 # One colour per voxel code (index = code): air, table, arm, finger, option goal, option object, other object
 CODE_COLORS = ["#ffffff", "#c8b89a", "#5b7fa3", "#1f3b57", "#ff00ff", "#00b8b8", "#8c8c8c"]
 
@@ -120,14 +120,15 @@ def oet_figure(oet, voxel_size: float, out: str | Path, title: str = "") -> Path
 def scene_oet(env_id: str, seed: int = 0, level: str | None = None, layout: int | None = None, preset: str = "cpu"):
     """The planner's OET (X, Y, Z) of one reset of env_id, and the voxel size (physics only, one CPU env)."""
     from o3f_maniskill.config import load_o3f_config
-    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
+    from o3f_maniskill.executor_env import ExecutorVecEnv
 
     options = {k: v for k, v in (("level", level), ("layout", layout)) if v is not None}
     env = make_vec_env(env_id, 1, backend="cpu")
     try:
         env.plan_episodes([(seed, options)])
         venv = ExecutorVecEnv(env, load_o3f_config(preset))
-        return venv.states.planner_obs(venv.scene_obs)["oet"][0, 0].cpu(), venv.states.grid.voxel_size
+        return venv.states.planner_obs(venv.scene())["oet"][0, 0].cpu(), venv.states.grid.voxel_size
     finally:
         env.close()
 

@@ -35,7 +35,8 @@ from mani_skill.utils.geometry.rotation_conversions import (matrix_to_quaternion
 from o3f_maniskill.oet import Code, OETGrid, voxelize
 from o3f_maniskill.states import StateBuilder
 from o3f_maniskill.tasks.table import PANDA_BASE_POSE
-from o3f_maniskill.vec_env import BatchedEnv, WithoutOptions
+from o3f_maniskill.batched_env import BatchedEnv
+from o3f_maniskill.outcome import Outcome
 
 PUSH, GRASP = 0, 1
 PRIMITIVES = ("push", "grasp")
@@ -90,10 +91,10 @@ def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
 
 
-class PrimitiveVecEnv(WithoutOptions):
+class PrimitiveVecEnv:
     """VPG's decision-level env over a BatchedEnv (module docstring). `step(actions)` returns
-    (obs, reward, done, extras) as an rsl-rl VecEnv, one decision per call; extras["episodes"] and
-    extras["options"] are ExecutorVecEnv's (eval.py reads them), extras["final_obs"] the heightmaps
+    (obs, reward, done, extras) as an rsl-rl VecEnv, one decision per call; extras["outcome"] counts
+    each decision as one option (reached: an effective primitive), extras["final_obs"] the heightmaps
     the decision ended on (before a reset), for bootstrapping truncated episodes."""
 
     def __init__(self, env: BatchedEnv, o3f_cfg: dict, cfg: dict, seed: int = 0):
@@ -144,6 +145,18 @@ class PrimitiveVecEnv(WithoutOptions):
         if self._heightmap_of is not self._obs:
             self._heightmap_cache, self._heightmap_of = self.heightmaps(self._obs), self._obs
         return self._heightmap_cache
+
+    def scene(self) -> dict:
+        """The task's scene state now (post-reset where an episode just ended)."""
+        return self._obs
+
+    def current_options(self) -> None:
+        """VPG chooses primitives, not options."""
+        return None
+
+    def episode_progress(self) -> tuple[str, torch.Tensor, int]:
+        """(unit, (B,) count in the running episode, its limit): the decision each env is on."""
+        return "decision", self.decisions + 1, self.max_decisions
 
     def get_observations(self) -> TensorDict:
         return TensorDict(heightmap=self._heightmap(), batch_size=[self.num_envs])
@@ -272,24 +285,23 @@ class PrimitiveVecEnv(WithoutOptions):
         w = self.cfg["rewards"]
         reward = w["grasp"] * flags["success"].float() + w["push"] * moved.float() + w["obstacle_grasp"] * removed.float()
         time_outs = limit | flags["truncated"]
-        episodes = dict(ended=done, success=flags["success"], options=count, fail_dropped=flags["fail_dropped"],
-                        fail_table_collision=flags["fail_table_collision"], decision_limit=time_outs, length=length)
         self.decisions = torch.where(done, 0, count)
         self.episode_steps = torch.where(ended, after, torch.where(limit, 0, length))
         primitive = actions[:, 0].to(self.device)
         effective = (reward > 0) & ~flags["fail"]
-        options = dict(reached=effective, failed=flags["fail"], out_of_time=zeros, episode_over=done, ended=~zeros)
-        log = {}
-        if done.any():
-            k = done.sum().float()
-            log = {f"/episode/{name}_rate": episodes[name][done].sum() / k
-                   for name in ("success", "fail_dropped", "fail_table_collision", "decision_limit")}
+        outcome = Outcome(option_over=~zeros, option_reached=effective, option_failed=flags["fail"],
+                          option_out_of_time=zeros, option_length=torch.full_like(length, self.steps_per_decision),
+                          option_progress=torch.zeros_like(reward), episode_over=done, success=flags["success"],
+                          failure=flags["fail"], fail_dropped=flags["fail_dropped"],
+                          fail_table_collision=flags["fail_table_collision"], decision_limit=time_outs,
+                          episode_length=length, episode_options=count)
+        log = outcome.log(options=False)
         for p, name in enumerate(PRIMITIVES):
             used = primitive == p
             if used.any():
                 log[f"/primitive/{name}_share"] = used.float().mean()
                 log[f"/primitive/{name}_effective"] = effective[used].float().mean()
-        extras = dict(time_outs=time_outs, log=log, episodes=episodes, options=options, final_obs=final,
+        extras = dict(time_outs=time_outs, log=log, outcome=outcome, final_obs=final,
                       terminal=ended & ~flags["truncated"], obstacle_removed=removed, pushed_moved=moved)
         return self.get_observations(), reward, done, extras
 

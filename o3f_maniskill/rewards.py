@@ -1,4 +1,4 @@
-"""The paper's rewards for both levels (weights in configs/o3f/default.yaml, sections named there).
+"""The paper's rewards for both policies (weights in configs/o3f/default.yaml, sections named there).
 
 Executor (paper IV-D), per executor step:
     r = w_s r_success + w_t r_time + w_h r_handnear + w_o r_objnear
@@ -33,7 +33,7 @@ def executor_reward(w: dict, prev_dist: tuple, dist: tuple, done: torch.Tensor, 
 
 def executor_reward_authors(w: dict, prev_dist: tuple, dist: tuple, done: torch.Tensor, failed: torch.Tensor,
                             first_grasp: torch.Tensor) -> torch.Tensor:
-    """The authors' released code (official-code-notes "Executor"): 100 x (decrease of hand-object
+    """The authors' released code (docs/sources.md, "Executor"): 100 x (decrease of hand-object
     plus object-goal distance), +10 on the first grasp, +100 success, -20 per violation, clipped."""
     (hand0, obj0), (hand1, obj1) = prev_dist, dist
     r = w["progress"] * ((hand0 - hand1) + (obj0 - obj1)) + w["first_grasp"] * first_grasp.float()
@@ -46,3 +46,8 @@ def planner_reward(w: dict, success: torch.Tensor, failed: torch.Tensor, out_of_
     """Paper IV-C, one value per planner decision (its option's end)."""
     r_success = success.float() - (failed | (out_of_decisions & ~success)).float()
     return w["success"] * r_success - w["time"] + w["task"] * task_progress
+
+
+def decision_reward(w: dict, outcome) -> torch.Tensor:
+    """The planner's reward for each env's decision whose option just ended (an Outcome)."""
+    return planner_reward(w, outcome.success, outcome.failure, outcome.decision_limit, outcome.option_progress)

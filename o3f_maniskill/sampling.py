@@ -1,4 +1,4 @@
-"""Options for training the executor without a planner (the authors' scheme, official-code-notes
+"""Options for training the executor without a planner (the authors' scheme, docs/sources.md
 "Executor"): each episode draws one mode, and several options are chained in it.
 
 - stack: a free object (nothing on it) goes on top of the highest other object;
@@ -21,16 +21,16 @@ import torch
 
 from o3f_maniskill.options import Option, OptionSpace
 
-MODES = ("stack", "dismantle", "random", "nearby")
+SAMPLER_MODES = ("stack", "dismantle", "random", "nearby")
 
 
 class OptionSampler:
     def __init__(self, cfg: dict, space: OptionSpace, num_envs: int, device, seed: int = 0):
-        unknown = sorted(set(cfg["modes"]) - set(MODES))
+        unknown = sorted(set(cfg["modes"]) - set(SAMPLER_MODES))
         if unknown or not cfg["modes"]:
-            raise ValueError(f"sampler.modes={cfg['modes']!r}: allowed modes are {list(MODES)} (at least one)")
+            raise ValueError(f"sampler.modes={cfg['modes']!r}: allowed modes are {list(SAMPLER_MODES)} (at least one)")
         self.cfg, self.space = cfg, space
-        self.modes = torch.tensor([MODES.index(m) for m in cfg["modes"]], device=device)
+        self.modes = torch.tensor([SAMPLER_MODES.index(m) for m in cfg["modes"]], device=device)
         self.generator = torch.Generator(device=device).manual_seed(seed)
         self.device = device
         self.episode_mode = torch.zeros(num_envs, dtype=torch.long, device=device)
@@ -66,14 +66,14 @@ class OptionSampler:
 
         mode = self.episode_mode
         rows = torch.arange(b, device=self.device)
-        nearby = mode == MODES.index("nearby")
+        nearby = mode == SAMPLER_MODES.index("nearby")
         if nearby.any():
             spot = torch.where(nearby[:, None], self._nearby_spot(centers, random_obj, half), spot)
         stack_goal = centers[rows, highest].clone()
         stack_goal[:, 2] = tops[rows, highest] + half[rows, free_obj.clamp(min=0)] + 0.002
         # no free table spot (a packed table): stack instead, which needs none
-        stack = ((mode == MODES.index("stack")) | (~spot_found & ~nearby)) & can_stack
-        dismantle = mode == MODES.index("dismantle")
+        stack = ((mode == SAMPLER_MODES.index("stack")) | (~spot_found & ~nearby)) & can_stack
+        dismantle = mode == SAMPLER_MODES.index("dismantle")
         obj = torch.where(stack, free_obj, torch.where(dismantle, highest, random_obj))
         goal = torch.where(stack[:, None], stack_goal, spot)
         goal[:, 2] = torch.where(stack, goal[:, 2], half[rows, obj])

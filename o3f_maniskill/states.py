@@ -6,7 +6,9 @@ From one O3F observation dict (`ClutterTableEnv.o3f_observation`, batched tensor
 - task info: the task's own vector;
 - option info: the option object's centre, its goal, and the gripper-object distance;
 - gripper (executor only, `states.gripper_state`): the gripper's position and the option object's
-  offset from it, as the authors' executor state had (official-code-notes "Executor").
+  offset from it, as the authors' executor state had (their 25-D executor state holds both);
+- teacher (executor only, in no model's obs_groups): the privileged state a scripted teacher reads
+  (`TEACHER`), so a teacher acts on the same observations as the student.
 
 Observations are rsl-rl TensorDicts of named groups; the OET group stays uint8 and 5-D
 (B, 1, X, Y, Z): the model turns it into floats.
@@ -23,6 +25,9 @@ from o3f_maniskill.oet import Code, OETGrid, voxelize
 from o3f_maniskill.options import Option, gather_slot
 
 OPTION_INFO_DIM = 7
+# the executor observation's "teacher" group, in order: gripper (tcp) position, option object centre,
+# its half height, the option's goal, the finger opening, whether it is the task's own move
+TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_width", 1), ("is_task", 1))
 
 
 @dataclass
@@ -95,10 +100,19 @@ class StateBuilder:
         b = option.goal.shape[0]
         groups = dict(oet=self.oet(obs, option.object_index, option.goal), joints=self.joints(obs),
                       option=self.option_info(obs, option))
+        centre = gather_slot(obs["object_centers"], option.object_index)
         if self.gripper_state:
-            centre = gather_slot(obs["object_centers"], option.object_index)
             groups["gripper"] = torch.cat([obs["tcp_pos"], centre - obs["tcp_pos"]], dim=1)
+        groups["teacher"] = self.teacher(obs, option, centre)
         return TensorDict(groups, batch_size=[b])
+
+    @staticmethod
+    def teacher(obs: dict, option: Option, centre: torch.Tensor) -> torch.Tensor:
+        """(B, 12) the privileged state a scripted teacher executor reads and no learned executor is
+        given (in no obs_groups): the TEACHER fields in order."""
+        half_z = gather_slot(obs["object_half_sizes"], option.object_index)[:, 2:3]
+        width = obs["qpos"][:, -2:].sum(dim=1, keepdim=True)  # the two finger joints (m apart, summed)
+        return torch.cat([obs["tcp_pos"], centre, half_z, option.goal, width, option.is_task[:, None].float()], dim=1)
 
     def planner_obs(self, obs: dict) -> TensorDict:
         """Planner (paper IV-C): OET with the task's target and goal marked, joints, task info."""

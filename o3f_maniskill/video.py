@@ -14,6 +14,10 @@ through `BatchedEnv.set_wrapper_attr("overlay", ...)`: one dict per env with `go
 
 from __future__ import annotations
 
+from functools import partial
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 import cv2
 import numpy as np
 import torch
@@ -22,6 +26,9 @@ from mani_skill.utils import common
 from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.visualization.misc import tile_images
 from mani_skill.utils.wrappers.record import RecordEpisode
+
+if TYPE_CHECKING:
+    from o3f_maniskill.evaluation import Run
 
 MARKER_COLOR = (255, 0, 255)  # RGB magenta: nothing in the scene has it, so the star stays findable
 HIGHLIGHT_COLOR = (255, 200, 0)  # RGB amber outline of the option's object
@@ -166,3 +173,60 @@ def _caption(img: np.ndarray, text: str) -> None:
 def option_recorder(env, output_dir: str, fps: int = 30) -> OptionRecorder:
     """`make_vec_env(..., wrap=functools.partial(option_recorder, output_dir=...))`."""
     return OptionRecorder(env, output_dir, fps)
+
+
+def record_videos(cfg: dict, run: Run, video_dir: Path, backend: str, device: str, num_envs: int) -> list[dict]:
+    """The first `eval.video_episodes` test episodes of each video suite, rendered with the options
+    drawn in: one mp4 per episode on CPU workers, a grid of envs per suite on the GPU."""
+    from o3f_maniskill.batched_env import make_vec_env
+    from o3f_maniskill.evaluation import build_test_set, env_kwargs, make_agent, make_venv, run_episodes
+
+    env_cfg, ev = cfg["env"], cfg["eval"]
+    suites = ev.get("video_suites") or list(env_cfg.get("table_columns", [])) or list(env_cfg["test_suites"])
+    per_suite = int(ev["video_episodes"])
+    episodes = build_test_set(env_cfg, cfg["seed"], per_suite, per_suite, suites)
+    n = per_suite if backend == "gpu" else min(per_suite, num_envs)
+    width, height = ev["video_size"]
+    wrap = partial(option_recorder, output_dir=str(video_dir), fps=int(ev["video_fps"]))
+    kwargs = env_kwargs(env_cfg, run, run.o3f["rewards"]["executor"]["variant"] == "authors")
+    env = make_vec_env(env_cfg["env_id"], n, backend=backend, device=device, wrap=wrap, render_mode="rgb_array",
+                       render_backend="gpu",  # Vulkan: the GPU's, or Mesa's lavapipe on CPU machines
+                       human_render_camera_configs=dict(width=int(width), height=int(height)), **kwargs)
+    videos = []
+    try:
+        venv = make_venv(run, env, cfg["seed"])
+        agent = make_agent(run, venv, ev, env_cfg["env_id"])
+        for suite in suites:
+            records = run_episodes(venv, agent, [e for e in episodes if e.suite == suite], before_step=_overlay)
+            env.set_wrapper_attr("overlay", [None] * n)  # what runs until the next suite is not kept
+            if backend == "gpu":
+                name = env._env.env.finish_grid(f"{suite}_grid")
+                videos.append(dict(suite=suite, file=name, episodes=records))
+            else:
+                for r in records:
+                    stem = f"{suite}_ep{r['index']:03d}"
+                    files = sorted(p.name for p in video_dir.glob(f"{stem}_*.mp4"))
+                    videos.append(dict(suite=suite, file=files[-1] if files else None, episodes=[r]))
+    finally:
+        env.close()
+    return videos
+
+
+def _overlay(venv, running: list) -> None:
+    """Each env's caption (scene, episode, how far it got) and, in O3F, its option's object and goal."""
+    option = venv.current_options()  # None: an MDP without options (flat PPO, VPG): caption only
+    n = venv.num_envs
+    goal = option.goal.cpu().tolist() if option is not None else [None] * n
+    obj = option.object_index.cpu().tolist() if option is not None else [None] * n
+    unit, count, limit = venv.episode_progress()
+    count = count.cpu().tolist()
+    overlays = []
+    for i, e in enumerate(running):
+        if e is None:
+            overlays.append(dict(goal=goal[i], object_index=obj[i], caption=None, name=None))
+            continue
+        scene = e.suite if e.suite == e.level else f"{e.suite} ({e.level})"
+        where = f"{unit} {count[i]}/{limit}" if limit else f"{unit} {count[i]}"
+        caption = f"{scene} ep {e.index} | {where}"
+        overlays.append(dict(goal=goal[i], object_index=obj[i], caption=caption, name=f"{e.suite}_ep{e.index:03d}"))
+    venv.env.set_wrapper_attr("overlay", overlays)

@@ -2,7 +2,7 @@
 # Make sure SAPIEN finds a Vulkan device (it needs one even for physics-only work).
 # - An NVIDIA driver brings its own Vulkan ICD: nothing to do.
 # - Otherwise we need Mesa's software Vulkan (lavapipe) >= 24.3; older lavapipe lacks
-#   VK_KHR_external_semaphore_fd, which SAPIEN requires (stack-notes.md).
+#   VK_KHR_external_semaphore_fd, which SAPIEN requires (docs/sources.md, "The stack").
 #   Debian 12 ships 22.3, so it comes from bookworm-backports; Debian 13 ships 25.x.
 # As root this installs what is missing; otherwise it prints the exact command and fails.
 set -euo pipefail

@@ -134,7 +134,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     @property
     def _default_sim_config(self):
         # Clutter means many contacts per sub-scene: the GPU buffers are raised well above
-        # ManiSkill's defaults (stack-notes.md).
+        # ManiSkill 3.0.1's defaults of 2**19 contacts and 2**18 patches (docs/sources.md "The stack").
         return SimConfig(
             gpu_memory_config=GPUMemoryConfig(
                 max_rigid_contact_count=2**21, max_rigid_patch_count=2**19, found_lost_pairs_capacity=2**25

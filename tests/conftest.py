@@ -58,16 +58,22 @@ def as_np(x):
 
 
 class Plan:
-    """An option source that replays fixed 6-D options in order (a stand-in planner)."""
+    """An option proposer that replays fixed 6-D options in order (a stand-in planner), one env."""
 
     options_per_episode = 1000  # the plan never ends an episode itself
 
-    def __init__(self, options):
-        self.options, self.next = options, 0
+    def __init__(self, options, space):
+        self.options, self.space, self.next = options, space, 0
 
-    def next_options(self, venv, obs, mask, new_episode, outcome, current):
-        if not mask.any():
-            return current
+    def propose(self, scene, mask, new_episode):
         o = torch.tensor([self.options[min(self.next, len(self.options) - 1)]])
         self.next += 1
-        return venv.space.map(o, obs)
+        return self.space.map(o, scene)
+
+
+def step_with(venv, proposer, actions):
+    """One executor step; the envs whose option ended get `proposer`'s next. As venv.step."""
+    from o3f_maniskill.agents.proposers import give_options
+
+    obs, rewards, over, extras = venv.step(actions)
+    return give_options(venv, proposer, over, extras["outcome"].episode_over), rewards, over, extras

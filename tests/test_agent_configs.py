@@ -1,10 +1,10 @@
-"""Every agent config builds both levels' rsl-rl PPO (synthetic observations, no simulator)."""
+"""Every agent config builds both policies' rsl-rl PPO (synthetic observations, no simulator)."""
 
 import pytest
 import torch
 from tensordict import TensorDict
 
-from o3f_maniskill.agents.runner import build_ppo
+from o3f_maniskill.agents.ppo_runner import build_ppo
 from o3f_maniskill.config import load_agent_config
 
 GRID = (25, 35, 17)

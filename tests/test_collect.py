@@ -7,9 +7,11 @@ import pytest
 import torch
 
 import o3f_maniskill  # noqa: F401
+from o3f_maniskill.agents.proposers import start_options
 from o3f_maniskill.agents.scripted import ScriptedExecutor
 from o3f_maniskill.config import load_agent_config, load_env_config, load_o3f_config
-from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+from o3f_maniskill.batched_env import make_vec_env
+from o3f_maniskill.executor_env import ExecutorVecEnv
 from conftest import Plan, hold_action, move_tcp, settle
 
 CFG = load_env_config("O3FCollect-v0")["task"]
@@ -117,17 +119,19 @@ def test_option_map_and_r_task_is_the_change_of_the_count_inside():
         env.plan_episodes([(7, {"count": 1})])
         cube = env.reset()["object_centers"][0, 0].tolist()
         goal = [-0.10, 0.02, 0.025]  # inside the area at the table centre
-        venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0, source=Plan([[*cube, *goal]]))
-        assert int(venv.option.object_index) == 0 and not bool(venv.option.is_task)  # no target: never the task's move
-        assert torch.allclose(venv.option.goal[0], torch.tensor(goal))
+        venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+        obs = start_options(venv, Plan([[*cube, *goal]], venv.option_space))
+        option = venv.current_options()
+        assert int(option.object_index) == 0 and not bool(option.is_task)  # no target: never the task's move
+        assert torch.allclose(option.goal[0], torch.tensor(goal))
         executor = ScriptedExecutor(load_agent_config("o3f")["scripted_executor"])
         for _ in range(300):
-            _, _, over, extras = venv.step(executor(venv))
+            obs, _, over, extras = venv.step(executor(obs))
             if over.any():
                 break
-        o = extras["options"]
-        assert bool(o["task_success"][0]) and not bool(o["failed"][0])  # one cube, now inside: collected
-        assert o["task_progress"][0].item() == pytest.approx(1.0)  # the count inside rose by one over the option
+        o = extras["outcome"]
+        assert bool(o.success[0]) and not bool(o.option_failed[0])  # one cube, now inside: collected
+        assert o.option_progress[0].item() == pytest.approx(1.0)  # the count inside rose by one over the option
     finally:
         env.close()
 

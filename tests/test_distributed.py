@@ -47,7 +47,7 @@ def test_rank_agreement_helpers_over_gloo(tmp_path):
 
 
 def test_two_ranks_train_in_lock_step_under_torchrun(tmp_path):
-    """torchrun, 2 CPU ranks, joint mode (both levels' PPO all-reduce): one run folder written by
+    """torchrun, 2 CPU ranks, joint mode (both policies' PPO all-reduce): one run folder written by
     rank 0, the step budget counted over both ranks, and the same weights on both at the end."""
     run = tmp_path / "run"
     overrides = [a for a in TINY_AGENT if not a.startswith("train.total_steps")]

@@ -14,8 +14,8 @@ from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
 from o3f_maniskill.config import load_env_config
-from o3f_maniskill.evaluation import (TEST_SEED_BASE, aggregate, evaluate, markdown, mean_std, summarize,
-                                      build_test_set)
+from o3f_maniskill.evaluation import TEST_SEED_BASE, build_test_set, evaluate
+from o3f_maniskill.tables import aggregate, markdown, mean_std, summarize
 from o3f_maniskill.oet import Code
 from o3f_maniskill.video import MARKER_COLOR
 
@@ -58,7 +58,7 @@ def test_test_episodes_are_seeded_apart_from_training_and_from_each_other():
     assert [e.suite for e in eps] == [s for s in suites for _ in range(2 if env_cfg["test_suites"][s].get("fixed") else 5)]
     seeds = [e.seed for e in eps]
     assert len(set(seeds)) == len(seeds) and min(seeds) >= TEST_SEED_BASE and max(seeds) < 2**32
-    assert eps[0].options == {"level": "easy"} and [e for e in eps if e.suite == "layout3"][0].options == {"layout": 3}
+    assert eps[0].reset == {"level": "easy"} and [e for e in eps if e.suite == "layout3"][0].reset == {"layout": 3}
     other = build_test_set(env_cfg, seed=1, episodes=5, fixed_episodes=2)
     assert not set(seeds) & {e.seed for e in other}
     # a suite's episodes do not depend on which other suites are evaluated
@@ -149,7 +149,7 @@ def test_eval_of_fresh_policies_gives_the_tables_per_level_and_is_reproducible(c
 
 
 def test_planned_episodes_start_the_same_scene_in_any_env():
-    from o3f_maniskill.vec_env import make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
 
     env = make_vec_env("O3FGrasp-v0", 2, backend="cpu")
     try:
@@ -195,7 +195,7 @@ def test_video_is_a_valid_mp4_with_the_option_marker_drawn(checkpoints, tmp_path
     magenta = (abs(r - MARKER_COLOR[0]) < 70) & (g < 110) & (abs(b - MARKER_COLOR[2]) < 70)
     assert (magenta.reshape(len(frames), -1).sum(axis=1) >= 8).all()  # the goal's star in every frame
     # and only the marker makes those pixels: the same scene without overlay has next to none
-    from o3f_maniskill.vec_env import make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
 
     env = make_vec_env("O3FGrasp-v0", 1, backend="cpu", render_mode="rgb_array", render_backend="gpu",
                        human_render_camera_configs=dict(width=160, height=128))
@@ -252,7 +252,7 @@ def test_oet_picture_of_a_known_scene(tmp_path):
 def test_planned_in_process_resets_go_in_groups_of_equal_options_with_a_seed_per_env():
     """BatchedEnv's physx_cuda reset logic against a stand-in for the ManiSkill env (no GPU here):
     one reset per distinct reset options, over just those envs, each with every env's planned seed."""
-    from o3f_maniskill.vec_env import BatchedEnv
+    from o3f_maniskill.batched_env import BatchedEnv
 
     calls = []
 

@@ -12,7 +12,7 @@ from test_eval import TINY_AGENT, TINY_EVAL, compose_cfg  # noqa: E402
 
 from o3f_maniskill.config import load_o3f_config  # noqa: E402
 from o3f_maniskill.flat_env import FlatVecEnv  # noqa: E402
-from o3f_maniskill.vec_env import make_vec_env  # noqa: E402
+from o3f_maniskill.batched_env import make_vec_env  # noqa: E402
 
 FLAT = ["agent=ppo" if a == "agent=o3f_cpu" else a for a in TINY_AGENT if a != "train.mode=joint"]
 
@@ -31,9 +31,9 @@ def test_flat_env_sees_the_planners_inputs_and_pays_the_planner_reward_per_step(
         # 3 ordinary steps: the planner's time term spread over T_max = 4 steps (nothing grasped)
         assert rewards[:3] == pytest.approx([-w["time"] / 4] * 3)
         # the 4th hits the episode limit (1 option x 4 steps): -1 as the planner's decision limit
-        assert bool(done[0]) and bool(extras["time_outs"][0]) and bool(extras["episodes"]["decision_limit"][0])
+        assert bool(done[0]) and bool(extras["time_outs"][0]) and bool(extras["outcome"].decision_limit[0])
         assert rewards[3] == pytest.approx(-w["time"] / 4 - w["success"])
-        assert int(extras["episodes"]["length"][0]) == 4
+        assert int(extras["outcome"].episode_length[0]) == 4
         with pytest.raises(ValueError, match="flat reward='nope'"):
             FlatVecEnv(env, reward="nope")
     finally:
@@ -46,7 +46,7 @@ def test_the_dense_option_pays_maniskills_dense_reward():
         venv = FlatVecEnv(env, load_o3f_config("cpu"), seed=0, reward="dense")
         _, r, _, _ = venv.step(torch.zeros(1, venv.num_actions))
         # normalized dense: reach (1 - tanh(5 d)) / 5 with nothing grasped, in (0, 0.2)
-        d = (venv.scene_obs["object_centers"][0, 0] - venv.scene_obs["tcp_pos"][0]).norm()
+        d = (venv.scene()["object_centers"][0, 0] - venv.scene()["tcp_pos"][0]).norm()
         assert float(r[0]) == pytest.approx(float(1 - torch.tanh(5 * d)) / 5, abs=1e-4)
     finally:
         env.close()
@@ -75,7 +75,7 @@ def test_flat_ppo_trains_two_iterations_and_evaluates_beside_o3f(tmp_path):
 def test_flat_mode_only_with_the_flat_agent(tmp_path):
     from o3f_maniskill.agents.launch import train
 
-    with pytest.raises(ValueError, match="flat is the flat baseline's only mode"):
+    with pytest.raises(ValueError, match="with agent 'o3f_cpu' .*this agent trains in executor, planner, joint, sequential"):
         train(compose_cfg("train", [*TINY_AGENT, "train.mode=flat", f"run_dir={tmp_path}"]))
-    with pytest.raises(ValueError, match="belong to O3F's two levels"):
+    with pytest.raises(ValueError, match="belong to O3F's planner and executor"):
         train(compose_cfg("train", [*FLAT, "train.executor=scripted", f"run_dir={tmp_path}"]))

@@ -42,12 +42,18 @@ def test_partial_reset_leaves_the_other_envs_untouched():
 
 
 def test_executor_vec_env_runs_on_cuda():
-    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
+    from o3f_maniskill.executor_env import ExecutorVecEnv
+
+    from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_options
 
     ex = ExecutorVecEnv(make_vec_env("O3FGrasp-v0", 16, backend="gpu"), seed=0)
     try:
+        proposer = SampledOptions.for_env(ex)
+        start_options(ex, proposer)
         for _ in range(5):
             obs, rew, dones, extras = ex.step(torch.zeros(16, ex.num_actions, device="cuda"))
+            obs = give_options(ex, proposer, dones, extras["outcome"].episode_over)
         assert obs["oet"].device.type == "cuda" and obs["oet"].dtype == torch.uint8
         assert rew.shape == (16,) and torch.isfinite(rew).all()
     finally:
@@ -56,13 +62,19 @@ def test_executor_vec_env_runs_on_cuda():
 
 @pytest.mark.parametrize("env_id", ["O3FGrasp-v0", "O3FCollect-v0", "O3FMobileGrasp-v0"])
 def test_every_task_steps_and_resets_subsets_on_cuda(env_id):
-    from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
+    from o3f_maniskill.executor_env import ExecutorVecEnv
 
     env = make_vec_env(env_id, 8, backend="gpu")
     try:
+        from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_options
+
         venv = ExecutorVecEnv(env, seed=0)
+        proposer = SampledOptions.for_env(venv)
+        start_options(venv, proposer)
         for _ in range(3):
-            venv.step(torch.zeros(8, venv.num_actions, device="cuda"))
+            _, _, dones, extras = venv.step(torch.zeros(8, venv.num_actions, device="cuda"))
+            give_options(venv, proposer, dones, extras["outcome"].episode_over)
         before = env.reset(mask=torch.zeros(8, dtype=torch.bool, device="cuda"))["object_centers"].clone()
         mask = torch.zeros(8, dtype=torch.bool, device="cuda")
         mask[[1, 6]] = True
@@ -76,7 +88,7 @@ def test_every_task_steps_and_resets_subsets_on_cuda(env_id):
 
 def test_a_full_contact_buffer_is_raised_not_ignored():
     from o3f_maniskill.physx_watch import ContactBufferOverflow
-    from o3f_maniskill.vec_env import make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
 
     tiny = dict(gpu_memory_config=dict(max_rigid_contact_count=64, max_rigid_patch_count=64))
     env = make_vec_env("O3FGrasp-v0", 64, backend="gpu", level="hard", sim_config=tiny)
@@ -97,7 +109,7 @@ def _primitive_outcomes(backend: str, seeds: list[int]) -> list[tuple]:
 
     from o3f_maniskill.config import load_o3f_config, task_defaults
     from o3f_maniskill.primitives import GRASP, PUSH, PrimitiveVecEnv
-    from o3f_maniskill.vec_env import make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
 
     cfg = yaml.safe_load((Path(__file__).parents[1] / "configs" / "agent" / "vpg.yaml").read_text())["primitives"]
     levels = dict(task_defaults("O3FGrasp-v0", {})["levels"],
@@ -110,14 +122,14 @@ def _primitive_outcomes(backend: str, seeds: list[int]) -> list[tuple]:
             press = dict(cfg, push_height=-0.05) if k % 2 else cfg
             venv = PrimitiveVecEnv(env, load_o3f_config("cpu"), press, seed=seed)
             lo = torch.tensor(venv.heightmaps.grid.lower[:2])
-            xy = venv.scene_obs["object_centers"][0, 0, :2].cpu()
+            xy = venv.scene()["object_centers"][0, 0, :2].cpu()
             if k % 2:
                 xy = xy + torch.tensor([0.0, 0.12])  # bare table beside the target
             i, j = ((xy - lo) / venv.heightmaps.voxel_size).floor().long().tolist()
             action = torch.tensor([[PUSH if k % 2 else GRASP, 0, i, j]], device=env.device)
             _, _, _, extras = venv.step(action)
-            ep = extras["episodes"]
-            out.append((bool(ep["success"][0]), bool(ep["fail_table_collision"][0])))
+            ep = extras["outcome"]
+            out.append((bool(ep.success[0]), bool(ep.fail_table_collision[0])))
         finally:
             env.close()
     return out
@@ -134,7 +146,7 @@ def test_scripted_primitives_end_the_same_on_cpu_and_cuda():
 
 def test_removed_objects_leave_the_gpu_scene():
     """VPG's obstacle removal on physx_cuda: parked after the next step, in that env only."""
-    from o3f_maniskill.vec_env import make_vec_env
+    from o3f_maniskill.batched_env import make_vec_env
 
     env = make_vec_env("O3FGrasp-v0", 2, backend="gpu", level="easy")
     try:

@@ -11,7 +11,8 @@ from mani_skill.utils.structs import Pose
 import o3f_maniskill  # noqa: F401
 from o3f_maniskill.config import load_env_config, load_o3f_config
 from o3f_maniskill.oet import Code
-from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+from o3f_maniskill.batched_env import make_vec_env
+from o3f_maniskill.executor_env import ExecutorVecEnv
 
 CFG = load_env_config("O3FMobileGrasp-v0")["task"]
 GRIPPER, BASE_FORWARD = 3, 7  # pd_ee_delta_pos action: arm xyz, gripper, head pan/tilt + torso, base forward/turn
@@ -149,10 +150,10 @@ def test_option_layer_on_the_mobile_task():
         env.plan_episodes([(0, {"scene": 1})])
         venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
         assert venv.num_actions == 9 and venv.max_options == 8 and venv.max_episode_length == 150
-        obs = venv.scene_obs
+        obs = venv.scene()
         bottle = obs["object_centers"][0, 0]
         o = torch.cat([bottle, torch.tensor([-0.5, 0.0, 0.05])])[None]
-        option = venv.space.map(o, obs)
+        option = venv.option_space.map(o, obs)
         assert int(option.object_index) == 0 and bool(option.is_task)  # the bottle: the task's own move
         assert torch.allclose(option.goal[0], obs["task_goal"][0])
         oet = venv.states.planner_obs(obs)["oet"][0, 0]
@@ -161,8 +162,9 @@ def test_option_layer_on_the_mobile_task():
         grid = venv.states.grid
         bottom = ((np.array([bx, by, 0.005]) - np.array(grid.lower)) / grid.voxel_size).astype(int)
         assert oet[tuple(bottom)] == Code.TABLE  # the basket is in the OET (drawn as fixed scenery)
+        venv.restart(option)
         _, _, over, extras = venv.step(torch.zeros(1, 9))
-        assert extras["options"]["task_progress"].shape == (1,)
+        assert extras["outcome"].option_progress.shape == (1,)
     finally:
         env.close()
 
@@ -227,19 +229,21 @@ def test_same_seed_same_scene_and_start(env):
 
 @pytest.mark.parametrize("env_id", ["O3FMobileGrasp-v0", "O3FCollect-v0"])
 def test_the_decision_limit_ends_the_episode(env_id):
-    from o3f_maniskill.agents.runner import RandomOptions
+    from o3f_maniskill.agents.proposers import RandomOptions, give_options, start_options
 
     env = make_vec_env(env_id, 1, backend="cpu", max_options=2, option_steps=3)
     try:
         venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
-        venv.restart(RandomOptions(venv.max_options, 1, venv.device, seed=0))
+        proposer = RandomOptions(venv.option_space, venv.max_options, venv.device, seed=0)
+        start_options(venv, proposer)
         ended = None
         for _ in range(6):  # two options of 3 executor steps each, at most
-            _, _, _, extras = venv.step(torch.zeros(1, venv.num_actions))
-            if extras["episodes"]["ended"].any():
-                ended = extras["episodes"]
+            _, _, over, extras = venv.step(torch.zeros(1, venv.num_actions))
+            give_options(venv, proposer, over, extras["outcome"].episode_over)
+            if extras["outcome"].episode_over.any():
+                ended = extras["outcome"]
                 break
-        assert ended is not None and bool(ended["decision_limit"][0]) and not bool(ended["success"][0])
-        assert int(ended["options"][0]) == 2 and int(ended["length"][0]) <= 6
+        assert ended is not None and bool(ended.decision_limit[0]) and not bool(ended.success[0])
+        assert int(ended.episode_options[0]) == 2 and int(ended.episode_length[0]) <= 6
     finally:
         env.close()

@@ -9,9 +9,12 @@ import torch
 
 from o3f_maniskill.agents.checkpoint import CheckpointError, list_checkpoints
 from o3f_maniskill.agents.policy import OptionPolicy
-from o3f_maniskill.agents.runner import MODES, O3FRunner, RandomOptions
+from o3f_maniskill.agents.modes import MODES
+from o3f_maniskill.agents.o3f_runner import O3FRunner
+from o3f_maniskill.agents.proposers import RandomOptions, give_options, start_options
 from o3f_maniskill.config import load_agent_config, load_o3f_config
-from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+from o3f_maniskill.batched_env import make_vec_env
+from o3f_maniskill.executor_env import ExecutorVecEnv
 
 STEPS = 8  # executor steps per env per iteration
 TINY_ENCODER = dict(channels=[2, 2, 2], kernels=[3, 3, 3], strides=[2, 2, 1], pools=[1, 1, 2], batch_norm=False,
@@ -47,7 +50,7 @@ def params(alg):
     return torch.cat([p.detach().flatten().clone() for p in alg.actor.parameters()])
 
 
-@pytest.mark.parametrize("mode", [m for m in MODES if m != "flat"])  # flat: tests/test_flat_ppo.py (a FlatVecEnv)
+@pytest.mark.parametrize("mode", [m for m, kind in MODES.items() if kind == "o3f"])  # flat, vpg: their own tests
 def test_each_mode_trains_two_iterations_and_writes_logs_and_checkpoints(env, tmp_path, mode):
     runner = make_runner(env, mode, tmp_path)
     ex0, pl0 = params(runner.executor), params(runner.planner)
@@ -101,23 +104,22 @@ def test_option_policy_acts_asks_the_planner_and_exports_matching_onnx(env, tmp_
     runner = make_runner(env, "joint", tmp_path)
     ckpt = runner.save(tmp_path / "model_0.pt")
     venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=5)
-    policy = OptionPolicy.load(ckpt, venv)
-    venv.restart(policy.options(venv))
-    first = venv.option
-    again = policy.options(venv).next_options(venv, venv.scene_obs, torch.ones(2, dtype=torch.bool),
-                                              torch.zeros(2, dtype=torch.bool), None, None)
+    policy = OptionPolicy.load(tmp_path, venv)  # a run folder: its newest checkpoint
+    obs = policy.begin(venv)
+    first = venv.current_options()
+    everyone = torch.ones(2, dtype=torch.bool)
+    again = policy.proposer(venv).propose(venv.scene(), everyone, ~everyone)
     assert torch.equal(first.goal, again.goal)  # deterministic planner: same scene, same option
-    obs = venv.get_observations()
     actions = policy.act(obs)
     assert actions.shape == (2, venv.num_actions)
     ended = 0
     for _ in range(6):  # options last at most 4 steps here, so the planner is asked again
-        obs, _, over, _ = venv.step(policy.act(obs))
+        obs, _, over, _ = policy.step(venv, obs)
         ended += int(over.sum())
     assert ended > 0
 
     paths = policy.export(tmp_path / "onnx", venv)
-    p_obs = venv.states.planner_obs(venv.scene_obs)
+    p_obs = venv.states.planner_obs(venv.scene())
     for name, model, td in (("executor", policy.executor, obs), ("planner", policy.planner, p_obs)):
         sess = ort.InferenceSession(str(paths[name]))
         flat = torch.cat([td[g] for g in model.obs_groups], dim=-1)
@@ -132,40 +134,62 @@ def test_option_policy_acts_asks_the_planner_and_exports_matching_onnx(env, tmp_
 
 def test_random_options_stay_in_the_workspace(env):
     venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
-    venv.restart(RandomOptions(venv.max_options, venv.num_envs, venv.device, seed=1))
-    goal = venv.option.goal
-    assert ((goal >= venv.space.lower) & (goal <= venv.space.upper)).all()
+    start_options(venv, RandomOptions(venv.option_space, venv.max_options, venv.device, seed=1))
+    goal = venv.current_options().goal
+    assert ((goal >= venv.option_space.lower) & (goal <= venv.option_space.upper)).all()
 
 
 class CountingOptions(RandomOptions):
-    """Random options that record which envs asked, step by step."""
+    """Random options that record which envs asked, call by call."""
 
     def __init__(self, *a, **kw):
         super().__init__(*a, **kw)
         self.asked = []
 
-    def next_options(self, venv, obs, mask, new_episode, outcome, current):
+    def propose(self, scene, mask, new_episode):
         self.asked.append(mask.clone())
-        option = super().next_options(venv, obs, mask, new_episode, outcome, current)
+        option = super().propose(scene, mask, new_episode)
         if len(self.asked) == 1:  # env 0's first option: its object where it already is (ends at once)
-            option.goal[0] = obs["object_centers"][0, option.object_index[0]]
+            option.goal[0] = scene["object_centers"][0, option.object_index[0]]
             option.is_task[0] = False
         return option
 
 
-def test_only_envs_whose_option_ended_get_a_new_one_in_that_step(env):
-    source = CountingOptions(3, env.num_envs, "cpu", seed=2)
-    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0, source=source)
+def test_only_envs_whose_option_ended_get_a_new_one_after_that_step(env):
+    proposer = CountingOptions(None, 3, "cpu", seed=2)
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    proposer.space = venv.option_space
+    start_options(venv, proposer)
     seen_split = False
     for _ in range(12):  # options last at most 4 steps here; env 0's first one ends at once
-        before = venv.option
-        _, _, over, _ = venv.step(torch.rand(2, venv.num_actions) * 2 - 1)
-        assert torch.equal(source.asked[-1], over)  # asked in that same step, for exactly those envs
+        before = venv.current_options()
+        asked = len(proposer.asked)
+        _, _, over, extras = venv.step(torch.rand(2, venv.num_actions) * 2 - 1)
+        if over.any():
+            with pytest.raises(RuntimeError, match="set_options"):  # the env waits for the caller's options
+                venv.step(torch.zeros(2, venv.num_actions))
+        give_options(venv, proposer, over, extras["outcome"].episode_over)
+        assert len(proposer.asked) == asked + int(bool(over.any()))
+        if over.any():
+            assert torch.equal(proposer.asked[-1], over)  # asked for exactly those envs
         kept = ~over
-        assert torch.equal(venv.option.goal[kept], before.goal[kept])
-        assert torch.equal(venv.option.object_index[kept], before.object_index[kept])
+        now = venv.current_options()
+        assert torch.equal(now.goal[kept], before.goal[kept])
+        assert torch.equal(now.object_index[kept], before.object_index[kept])
         seen_split |= bool(over.any() and kept.any())
     assert seen_split, "no step where one env's option ended and the other's went on"
+
+
+def test_set_options_recomputes_exactly_the_rows_of_a_full_observation(env):
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    proposer = RandomOptions(venv.option_space, 3, "cpu", seed=4)
+    start_options(venv, proposer)
+    one = torch.tensor([True, False])
+    options = proposer.propose(venv.scene(), one, one)
+    partial = venv.set_options(one, options)
+    full = venv.states.executor_obs(venv.scene(), venv.current_options())
+    for k in full.keys():
+        assert torch.equal(partial[k], full[k]), k
 
 
 def test_resuming_in_another_mode_follows_the_new_mode(env, tmp_path):

@@ -6,7 +6,7 @@ import torch
 
 from tensordict import TensorDict
 
-from o3f_maniskill.agents.smdp import DecisionBuffer, discounted_option_reward, smdp_advantages
+from o3f_maniskill.agents.smdp import DecisionBuffer, smdp_advantages
 
 
 def test_smdp_advantages_by_hand():
@@ -28,11 +28,6 @@ def test_smdp_advantages_by_hand():
     want = torch.tensor([[a00, a10], [a01, a11], [0.0, a12]])
     assert torch.allclose(adv, want, atol=1e-6)
     assert torch.allclose(ret, torch.where(valid, want + values, torch.zeros(1)), atol=1e-6)
-
-
-def test_discount_per_executor_step_within_an_option():
-    r = torch.tensor([[1.0, 0.0], [1.0, 0.0], [1.0, 2.0]])
-    assert torch.allclose(discounted_option_reward(r, 0.5), torch.tensor([1.75, 0.5]))
 
 
 def test_bad_inputs_are_named():
@@ -93,6 +88,6 @@ def test_decision_buffer_refuses_to_overflow():
     for _ in range(2):
         buf.open(one, obs, torch.zeros(1, 6), torch.zeros(1), torch.zeros(1), (torch.zeros(1, 6),))
         buf.close(one, torch.zeros(1), torch.ones(1, dtype=torch.long), torch.zeros(1, dtype=torch.bool))
-    assert buf.full
+    assert buf.cursor.tolist() == [2]  # its last row used
     with pytest.raises(RuntimeError, match="overflow"):
         buf.open(one, obs, torch.zeros(1, 6), torch.zeros(1), torch.zeros(1), (torch.zeros(1, 6),))

@@ -6,7 +6,9 @@ import pytest
 import torch
 from rsl_rl.env import VecEnv
 
-from o3f_maniskill.vec_env import ExecutorVecEnv, make_vec_env
+from o3f_maniskill.batched_env import make_vec_env
+from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_options
+from o3f_maniskill.executor_env import ExecutorVecEnv
 
 
 @pytest.fixture(scope="module")
@@ -79,6 +81,8 @@ def test_partial_reset_touches_only_the_masked_envs(two_workers):
 
 def test_executor_vec_env_follows_rsl_rl_and_ends_options(two_workers):
     ex = ExecutorVecEnv(two_workers, seed=0)
+    proposer = SampledOptions.for_env(ex, seed=0)
+    start_options(ex, proposer)
     assert isinstance(ex, VecEnv) and ex.num_envs == 2 and ex.num_actions == 4 and ex.max_episode_length == 100
     obs = ex.get_observations()
     grid = tuple(ex.states.grid.shape)
@@ -88,6 +92,7 @@ def test_executor_vec_env_follows_rsl_rl_and_ends_options(two_workers):
     ended = torch.zeros(2, dtype=torch.bool)
     for step in range(101):  # a do-nothing executor: every option runs out of time at T_max
         obs, rew, dones, extras = ex.step(torch.zeros(2, 4))
+        give_options(ex, proposer, dones, extras["outcome"].episode_over)
         assert rew.shape == (2,) and dones.dtype == torch.bool and extras["time_outs"].shape == (2,)
         assert torch.isfinite(rew).all()
         ended |= dones
@@ -99,6 +104,7 @@ def test_executor_vec_env_follows_rsl_rl_and_ends_options(two_workers):
 
 def test_bad_actions_raise_clear_errors(two_workers):
     ex = ExecutorVecEnv(two_workers, seed=1)
+    start_options(ex, SampledOptions.for_env(ex, seed=1))
     with pytest.raises(ValueError, match=r"shape \(2, 4\)"):
         ex.step(torch.zeros(2, 3))
     bad = torch.zeros(2, 4)
@@ -122,12 +128,15 @@ def test_authors_reward_needs_and_uses_per_object_grasp_flags():
     plain = make_vec_env("O3FGrasp-v0", 1, backend="cpu")
     try:
         with pytest.raises(ValueError, match="report_object_grasps=True"):
-            ExecutorVecEnv(plain, cfg).step(torch.zeros(1, 4))
+            ex = ExecutorVecEnv(plain, cfg)
+            start_options(ex, SampledOptions.for_env(ex))
+            ex.step(torch.zeros(1, 4))
     finally:
         plain.close()
     flagged = make_vec_env("O3FGrasp-v0", 1, backend="cpu", report_object_grasps=True)
     try:
         ex = ExecutorVecEnv(flagged, cfg)
+        start_options(ex, SampledOptions.for_env(ex))
         _, rew, _, _ = ex.step(torch.zeros(1, 4))
         assert rew.abs().item() <= cfg["rewards"]["executor_authors"]["clip"]
         assert ex.env.reset(seed=0)["object_grasped"].shape == (1, flagged.task_cfg["max_objects"])

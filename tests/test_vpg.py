@@ -17,7 +17,7 @@ from o3f_maniskill.agents.vpg import (PushGraspQNet, VPGLearner, decode, encode,
                                       rotation_grids)
 from o3f_maniskill.config import load_o3f_config, task_defaults  # noqa: E402
 from o3f_maniskill.primitives import GRASP, PUSH, PrimitiveVecEnv, closing_angle, top_down_quat  # noqa: E402
-from o3f_maniskill.vec_env import make_vec_env  # noqa: E402
+from o3f_maniskill.batched_env import make_vec_env  # noqa: E402
 
 VPG_CFG = yaml.safe_load((Path(__file__).parents[1] / "configs" / "agent" / "vpg.yaml").read_text())
 # easy scenes with nothing on the target and one free, unturned obstacle
@@ -48,7 +48,7 @@ def pixel_of(venv, xy: torch.Tensor) -> torch.Tensor:
 def test_heightmap_marks_cube_tops_and_the_target(venv):
     hm = venv.get_observations()["heightmap"]
     assert hm.shape == (2, 2, 25, 35) and hm.dtype == torch.uint8
-    obs = venv.scene_obs
+    obs = venv.scene()
     for e in range(2):
         i, j = pixel_of(venv, obs["object_centers"][e, 0, :2]).tolist()
         # a 5 cm cube on the table: its top voxel (2 cm, centred at 5 cm) is the third
@@ -60,7 +60,7 @@ def test_heightmap_marks_cube_tops_and_the_target(venv):
 
 def test_push_moves_the_cube_it_hits_and_grasp_lifts_an_unblocked_cube(venv):
     venv.reset()
-    obs = venv.scene_obs
+    obs = venv.scene()
     target0, free0 = obs["object_centers"][:, 0].clone(), obs["object_centers"][:, 1].clone()
     # env 0 pushes its target along +x (rotation 0), env 1 its free obstacle along +y (rotation 4)
     rot = torch.tensor([0, 4])
@@ -69,27 +69,27 @@ def test_push_moves_the_cube_it_hits_and_grasp_lifts_an_unblocked_cube(venv):
     hit = torch.stack([target0[0, :2], free0[1, :2]]) - 0.07 * direction
     ij = pixel_of(venv, hit)
     _, reward, done, extras = venv.step(torch.stack([torch.full((2,), PUSH), rot, ij[:, 0], ij[:, 1]], dim=1))
-    moved = torch.stack([venv.scene_obs["object_centers"][0, 0] - target0[0],
-                         venv.scene_obs["object_centers"][1, 1] - free0[1]])
+    moved = torch.stack([venv.scene()["object_centers"][0, 0] - target0[0],
+                         venv.scene()["object_centers"][1, 1] - free0[1]])
     along = (moved[:, :2] * direction).sum(dim=1)
     assert (along > 0.03).all(), along  # pushed along the direction (10 cm push from 7 cm off: 3 cm of contact)
     assert (moved[:, :2] - along[:, None] * direction).norm(dim=1).max() < 0.02
     assert reward.tolist() == [VPG_CFG["primitives"]["rewards"]["push"]] * 2 and not done.any()
-    assert not extras["episodes"]["fail_table_collision"].any()
+    assert not extras["outcome"].fail_table_collision.any()
 
     # env 0 grasps its target (rotation 0: the closing axis along x), env 1 its free obstacle across y
-    obs = venv.scene_obs
+    obs = venv.scene()
     ij = pixel_of(venv, torch.stack([obs["object_centers"][0, 0, :2], obs["object_centers"][1, 1, :2]]))
     _, reward, done, extras = venv.step(torch.stack([torch.full((2,), GRASP), torch.tensor([0, 4]), ij[:, 0], ij[:, 1]],
                                                     dim=1))
     w = VPG_CFG["primitives"]["rewards"]
-    assert bool(extras["episodes"]["success"][0]) and bool(done[0]) and float(reward[0]) == w["grasp"]
-    assert int(extras["episodes"]["options"][0]) == 2  # the push and the grasp
+    assert bool(extras["outcome"].success[0]) and bool(done[0]) and float(reward[0]) == w["grasp"]
+    assert int(extras["outcome"].episode_options[0]) == 2  # the push and the grasp
     # the obstacle was lifted, so it left the scene: parked and inactive
     assert bool(extras["obstacle_removed"][1]) and float(reward[1]) == w["obstacle_grasp"] and not done[1]
-    assert not bool(venv.scene_obs["object_active"][1, 1]) and float(venv.scene_obs["object_centers"][1, 1, 2]) < 0
+    assert not bool(venv.scene()["object_active"][1, 1]) and float(venv.scene()["object_centers"][1, 1, 2]) < 0
     # env 1's gripper ended at the planned closing angle (mod pi): 90 degrees
-    assert abs(math.remainder(float(closing_angle(venv.scene_obs["tcp_quat"])[1]) - math.pi / 2, math.pi)) < 0.1
+    assert abs(math.remainder(float(closing_angle(venv.scene()["tcp_quat"])[1]) - math.pi / 2, math.pi)) < 0.1
 
 
 def test_the_decision_limit_resets_without_paying_for_the_new_scene(venv):
@@ -225,7 +225,7 @@ def test_vpg_trains_through_train_py_resumes_and_evaluates_per_level(tmp_path):
 def test_vpg_mode_only_with_the_vpg_agent(tmp_path):
     from o3f_maniskill.agents.launch import train
 
-    with pytest.raises(ValueError, match="vpg is the VPG baseline's only mode"):
+    with pytest.raises(ValueError, match="with agent 'vpg' .*this agent trains in vpg"):
         train(compose_cfg("train", [*TINY_VPG, "train.mode=joint", f"run_dir={tmp_path}"]))
     with pytest.raises(ValueError, match="agent 'vpg' has no option executor"):
         train(compose_cfg("train", [*TINY_VPG, "train.executor=scripted", f"run_dir={tmp_path}"]))

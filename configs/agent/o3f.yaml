@@ -1,4 +1,4 @@
-# O3F's two-level option policy on rsl-rl (agents/runner.py). Paper Sec. IV-E and V: both levels PPO
+# O3F's two-level option policy on rsl-rl (agents/o3f_runner.py). Paper Sec. IV-E and V: both policies PPO
 # with Adam at lr 3e-4; rsl-rl-lib 5.5.1's PPO defaults elsewhere. configs/agent/o3f_authors.yaml holds
 # the authors' released values instead. "ours" = our choice where both are silent.
 name: o3f
@@ -27,7 +27,7 @@ executor:
     activation: tanh        # authors' code
     obs_normalization: true # ours: joints and option info on comparable scales
     vector_latent_dim: 64   # authors' code: vector -> Linear 64 + ReLU
-    encoder_cfg:            # authors' code (official-code-notes "Networks")
+    encoder_cfg:            # authors' code (docs/sources.md "Networks")
       encoding: scalar      # scalar codes / 6 as the authors (or onehot)
       channels: [32, 64, 64]
       kernels: [3, 3, [3, 3, 2]]

@@ -1,4 +1,4 @@
-# O3F with the PPO settings of the authors' released code (official-code-notes "PPO settings"),
+# O3F with the PPO settings of the authors' released code (docs/sources.md "PPO settings"),
 # instead of the paper's "Adam, lr 3e-4, defaults otherwise" (agent/o3f.yaml). Networks as o3f.yaml.
 # Not reproducible here: SB3's KL early stop of the epochs (rsl-rl has no such option; its
 # "adaptive" schedule changes the learning rate instead, which the authors did not).

@@ -8,7 +8,7 @@ defaults:
 
 name: ppo
 method: PPO
-mode: flat                  # one level on o3f_maniskill/flat_env.py's FlatVecEnv (agents/runner.py)
+mode: flat                  # one policy on o3f_maniskill/flat_env.py's FlatVecEnv (agents/flat_runner.py)
 # planner: the paper's "reward function equivalent to that used for training the option planner",
 # spread over control steps (flat_env.py); dense: the task's ManiSkill normalized dense reward
 flat_reward: planner

@@ -1,7 +1,7 @@
 # VPG (Zeng et al. 2018, "Learning Synergies between Pushing and Grasping with Self-supervised Deep
 # RL"), the paper's Table II baseline: DQN over push and grasp primitives chosen per heightmap pixel
 # and rotation (agents/vpg.py, o3f_maniskill/primitives.py). The authors never released theirs
-# (official-code-notes); "VPG" = Zeng et al.'s paper, "ours" = our choice.
+# (docs/sources.md "Evaluation"); "VPG" = Zeng et al.'s paper, "ours" = our choice.
 name: vpg
 method: VPG
 mode: vpg

@@ -6,7 +6,7 @@ task:
   robot_uids: panda
   control_mode: pd_ee_delta_pos     # as O3FGrasp-v0 (authors' code), so its executor is reusable
   robot_init_qpos_noise: 0.02       # ManiSkill tabletop tasks' default
-  task_reward: change               # r_task = change of the count inside the area over an option (official-code-notes "Collect")
+  task_reward: change               # r_task = change of the count inside the area over an option (docs/sources.md "Collect")
 
   # Limits (paper Sec. VI-A, robot arm): 16 option-planner decisions x 100 executor steps.
   max_options: 16
@@ -33,7 +33,7 @@ task:
   free_yaw: false                   # axis-aligned, as the authors' scenes: pd_ee_delta_pos keeps the gripper's yaw fixed (ours)
   placement_trials: 64              # tries per object; one left without a spot stays inactive
 
-  # Failure checks (paper Sec. VI-A / official-code-notes: an object falls; a collision).
+  # Failure checks (paper Sec. VI-A: a collision; the authors' code: an object falls; docs/sources.md "Collect").
   drop_below: 0.01
   table_collision_force: 20.0
   table_collision_exclude: [panda_link0]

@@ -4,7 +4,7 @@
 env_id: O3FGrasp-v0
 task:
   robot_uids: panda
-  control_mode: pd_ee_delta_pos     # authors' code: delta xyz, fixed top-down gripper (official-code-notes "Executor")
+  control_mode: pd_ee_delta_pos     # authors' code: delta xyz, fixed top-down gripper (docs/sources.md "Executor")
   robot_init_qpos_noise: 0.02       # ManiSkill tabletop tasks' default
   level: mixed                      # easy | medium | hard | mixed (uniform over the three)
   layout: null                      # 0..5: one of the fixed test layouts below instead of a random scene
@@ -57,7 +57,7 @@ task:
   park_xy: [-1.05, -0.48]
   park_pitch: 0.12
 
-  # Fixed test layouts (authors' code, official-code-notes "Fixed test scenes"): cube centres
+  # Fixed test layouts (authors' code, docs/sources.md "Fixed test scenes"): cube centres
   # relative to the table centre (x, y) and the table top (z). Layout 2's "cluster of 4" is read as a
   # row of three at x = -0.17, -0.12, -0.07 with one more on the middle cube.
   layouts:
@@ -84,7 +84,7 @@ task:
       obstacles: [[-0.02, 0.07, 0.075], [-0.02, 0.07, 0.125],
                   [0.13, 0.07, 0.025], [-0.17, 0.07, 0.025], [-0.02, 0.22, 0.025], [-0.02, -0.08, 0.025]]
 
-# eval.py's test set (ours; the authors' code tested on the six training layouts, official-code-notes
+# eval.py's test set (ours; the authors' code tested on the six training layouts, docs/sources.md
 # "Fixed test scenes"): named suites of reset options, in a fixed order (a suite's position enters its
 # episode seeds, see o3f_maniskill/evaluation.py). Random suites get eval.episodes episodes each, fixed
 # ones (`fixed: true`, only the robot's start noise varies) eval.fixed_episodes.

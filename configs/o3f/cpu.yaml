@@ -1,8 +1,8 @@
 # CPU preset: the authors' 2 cm voxels (25 x 35 x 17), ~8x cheaper for the Conv3d encoder than the
-# paper's 1 cm (DESIGN.md "Hardware"); everything else as default.yaml.
+# paper's 1 cm (docs/design.md "Hardware"); everything else as default.yaml.
 defaults:
   - default
   - _self_
 
 oet:
-  voxel_size: 0.02        # authors' code (official-code-notes "Object encoding tensor")
+  voxel_size: 0.02        # authors' code (docs/sources.md "Object encoding tensor")

@@ -21,7 +21,7 @@ options:
 
 rewards:
   executor:               # paper IV-D: r = r_success + 0.001 r_time + 0.1 r_handnear + 0.1 r_objnear
-    variant: paper        # paper | authors (official-code-notes "Executor")
+    variant: paper        # paper | authors (docs/sources.md "Executor")
     success: 1.0
     time: 0.001
     handnear: 0.1
@@ -37,7 +37,7 @@ rewards:
     time: 0.1
     task: 0.1
 
-sampler:                  # executor training without a planner (authors' code, official-code-notes "Executor")
+sampler:                  # executor training without a planner (authors' code, docs/sources.md "Executor")
   modes: [stack, dismantle, random]   # one per episode, uniformly
   options_per_episode: 3  # several options chained in one episode (ours: the authors' 50-step episodes held a few)
   in_air_probability: 0.5 # the last option of an episode may have an in-air goal (ours: probability)

@@ -1,5 +1,4 @@
-"""One batched torch interface over ManiSkill's two simulation backends, and the executor-level
-rsl-rl VecEnv on top of it.
+"""BatchedEnv: one batched torch interface over ManiSkill's two simulation backends.
 
 - physx_cuda: one ManiSkill env with num_envs sub-scenes, tensors on the GPU, partial resets.
 - physx_cpu: gymnasium AsyncVectorEnv workers, one env each, numpy through the pipes, batched
@@ -16,23 +15,15 @@ from __future__ import annotations
 
 import json
 import signal
-from dataclasses import dataclass
 from functools import partial
 
 import gymnasium as gym
 import numpy as np
 import torch
-from tensordict import TensorDict
-
-from rsl_rl.env import VecEnv
 
 import o3f_maniskill  # noqa: F401  (registers the env IDs)
-from o3f_maniskill.config import ENV_IDS, load_o3f_config
-from o3f_maniskill.options import Option, OptionSpace, others_displaced, terminated
+from o3f_maniskill.config import ENV_IDS
 from o3f_maniskill.physx_watch import PhysxOverflowWatch
-from o3f_maniskill.rewards import distances, executor_reward, executor_reward_authors
-from o3f_maniskill.sampling import OptionSampler
-from o3f_maniskill.states import StateBuilder
 
 BACKENDS = ("auto", "gpu", "cpu")
 _BOOL_KEYS = ("object_active",)
@@ -277,204 +268,11 @@ def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return mask.view(-1, *([1] * (like.ndim - 1)))
 
 
-class WithoutOptions:
-    """What eval.py asks of an env without options (flat PPO's, VPG's): no option source to restart,
-    and the current O3F observation dict as `scene_obs`."""
-
-    _obs: dict
-
-    def restart(self, source=None) -> None:
-        """Nothing to restart: there are no options."""
-
-    @property
-    def scene_obs(self) -> dict:
-        return self._obs
-
-
 def make_vec_env(env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None, in_process: bool = False,
                  **env_kwargs) -> BatchedEnv:
     """num_envs envs of env_id on physx_cuda (one process) or physx_cpu (one worker process each;
     in_process=True: one env in this process)."""
     return BatchedEnv(env_id, num_envs, backend, device, wrap, in_process, **env_kwargs)
-
-
-@dataclass
-class _OptionState:
-    option: Option
-    start_centers: torch.Tensor  # (B, N, 3) object centres when the option began
-    prev_dist: tuple  # (hand, obj) distances after the last step
-    first_grasp_done: torch.Tensor  # (B,) bool, for the authors' reward
-    start_progress: torch.Tensor  # (B,) the task's progress when the option began
-
-
-class SampledOptions:
-    """Where the executor's options come from in executor training: the sampler (sampling.py), a
-    chain of `options_per_episode` options per episode (the authors' scheme), then a reset."""
-
-    def __init__(self, sampler: OptionSampler, options_per_episode: int):
-        self.sampler, self.options_per_episode = sampler, int(options_per_episode)
-
-    def next_options(self, venv: "ExecutorVecEnv", obs: dict, mask: torch.Tensor, new_episode: torch.Tensor,
-                     outcome: dict | None, current: Option | None) -> Option:
-        if current is not None and not mask.any():  # most steps of a few CPU envs: every option runs on
-            return current
-        self.sampler.new_episodes(new_episode)
-        return self.sampler.sample(obs, mask, current=current)
-
-
-class ExecutorVecEnv(VecEnv):
-    """The executor's MDP (paper IV-D) as an rsl-rl VecEnv: executor observations and rewards,
-    `dones` at option and episode ends, `time_outs` where an option hit T_max (or the episode its
-    limit) so PPO bootstraps them; `log` holds option and episode statistics.
-
-    Options come from `source`: `SampledOptions` (the default, executor training) or the runner's
-    planner (agents/runner.py). Every step, the envs whose option ended (beta, failure, T_max,
-    episode end) get their next option from the source in that same step; the others keep theirs.
-    A source has `options_per_episode` (episodes reset after that many options: a chain of sampled
-    options, or the planner's decision limit) and answers `next_options(venv, obs, mask,
-    new_episode, outcome, current)`; `outcome` says how each ended option went.
-    """
-
-    def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, deploy: bool = False,
-                 source=None):
-        self.env = env
-        # presets (DESIGN.md "Hardware"): 2 cm voxels on CPU workers, the paper's 1 cm on the GPU
-        self.cfg = o3f_cfg or load_o3f_config("cpu" if env.backend == "cpu" else "default")
-        task = env.task_cfg
-        self.num_envs, self.num_actions, self.device = env.num_envs, env.action_dim, env.device
-        self.max_episode_length = int(task["option_steps"])  # T_max (paper VI-A)
-        self.max_options = int(task["max_options"])  # planner decisions per episode (paper VI-A)
-        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-        self.options_in_episode = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-        self.episode_steps = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-        opt = self.cfg["options"]
-        self.tolerance = opt["tolerance_deploy" if deploy else "tolerance_train"]
-        self.displaced = opt["displaced_deploy" if deploy else "displaced_train"]
-        self.space = OptionSpace.above_table(task["table_center"], task["table_size"], self.cfg["oet"]["height"],
-                                             opt["workspace_margin"], device=self.device)
-        self.states = StateBuilder.from_config(self.cfg, task, env.joint_limits, env.link_names, self.device)
-        self.sampler = OptionSampler(self.cfg["sampler"], self.space, self.num_envs, self.device, seed)
-        self.source = source or SampledOptions(self.sampler, self.cfg["sampler"]["options_per_episode"])
-        self.reward_cfg = self.cfg["rewards"]
-        # r_task (paper IV-C) is the task's progress at the option's end (grasping: the target is
-        # grasped) or, for tasks that say `task_reward: change`, its change over the option (collecting)
-        if task.get("task_reward", "level") not in ("level", "change"):
-            raise ValueError(f"{env.env_id}: task_reward={task['task_reward']!r}; allowed: level, change")
-        self.progress_change = task.get("task_reward", "level") == "change"
-        self.seed = seed
-        self._obs = env.reset(seed=seed)
-        self._state = None
-        self.restart()
-
-    def reset(self) -> TensorDict:
-        """Start new episodes in every env (seeded as at construction, or as planned on the
-        BatchedEnv) and fresh options from the source; returns the executor observations."""
-        self._obs = self.env.reset(seed=self.seed)
-        self.episode_steps = torch.zeros_like(self.episode_steps)
-        self.restart()
-        return self.get_observations()
-
-    def restart(self, source=None) -> None:
-        """Begin fresh options in every env (from `source` if given, e.g. after switching from
-        sampled options to the planner); episodes keep running."""
-        self.source = source or self.source
-        everyone = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
-        option = self.source.next_options(self, self._obs, everyone, everyone, None, None)
-        # out of place throughout: the runner steps under torch.inference_mode, users may not
-        self.options_in_episode = torch.ones(self.num_envs, dtype=torch.long, device=self.device)
-        self._state = self._begin(self._obs, option, everyone, None)
-
-    def _begin(self, obs: dict, option: Option, mask: torch.Tensor, state: _OptionState | None) -> _OptionState:
-        dist = distances(obs, option.object_index, option.goal)
-        fresh = _OptionState(option, obs["object_centers"].clone(), dist, torch.zeros_like(mask),
-                             obs["task_progress"].float())
-        self.episode_length_buf = torch.where(mask, 0, self.episode_length_buf)
-        if state is None:
-            return fresh
-        return _OptionState(option, torch.where(_expand(mask, fresh.start_centers), fresh.start_centers,
-                                                state.start_centers),
-                            tuple(torch.where(mask, f, s) for f, s in zip(dist, state.prev_dist)),
-                            torch.where(mask, False, state.first_grasp_done),
-                            torch.where(mask, fresh.start_progress, state.start_progress))
-
-    @property
-    def option(self) -> Option:
-        return self._state.option
-
-    @property
-    def scene_obs(self) -> dict:
-        """The current O3F observation dict (post-reset for envs that just reset)."""
-        return self._obs
-
-    def get_observations(self) -> TensorDict:
-        return self.states.executor_obs(self._obs, self.option)
-
-    def step(self, actions: torch.Tensor):
-        check_actions(actions, self.num_envs, self.num_actions)
-        obs, _, term, trunc, info, final = self.env.step(actions.clamp(-1, 1))
-        st = self._state
-        self.episode_length_buf = self.episode_length_buf + 1
-        self.episode_steps = self.episode_steps + 1
-        dist = distances(final, st.option.object_index, st.option.goal)
-        # beta: the object at its goal; for the task's own move (the planner chose the target), the
-        # task's success itself: being near the lift goal without the task counting it is not done
-        reached = torch.where(st.option.is_task, info["success"].bool(),
-                              terminated(final, st.option, self.tolerance, self.cfg["options"]["rest_speed"]))
-        failed = (info["fail"].bool() | others_displaced(final, st.start_centers, st.option, self.displaced)) & ~reached
-        out_of_time = (self.episode_length_buf >= self.max_episode_length) & ~reached & ~failed
-        episode_over = term | trunc
-        if self.reward_cfg["executor"]["variant"] == "authors":
-            if "object_grasped" not in final:
-                raise ValueError("rewards.executor.variant=authors needs per-object grasp flags: "
-                                 "make the env with report_object_grasps=True")
-            rows = torch.arange(self.num_envs, device=self.device)
-            grasp_now = final["object_grasped"][rows, st.option.object_index].bool()
-            first = grasp_now & ~st.first_grasp_done
-            st.first_grasp_done = st.first_grasp_done | grasp_now
-            reward = executor_reward_authors(self.reward_cfg["executor_authors"], st.prev_dist, dist, reached, failed,
-                                             first)
-        else:
-            reward = executor_reward(self.reward_cfg["executor"], st.prev_dist, dist, reached, failed)
-        option_over = reached | failed | out_of_time | episode_over
-        # Cut-offs the executor did not cause are bootstrapped: T_max, the episode's step limit, and
-        # the task ending in success mid-option (the grasp task ends once its target is lifted).
-        time_outs = (out_of_time | trunc | term) & ~reached & ~failed
-
-        # Episodes also end where the source says so (a chain of sampled options, the planner's
-        # decision limit); those reset here.
-        source_done = option_over & (self.options_in_episode >= self.source.options_per_episode) & ~episode_over
-        if source_done.any():
-            obs = self.env.reset(mask=source_done)
-        new_episode = episode_over | source_done
-        lengths = self.episode_length_buf.clone()
-        outcome = dict(reached=reached, failed=failed, out_of_time=out_of_time, length=lengths,
-                       task_success=info["success"].bool() & episode_over, task_failed=info["fail"].bool() & episode_over,
-                       truncated=trunc & ~term, decision_limit=source_done, episode_over=new_episode,
-                       task_progress=final["task_progress"].float() - (st.start_progress if self.progress_change else 0))
-        ended_episode_options = self.options_in_episode.clone()
-        self.options_in_episode = torch.where(new_episode, 0, self.options_in_episode) + option_over.long()
-        option = self.source.next_options(self, obs, option_over, new_episode, outcome, st.option)
-        st.prev_dist = dist
-        self._state = self._begin(obs, option, option_over, st)
-        self._obs = obs
-
-        log = _rates(option_over, success=reached, failure=failed, timeout=out_of_time, prefix="/option/")
-        log["/option/ended"] = option_over.float().mean()
-        if option_over.any():
-            log["/option/length"] = lengths[option_over].float().mean()
-            if isinstance(self.source, SampledOptions):
-                log["/option/no_free_spot"] = self.sampler.last_unplaced.sum() / option_over.sum()
-        episodes = dict(ended=new_episode, success=outcome["task_success"], options=ended_episode_options,
-                        fail_dropped=info.get("fail_dropped", torch.zeros_like(term)).bool() & episode_over,
-                        fail_table_collision=info.get("fail_table_collision", torch.zeros_like(term)).bool() & episode_over,
-                        decision_limit=source_done | (trunc & ~term), length=self.episode_steps.clone())
-        self.episode_steps = torch.where(new_episode, 0, self.episode_steps)
-        if new_episode.any():
-            log.update(_rates(new_episode, prefix="/episode/", **{k: episodes[k] for k in (
-                "success", "fail_dropped", "fail_table_collision", "decision_limit")}))
-            log["/episode/options"] = ended_episode_options[new_episode].float().mean()
-        extras = {"time_outs": time_outs, "log": log, "options": outcome, "episodes": episodes}
-        return self.get_observations(), reward, option_over, extras
 
 
 def check_actions(actions: torch.Tensor, num_envs: int, num_actions: int) -> None:
@@ -484,11 +282,3 @@ def check_actions(actions: torch.Tensor, num_envs: int, num_actions: int) -> Non
     if not torch.isfinite(actions).all():
         bad = (~torch.isfinite(actions)).any(dim=1).nonzero().flatten().tolist()
         raise ValueError(f"actions must be finite; NaN or inf in envs {bad}")
-
-
-def _rates(over: torch.Tensor, prefix: str, **flags: torch.Tensor) -> dict:
-    """Fraction of the `over` envs with each flag, as log entries (none when nothing is over)."""
-    if not over.any():
-        return {}
-    n = over.sum().float()
-    return {f"{prefix}{name}_rate": (flag.bool() & over).sum() / n for name, flag in flags.items()}

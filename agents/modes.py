@@ -1,0 +1,36 @@
+"""The training modes, the kind of agent each belongs to, and which agents and executors each
+allows: checked here and nowhere else (train.py's `train.mode`, defaulting to the agent config's
+`mode`; agents/launch.py builds the kind's runner)."""
+
+from __future__ import annotations
+
+# mode -> the kind of agent that trains in it
+MODES = {"executor": "o3f", "planner": "o3f", "joint": "o3f", "sequential": "o3f", "flat": "flat", "vpg": "vpg"}
+EXECUTORS = ("learned", "scripted")
+
+
+def resolve_mode(train_cfg: dict, agent: dict) -> str:
+    """The mode a run trains in, after refusing combinations that cannot work (each named)."""
+    mode, name = train_cfg["mode"], agent["name"]
+    if mode not in MODES:
+        raise ValueError(f"train.mode={mode!r}; allowed: {', '.join(MODES)}")
+    kind = MODES.get(agent["mode"])
+    if kind != MODES[mode]:
+        allowed = [m for m, k in MODES.items() if k == kind]
+        raise ValueError(f"train.mode={mode!r} with agent {name!r} (mode {agent['mode']!r}): this agent trains in "
+                         f"{', '.join(allowed)}")
+    executor = train_cfg.get("executor", "learned")
+    if executor not in EXECUTORS:
+        raise ValueError(f"train.executor={executor!r}; allowed: {', '.join(EXECUTORS)}")
+    given = train_cfg.get("executor_checkpoint") or executor == "scripted"
+    if given and kind != "o3f":
+        raise ValueError(f"agent {name!r} has no option executor: train.executor_checkpoint and "
+                         "train.executor=scripted belong to O3F's planner and executor")
+    if executor == "scripted" and mode not in ("planner", "sequential"):
+        raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {mode!r}")
+    if train_cfg.get("distributed") and kind == "vpg":
+        raise ValueError("train.distributed=true is rsl-rl's multi-GPU PPO (agents o3f*, ppo*); agent 'vpg' "
+                         "trains in one process")
+    if given and mode == "sequential":
+        return "planner"  # the executor is given: only the planner's stage is left
+    return mode

@@ -1,0 +1,234 @@
+"""O3FRunner: the two-level option policy (paper IV-E) on an ExecutorVecEnv.
+
+The simulator steps at the executor's rate for all envs at once. After each step the envs whose
+option ended get their next one from the stage's proposer (the sampler while the executor trains
+alone, the planner otherwise). Both policies are rsl-rl PPO:
+
+- executor: one transition per executor step in rsl-rl's RolloutStorage, `dones` at option ends,
+  T_max cut-offs bootstrapped through `time_outs` (PPORunner's rollout);
+- planner: one transition per decision in a DecisionBuffer (per-env cursors). The runner opens a
+  decision when the planner proposes and closes it with the paper's planner reward when its option
+  ends; semi-MDP advantages with gamma^k (smdp.py), copied into a one-step RolloutStorage of K
+  decisions for rsl-rl's PPO.update.
+
+Modes (agents/modes.py): `executor` (sampled options, only the executor learns), `planner` (frozen
+deterministic executor, or the scripted one), `joint` (both learn from the same rollouts),
+`sequential` (executor, then planner, over one step budget: the authors' schedule).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from rsl_rl.storage import RolloutStorage
+
+from o3f_maniskill.agents import distributed
+from o3f_maniskill.agents.checkpoint import check_signature, load_checkpoint
+from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signature, obs_shapes
+from o3f_maniskill.agents.proposers import PlannerOptions, SampledOptions, give_options, start_options
+from o3f_maniskill.agents.runner import _fmt, _mean
+from o3f_maniskill.agents.smdp import DecisionBuffer
+from o3f_maniskill.options import OPTION_DIM
+from o3f_maniskill.outcome import Outcome
+from o3f_maniskill.rewards import decision_reward
+
+
+class O3FRunner(PPORunner):
+    """Trains the option policy; see the module docstring. `scripted_executor`: an oracle executor
+    acting on the executor observations (planner mode only)."""
+
+    def __init__(self, venv, cfg: dict, log_dir: str | Path | None = None, device="cpu", env_id: str = "",
+                 scripted_executor=None, ranks=None, seed: int | None = None):
+        super().__init__(venv, cfg, log_dir, device, ranks)
+        if scripted_executor is not None and self.mode != "planner":
+            raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {self.mode!r}")
+        p_cfg = cfg["planner"]
+        for key in ("decisions_per_update", "buffer_rows_per_env"):
+            if not isinstance(p_cfg[key], int) or p_cfg[key] < 1:
+                raise ValueError(f"agent planner.{key}={p_cfg[key]!r}: a positive int")
+        self.scripted_executor = scripted_executor
+        self.decisions_per_update, self.buffer_rows = int(p_cfg["decisions_per_update"]), int(p_cfg["buffer_rows_per_env"])
+        self.sampled = SampledOptions.for_env(venv, venv.seed if seed is None else seed)
+        # the envs begin with sampled options, whose observations the executor is built from; the first
+        # iteration then begins the stage's own (the planner's, or the sampler's afresh)
+        exec_obs = start_options(venv, self.sampled)
+        self.executor = self.build_executor(exec_obs)
+        p_obs = venv.planner_observations()
+        one = p_obs[torch.zeros(self.decisions_per_update, dtype=torch.long, device=p_obs.device)]
+        self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
+        self.planned = PlannerOptions.for_env(self.planner.actor, venv)
+        self.proposer = None  # the stage's, from the first iteration on: sampled or planned
+        # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
+        # the update at the end of the iteration empties it. Only where the planner learns: on the GPU
+        # (thousands of envs, 1 cm voxels) it is large.
+        num_params = len(self._planner_params(p_obs[:1]))
+        self.buffer = (DecisionBuffer(p_obs, OPTION_DIM, num_params, self.buffer_rows + self.num_steps + 1, device)
+                       if self.mode != "executor" else None)
+        self.recording = False  # decisions go into the buffer (the planner learns this iteration)
+        self.reward_cfg = venv.cfg["rewards"]["planner"]
+        self.signature = dict(env_id=env_id, num_actions=venv.num_actions, option_dim=OPTION_DIM,
+                              executor_obs=obs_shapes(exec_obs, cfg["executor"]),
+                              planner_obs=obs_shapes(p_obs, p_cfg), executor_model=model_signature(cfg["executor"]),
+                              planner_model=model_signature(p_cfg))
+        self.counters.update(planner_updates=0, decisions=0, executor_steps=0,
+                             stage="executor" if self.mode == "sequential" else self.mode)
+        if ranks is not None:  # every rank starts from rank 0's weights
+            for alg in (self.executor, self.planner):
+                alg.broadcast_parameters()
+
+    # ------------------------------------------------------------------ options
+    def _use_proposer(self, proposer) -> TensorDict:
+        """Switch the stage's proposer: every env begins a fresh option from it."""
+        if self.proposer is not proposer:
+            self.proposer = proposer
+            return start_options(self.venv, proposer)
+        return self.venv.get_observations()
+
+    def after_step(self, obs: TensorDict, extras: dict) -> TensorDict:
+        """Close the ended decisions with the planner's reward; the ended options' envs get new ones."""
+        outcome: Outcome = extras["outcome"]
+        over = outcome.option_over
+        if not over.any():
+            return obs
+        if self.recording:
+            envs = over.nonzero().flatten()
+            self.buffer.close(envs, decision_reward(self.reward_cfg, outcome), outcome.option_length,
+                              outcome.episode_over)
+        obs = give_options(self.venv, self.proposer, over, outcome.episode_over)
+        if self.proposer is self.sampled:
+            extras["log"].update(self.sampled.log(over))
+        elif self.recording:
+            self._open_decisions()
+        return obs
+
+    @torch.inference_mode()
+    def _open_decisions(self) -> None:
+        """Record the planner's last proposal in the DecisionBuffer, with its value and log-prob."""
+        envs, p_obs, raw = self.planned.last
+        actor = self.planner.actor
+        self.buffer.open(envs, p_obs, raw, self.planner.critic(p_obs).squeeze(-1), actor.get_output_log_prob(raw),
+                         actor.output_distribution_params)
+
+    def _planner_params(self, p_obs: TensorDict):
+        with torch.inference_mode():
+            self.planner.actor(p_obs, stochastic_output=True)
+            return self.planner.actor.output_distribution_params
+
+    # ------------------------------------------------------------------ one iteration
+    def _stage(self, total_steps: int) -> tuple[bool, bool]:
+        """(executor learns, planner learns) now; sets the counters' stage."""
+        if self.mode == "sequential":
+            switch = int(self.cfg["executor_fraction"] * total_steps)
+            self.counters["stage"] = "executor" if self.counters["env_steps"] < switch else "planner"
+            return self.counters["stage"] == "executor", self.counters["stage"] == "planner"
+        self.counters["stage"] = self.mode  # also after resuming a checkpoint saved in another mode
+        return self.mode in ("executor", "joint"), self.mode in ("planner", "joint")
+
+    def iteration(self, total_steps: int) -> dict:
+        learn_executor, learn_planner = self._stage(total_steps)
+        self.planned.stochastic = learn_planner  # before the switch: its first decisions count too
+        self.recording = learn_planner
+        first = self.proposer is not (self.sampled if self.counters["stage"] == "executor" else self.planned)
+        self._use_proposer(self.sampled if self.counters["stage"] == "executor" else self.planned)
+        if first and self.recording:  # the fresh options of a switch are decisions too
+            self._open_decisions()
+        self.planner.eval_mode()
+        t0 = time.time()
+        steps, losses, collect = self.rollout(learn_executor)
+        planner_losses = self._update_planner() if learn_planner and self._planner_update_due() else None
+        learn = time.time() - t0 - collect
+        self.count_steps(steps)
+        self.counters["executor_steps"] += steps
+        c = self.counters
+        row = dict(iteration=c["iteration"], env_steps=c["env_steps"], stage=c["stage"],
+                   steps_per_s=steps * self.venv.num_envs / max(collect + learn, 1e-9),
+                   task_success=_mean(self.episodes), option_success=_mean(self.options),
+                   planner_updates=c["planner_updates"])
+        row.update({f"executor_{k}": float(v) for k, v in losses.items()})
+        row.update({f"planner_{k}": v for k, v in (planner_losses or {}).items()})
+        self.log_iteration(row, losses, collect, learn)
+        if self.writer is not None:
+            for k, v in (planner_losses or {}).items():
+                self.writer.add_scalar(f"Planner/{k}", v, c["env_steps"])
+        return row
+
+    def act(self, obs: TensorDict, learn: bool) -> torch.Tensor:
+        if self.scripted_executor is not None:
+            return self.scripted_executor(obs)
+        return super().act(obs, learn)
+
+    # ------------------------------------------------------------------ the planner's update
+    def _planner_update_due(self) -> bool:
+        """Enough closed decisions, or a buffer about to overflow; under torchrun the ranks decide
+        together (every rank's update all-reduces): when all have enough, or one is full."""
+        enough = self.buffer.num_closed >= self.decisions_per_update
+        full = int(self.buffer.cursor.max()) >= self.buffer_rows
+        if self.ranks is None:
+            return enough or full
+        fewest = distributed.least(self.buffer.num_closed)  # every rank decides on the same numbers
+        due = fewest >= self.decisions_per_update or distributed.any_rank(full)
+        if due and fewest < 2:
+            raise RuntimeError(f"the planner's update is due (a rank's decision buffer is full), but a rank closed only "
+                               f"{fewest} decision(s) since the last one; raise agent.num_steps_per_env or "
+                               "agent.planner.buffer_rows_per_env")
+        return due
+
+    def _update_planner(self) -> dict:
+        p_cfg = self.cfg["planner"]["algorithm"]
+        batch = self.buffer.batch(p_cfg.get("gamma", 0.99), p_cfg.get("lam", 0.95))
+        self.buffer.restart()
+        # every closed decision is trained on (decisions_per_update is the least an update waits for)
+        n = batch["actions"].shape[0]
+        st = RolloutStorage("rl", n, 1, batch["obs"], [OPTION_DIM], str(self.device))
+        self.planner.storage = st
+        st.observations[0] = batch["obs"]
+        st.actions[0] = batch["actions"]
+        st.values[0] = batch["values"][:, None]
+        st.actions_log_prob[0] = batch["log_probs"][:, None]
+        st.returns[0] = batch["returns"][:, None]
+        adv = batch["advantages"][:, None]
+        if not self.planner.normalize_advantage_per_mini_batch and n > 1:  # one decision has no spread
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        st.advantages[0] = adv
+        st.distribution_params = tuple(p[None] for p in batch["params"])
+        st.step = 1
+        self.planner.train_mode()
+        losses = self.planner.update()
+        self.planner.eval_mode()
+        if self.ranks is not None:
+            distributed.average_buffers([self.planner.actor, self.planner.critic])
+        self.counters["planner_updates"] += 1
+        self.counters["decisions"] += n
+        losses["decision_reward"] = float(batch["rewards"].mean())
+        losses["decision_length"] = float(batch["durations"].float().mean())
+        return losses
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return dict(executor=self.executor.save(), planner=self.planner.save())
+
+    def load_state_dict(self, state: dict, path: Path, policies=("executor", "planner")) -> None:
+        for name in policies:
+            (self.executor if name == "executor" else self.planner).load(state[name], None, strict=True)
+
+    def load_executor(self, path: str | Path) -> dict:
+        """Only the executor of checkpoint `path`, e.g. one trained on another task: the executor is
+        universal (paper V) as long as its observations and actions match; a planner belongs to its task."""
+        state = load_checkpoint(path, self.device)
+        check_signature(path, self.comparable(state["signature"]), self.signature,
+                        ["num_actions", "option_dim", "executor_obs", "executor_model"])
+        self.load_state_dict(state, Path(path), policies=("executor",))
+        return state
+
+    def summary_fields(self, elapsed: float, steps: int) -> dict:
+        c = self.counters
+        return dict(planner_updates=c["planner_updates"], decisions=c["decisions"],
+                    option_success_last_200_options=_mean(self.options), **super().summary_fields(elapsed, steps))
+
+    def postfix(self, row: dict) -> dict:
+        return dict(stage=self.counters["stage"], task=_fmt(row.get("task_success")),
+                    option=_fmt(row.get("option_success")))

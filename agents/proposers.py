@@ -1,0 +1,95 @@
+"""Option proposers: where an ExecutorVecEnv's options come from.
+
+A proposer answers `propose(scene, mask, new_episode) -> Option` for the envs in `mask` (rows
+outside it are ignored), reading only the scene state the env reports (`venv.scene()`), and says
+after how many options an episode ends (`options_per_episode`). It never sees the env itself,
+buffers or rewards: the runner records decisions and rewards, and hands the options to the env:
+
+    obs = give_options(venv, proposer, option_over, outcome.episode_over)
+    # = venv.set_options(option_over, proposer.propose(venv.scene(), option_over, outcome.episode_over))
+    #   where any option ended
+
+- SampledOptions: the executor-training distribution (sampling.py), a chain of options per episode;
+- PlannerOptions: the learned planner (Beta over [0, 1]^6, mapped onto the workspace);
+- RandomOptions: uniformly random options (the random-planner baseline).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from o3f_maniskill.options import OPTION_DIM, Option, OptionSpace
+from o3f_maniskill.sampling import OptionSampler
+
+
+class SampledOptions:
+    """The executor-training sampler: stack / dismantle / random / nearby, `options_per_episode`
+    options chained in each episode (the authors' scheme)."""
+
+    def __init__(self, sampler: OptionSampler):
+        self.sampler = sampler
+        self.options_per_episode = int(sampler.cfg["options_per_episode"])
+
+    @classmethod
+    def for_env(cls, venv, seed: int = 0) -> "SampledOptions":
+        """A sampler over `venv`'s workspace from its O3F config's `sampler` block."""
+        return cls(OptionSampler(venv.cfg["sampler"], venv.option_space, venv.num_envs, venv.device, seed))
+
+    def propose(self, scene: dict, mask: torch.Tensor, new_episode: torch.Tensor) -> Option:
+        self.sampler.new_episodes(new_episode)
+        return self.sampler.sample(scene, mask)
+
+    def log(self, mask: torch.Tensor) -> dict:
+        """Log entries about the last proposal (over the `mask` envs it was for)."""
+        return {"/option/no_free_spot": self.sampler.last_unplaced.sum() / mask.sum()}
+
+
+class PlannerOptions:
+    """The planner's actor as a proposer: its observations built from the scene (`planner_obs`,
+    the env's StateBuilder.planner_obs), a Beta sample (stochastic) or mean, mapped through the
+    option space. `last` holds the last call's (envs, observations, raw actions) for a runner that
+    records decisions."""
+
+    def __init__(self, actor, planner_obs, space: OptionSpace, max_decisions: int, stochastic: bool = True):
+        self.actor, self.planner_obs, self.space = actor, planner_obs, space
+        self.options_per_episode, self.stochastic = int(max_decisions), stochastic  # paper VI-A: 16 decisions
+        self.last: tuple | None = None
+
+    @classmethod
+    def for_env(cls, actor, venv, stochastic: bool = True) -> "PlannerOptions":
+        return cls(actor, venv.states.planner_obs, venv.option_space, venv.max_options, stochastic)
+
+    @torch.inference_mode()
+    def propose(self, scene: dict, mask: torch.Tensor, new_episode: torch.Tensor) -> Option:
+        envs = mask.nonzero().flatten()
+        p_obs = self.planner_obs(scene)[envs]
+        raw = self.actor(p_obs, stochastic_output=self.stochastic)
+        self.last = (envs, p_obs, raw)
+        unit = torch.zeros((mask.shape[0], OPTION_DIM), device=raw.device)
+        unit[envs] = raw.clamp(0, 1)
+        return self.space.from_unit(unit, scene)
+
+
+class RandomOptions:
+    """Uniformly random options over the workspace (the "random planner" baseline)."""
+
+    def __init__(self, space: OptionSpace, max_decisions: int, device, seed: int = 0):
+        self.space, self.options_per_episode = space, int(max_decisions)
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+
+    def propose(self, scene: dict, mask: torch.Tensor, new_episode: torch.Tensor) -> Option:
+        unit = torch.rand((mask.shape[0], OPTION_DIM), generator=self.generator, device=mask.device)
+        return self.space.from_unit(unit, scene)
+
+
+def give_options(venv, proposer, mask: torch.Tensor, new_episode: torch.Tensor):
+    """The envs in `mask` get their next options from `proposer`; returns the executor observations."""
+    if not mask.any():
+        return venv.get_observations()
+    return venv.set_options(mask, proposer.propose(venv.scene(), mask, new_episode))
+
+
+def start_options(venv, proposer):
+    """Every env begins an option from `proposer` (its episode's first); returns the executor observations."""
+    everyone = torch.ones(venv.num_envs, dtype=torch.bool, device=venv.device)
+    return venv.restart(proposer.propose(venv.scene(), everyone, everyone), proposer.options_per_episode)

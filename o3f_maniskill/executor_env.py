@@ -1,0 +1,229 @@
+"""ExecutorVecEnv: the option executor's MDP (paper IV-D) as an rsl-rl VecEnv over a BatchedEnv.
+
+Each env runs one option at a time (which object, where to). The env never asks a policy for
+options: `step` reports which envs' options ended (`option_over` and `extras["outcome"]`), and the
+caller hands those envs their next options with `set_options(mask, options)` before stepping
+again. `restart(options)` begins options in every env (the first ones, or after switching the
+proposer); `reset()` starts new episodes everywhere. Proposers (agents/proposers.py) read
+`scene()` (the task's scene state) and return `Option`s.
+
+Per step: executor rewards (rewards.py), `dones` = option ends, `time_outs` where the option was
+cut off by something the executor did not cause (T_max, the episode's step limit, the task
+succeeding mid-option) so PPO bootstraps them. Episodes end where the task says so, or after
+`options_per_episode` options (the sampler's chain in executor training, the planner's decision
+limit); the latter reset here and count as a decision limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict
+
+from rsl_rl.env import VecEnv
+
+from o3f_maniskill.batched_env import BatchedEnv, _expand, check_actions
+from o3f_maniskill.config import load_o3f_config
+from o3f_maniskill.options import Option, OptionSpace, others_displaced, terminated
+from o3f_maniskill.outcome import Outcome
+from o3f_maniskill.rewards import distances, executor_reward, executor_reward_authors
+from o3f_maniskill.states import StateBuilder
+
+
+@dataclass
+class _OptionState:
+    option: Option
+    start_centers: torch.Tensor  # (B, N, 3) object centres when the option began
+    prev_dist: tuple  # (hand, obj) distances after the last step
+    first_grasp_done: torch.Tensor  # (B,) bool, for the authors' reward
+    start_progress: torch.Tensor  # (B,) the task's progress when the option began
+
+
+class ExecutorVecEnv(VecEnv):
+    """See the module docstring. `deploy=True`: the deployment tolerances (eval.py)."""
+
+    def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, deploy: bool = False):
+        self.env = env
+        # presets: 2 cm voxels on CPU workers (affordable there), the paper's 1 cm on the GPU
+        self.cfg = o3f_cfg or load_o3f_config("cpu" if env.backend == "cpu" else "default")
+        task = env.task_cfg
+        self.num_envs, self.num_actions, self.device = env.num_envs, env.action_dim, env.device
+        self.max_episode_length = int(task["option_steps"])  # T_max (paper VI-A)
+        self.max_options = int(task["max_options"])  # planner decisions per episode (paper VI-A)
+        self.options_per_episode = self.max_options  # set by restart(): the proposer's own limit
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self.options_in_episode = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self.episode_steps = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        opt = self.cfg["options"]
+        self.tolerance = opt["tolerance_deploy" if deploy else "tolerance_train"]
+        self.displaced = opt["displaced_deploy" if deploy else "displaced_train"]
+        self.option_space = OptionSpace.above_table(task["table_center"], task["table_size"],
+                                                    self.cfg["oet"]["height"], opt["workspace_margin"],
+                                                    device=self.device)
+        self.states = StateBuilder.from_config(self.cfg, task, env.joint_limits, env.link_names, self.device)
+        self.reward_cfg = self.cfg["rewards"]
+        # r_task (paper IV-C) is the task's progress at the option's end (grasping: the target is
+        # grasped) or, for tasks that say `task_reward: change`, its change over the option (collecting)
+        if task.get("task_reward", "level") not in ("level", "change"):
+            raise ValueError(f"{env.env_id}: task_reward={task['task_reward']!r}; allowed: level, change")
+        self.progress_change = task.get("task_reward", "level") == "change"
+        self.seed = seed
+        self._scene = env.reset(seed=seed)
+        self._state: _OptionState | None = None
+        self._obs: TensorDict | None = None
+        self._pending = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+
+    # ------------------------------------------------------------------ what callers read
+    def scene(self) -> dict:
+        """The task's scene state now (post-reset where an episode just ended): what proposers read."""
+        return self._scene
+
+    def planner_observations(self) -> TensorDict:
+        """The planner's observations of the current scene (OET with the task's marks, joints, task)."""
+        return self.states.planner_obs(self._scene)
+
+    def current_options(self) -> Option | None:
+        """Every env's current option (None before the first `restart`)."""
+        return self._state.option if self._state is not None else None
+
+    def episode_progress(self) -> tuple[str, torch.Tensor, int]:
+        """(unit, (B,) count in the running episode, its limit): the option each env is on."""
+        return "option", self.options_in_episode, self.options_per_episode
+
+    def get_observations(self) -> TensorDict:
+        """The executor's observations for the current options."""
+        self._require_options()
+        return self._obs
+
+    def _require_options(self) -> None:
+        if self._state is None:
+            raise RuntimeError("the envs have no options yet: call restart(options) first")
+
+    # ------------------------------------------------------------------ options in
+    def reset(self) -> dict:
+        """New episodes in every env (seeded as at construction, or as planned on the BatchedEnv);
+        returns the scene. Options must then be given with `restart(options)`."""
+        self._scene = self.env.reset(seed=self.seed)
+        self.episode_steps = torch.zeros_like(self.episode_steps)
+        self._state = self._obs = None
+        return self._scene
+
+    def restart(self, options: Option, options_per_episode: int | None = None) -> TensorDict:
+        """Every env begins `options` now as its episode's first option (episodes keep running);
+        `options_per_episode`: the limit after which episodes end (default: the task's max_options)."""
+        self.options_per_episode = int(options_per_episode or self.max_options)
+        everyone = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        # out of place throughout: the runner steps under torch.inference_mode, users may not
+        self.options_in_episode = torch.zeros_like(self.options_in_episode)
+        self._state = None
+        return self.set_options(everyone, options)
+
+    def set_options(self, mask: torch.Tensor, options: Option) -> TensorDict:
+        """The envs in `mask` begin `options` (their rows; the others keep theirs); returns the
+        executor observations."""
+        if mask.shape != (self.num_envs,) or mask.dtype != torch.bool:
+            raise ValueError(f"set_options: mask must be a ({self.num_envs},) bool tensor, got "
+                             f"{tuple(mask.shape)} {mask.dtype}")
+        if options.goal.shape != (self.num_envs, 3):
+            raise ValueError(f"set_options: options for all {self.num_envs} envs (goal (B, 3)), got goal "
+                             f"{tuple(options.goal.shape)}")
+        if self._state is None and not mask.all():
+            raise RuntimeError("set_options before restart: the first options go to every env, with restart(options)")
+        scene = self._scene
+        if self._state is not None and not mask.all():
+            options = options.where(mask, self._state.option)
+        self._state = self._begin(scene, options, mask, self._state)
+        self.options_in_episode = self.options_in_episode + mask.long()
+        self._pending = self._pending & ~mask
+        self._obs = self._observe_rows(mask)  # only the new options' rows: their OETs mark other objects and goals
+        return self._obs
+
+    def _observe_rows(self, rows_mask: torch.Tensor) -> TensorDict:
+        """The executor observations with the rows in `rows_mask` rebuilt for the current scene and
+        options (all of them where there is nothing to keep)."""
+        if self._obs is None or rows_mask.all():
+            return self.states.executor_obs(self._scene, self._state.option)
+        if not rows_mask.any():
+            return self._obs
+        rows = rows_mask.nonzero().flatten()
+        fresh = self.states.executor_obs({k: v[rows] for k, v in self._scene.items()}, self._state.option.rows(rows))
+        return TensorDict({k: v.index_put((rows,), fresh[k]) for k, v in self._obs.items()},
+                          batch_size=self._obs.batch_size)
+
+    def _begin(self, obs: dict, option: Option, mask: torch.Tensor, state: _OptionState | None) -> _OptionState:
+        dist = distances(obs, option.object_index, option.goal)
+        fresh = _OptionState(option, obs["object_centers"].clone(), dist, torch.zeros_like(mask),
+                             obs["task_progress"].float())
+        self.episode_length_buf = torch.where(mask, 0, self.episode_length_buf)
+        if state is None:
+            return fresh
+        return _OptionState(option, torch.where(_expand(mask, fresh.start_centers), fresh.start_centers,
+                                                state.start_centers),
+                            tuple(torch.where(mask, f, s) for f, s in zip(dist, state.prev_dist)),
+                            torch.where(mask, False, state.first_grasp_done),
+                            torch.where(mask, fresh.start_progress, state.start_progress))
+
+    # ------------------------------------------------------------------ the step
+    def step(self, actions: torch.Tensor):
+        """-> (executor obs, rewards, option_over, extras{"outcome", "time_outs", "log"}). Envs in
+        option_over need `set_options` before the next step, which also fills their obs rows (until
+        then those rows are the previous step's: nothing is computed for an option that is over)."""
+        check_actions(actions, self.num_envs, self.num_actions)
+        self._require_options()
+        if self._pending.any():
+            raise RuntimeError(f"envs {self._pending.nonzero().flatten().tolist()} ended their options: give them "
+                               "new ones with set_options(mask, options) before stepping")
+        scene, _, term, trunc, info, final = self.env.step(actions.clamp(-1, 1))
+        st = self._state
+        self.episode_length_buf = self.episode_length_buf + 1
+        self.episode_steps = self.episode_steps + 1
+        dist = distances(final, st.option.object_index, st.option.goal)
+        # beta: the object at its goal; for the task's own move (the planner chose the target), the
+        # task's success itself: being near the lift goal without the task counting it is not done
+        reached = torch.where(st.option.is_task, info["success"].bool(),
+                              terminated(final, st.option, self.tolerance, self.cfg["options"]["rest_speed"]))
+        failed = (info["fail"].bool() | others_displaced(final, st.start_centers, st.option, self.displaced)) & ~reached
+        out_of_time = (self.episode_length_buf >= self.max_episode_length) & ~reached & ~failed
+        task_over = term | trunc
+        reward = self._reward(final, st, dist, reached, failed)
+        option_over = reached | failed | out_of_time | task_over
+        # Cut-offs the executor did not cause are bootstrapped: T_max, the episode's step limit, and
+        # the task ending in success mid-option (the grasp task ends once its target is lifted).
+        time_outs = (out_of_time | trunc | term) & ~reached & ~failed
+        # the option limit (a chain of sampled options, the planner's decisions) ends episodes here
+        limit = option_over & (self.options_in_episode >= self.options_per_episode) & ~task_over
+        if limit.any():
+            scene = self.env.reset(mask=limit)
+        episode_over = task_over | limit
+        no = torch.zeros_like(term)
+        outcome = Outcome(
+            option_over=option_over, option_reached=reached, option_failed=failed, option_out_of_time=out_of_time,
+            option_length=self.episode_length_buf.clone(),
+            option_progress=final["task_progress"].float() - (st.start_progress if self.progress_change else 0),
+            episode_over=episode_over, success=info["success"].bool() & task_over,
+            failure=info["fail"].bool() & task_over,
+            fail_dropped=info.get("fail_dropped", no).bool() & task_over,
+            fail_table_collision=info.get("fail_table_collision", no).bool() & task_over,
+            decision_limit=limit | (trunc & ~term), episode_length=self.episode_steps.clone(),
+            episode_options=self.options_in_episode.clone())
+        self.options_in_episode = torch.where(episode_over, 0, self.options_in_episode)
+        self.episode_steps = torch.where(episode_over, 0, self.episode_steps)
+        st.prev_dist = dist
+        self._scene, self._pending = scene, option_over
+        self._obs = self._observe_rows(~option_over)  # the others' come with their next options
+
+        extras = {"time_outs": time_outs, "log": outcome.log(), "outcome": outcome}
+        return self._obs, reward, option_over, extras
+
+    def _reward(self, final: dict, st: _OptionState, dist: tuple, reached, failed) -> torch.Tensor:
+        if self.reward_cfg["executor"]["variant"] != "authors":
+            return executor_reward(self.reward_cfg["executor"], st.prev_dist, dist, reached, failed)
+        if "object_grasped" not in final:
+            raise ValueError("rewards.executor.variant=authors needs per-object grasp flags: "
+                             "make the env with report_object_grasps=True")
+        rows = torch.arange(self.num_envs, device=self.device)
+        grasp_now = final["object_grasped"][rows, st.option.object_index].bool()
+        first = grasp_now & ~st.first_grasp_done
+        st.first_grasp_done = st.first_grasp_done | grasp_now
+        return executor_reward_authors(self.reward_cfg["executor_authors"], st.prev_dist, dist, reached, failed, first)
