@@ -9,6 +9,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from o3f_maniskill.agents.checkpoint import CheckpointError
+from o3f_maniskill.batched_env import WorkerDied
 from o3f_maniskill.evaluation import evaluate
 
 
@@ -23,6 +24,9 @@ def main(cfg: DictConfig) -> None:
     except (CheckpointError, ValueError) as e:  # bad input: one line, no traceback
         print(f"eval.py: {e}", file=sys.stderr)
         sys.exit(2)
+    except WorkerDied as e:  # the finished episodes are written; the message names the lost ones
+        print(f"eval.py: {e}", file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

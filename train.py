@@ -3,6 +3,7 @@
 Configs: configs/train.yaml (+ env/, agent/, o3f/). What it does: o3f_maniskill/agents/launch.py.
 """
 
+import signal
 import sys
 
 import hydra
@@ -13,12 +14,23 @@ from omegaconf import DictConfig, OmegaConf
 def main(cfg: DictConfig) -> None:
     from o3f_maniskill.agents.checkpoint import CheckpointError
     from o3f_maniskill.agents.launch import train
+    from o3f_maniskill.batched_env import WorkerDied
 
     try:
-        train(OmegaConf.to_container(cfg, resolve=True))
+        summary = train(OmegaConf.to_container(cfg, resolve=True))
     except (CheckpointError, ValueError) as err:  # bad input: one clear message, no traceback
         print(f"train.py: {err}", file=sys.stderr)
         sys.exit(2)
+    except WorkerDied as err:  # the sim, not the input: one line, the saved checkpoint, how to go on
+        saved = getattr(err, "saved_checkpoint", None)
+        print(f"train.py: {err}; " + (f"saved {saved}; continue with resume=true" if saved else "nothing saved"),
+              file=sys.stderr)
+        sys.exit(1)
+    stop = summary.get("stopped_by")
+    if stop in ("SIGINT", "SIGTERM"):  # a requested stop: saved; the shell's status for that signal
+        print(f"train.py: stopped by {stop} at {summary['env_steps']} env steps; saved {summary.get('checkpoint')}; "
+              "continue with resume=true", file=sys.stderr)
+        sys.exit(128 + signal.Signals[stop].value)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ a reused executor, writes the run folder (config.yaml, TensorBoard logs, checkpo
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import datetime
 import json
@@ -20,6 +21,7 @@ from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
 from o3f_maniskill.agents.flat_runner import FlatRunner
 from o3f_maniskill.agents.modes import resolve_mode
 from o3f_maniskill.agents.o3f_runner import O3FRunner
+from o3f_maniskill.agents.run_lock import RunLock
 from o3f_maniskill.agents.scripted import ScriptedExecutor
 from o3f_maniskill.batched_env import make_vec_env
 from o3f_maniskill.config import deep_update, load_o3f_config
@@ -156,7 +158,18 @@ def train(cfg: dict) -> dict:
     flat_reward = agent.get("flat_reward", "planner")
     if mode == "flat" and flat_reward == "dense":
         env_kwargs["reward_mode"] = "normalized_dense"  # the task's ManiSkill dense reward
-    env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
+    lock = RunLock(run_dir) if setup["main"] else contextlib.nullcontext()
+    with lock:
+        return _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_kind, ranks)
+
+
+def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_kind, ranks) -> dict:
+    """train()'s part that runs while the run folder is locked (RunLock): envs, runner, learning."""
+    train_cfg, agent = cfg["train"], cfg["agent"]
+    backend, num_envs, device, o3f_cfg = setup["backend"], setup["num_envs"], setup["device"], setup["o3f_cfg"]
+    run_dir = setup["run_dir"]
+    env = make_vec_env(env_id, num_envs, backend=backend, device=device,
+                       max_worker_restarts=_worker_restarts(train_cfg), **env_kwargs)
     try:
         seed = setup["env_seed"]
         log_dir = run_dir if setup["main"] else None
@@ -203,19 +216,28 @@ def train_vpg(cfg: dict) -> dict:
     print(f"[o3f] {env_id}: VPG, backend {backend}, {num_envs} envs, Q-nets on {device}, "
           f"{o3f_cfg['oet']['voxel_size'] * 100:g} cm heightmap pixels; run folder {setup['run_dir']}")
     env_kwargs = dict(cfg["env"]["task"], control_mode=agent["control_mode"])
-    env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_kwargs)
-    try:
-        venv = PrimitiveVecEnv(env, o3f_cfg, agent["primitives"], seed=cfg["seed"])
-        runner = VPGRunner(venv, agent, log_dir=setup["run_dir"], device=device, env_id=env_id, seed=cfg["seed"])
-        if setup["resume_ckpt"] is not None:
-            runner.load(setup["resume_ckpt"])
-            print(f"[o3f] resumed from {setup['resume_ckpt']} at {runner.counters['env_steps']} env steps")
-        _write_config(cfg, setup, "vpg")
-        summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)),
-                               time_limit_s=train_cfg.get("time_limit_s"))
-    finally:
-        env.close()
+    with RunLock(setup["run_dir"]):
+        env = make_vec_env(env_id, num_envs, backend=backend, device=device,
+                           max_worker_restarts=_worker_restarts(train_cfg), **env_kwargs)
+        try:
+            venv = PrimitiveVecEnv(env, o3f_cfg, agent["primitives"], seed=cfg["seed"])
+            runner = VPGRunner(venv, agent, log_dir=setup["run_dir"], device=device, env_id=env_id, seed=cfg["seed"])
+            if setup["resume_ckpt"] is not None:
+                runner.load(setup["resume_ckpt"])
+                print(f"[o3f] resumed from {setup['resume_ckpt']} at {runner.counters['env_steps']} env steps")
+            _write_config(cfg, setup, "vpg")
+            summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)),
+                                   time_limit_s=train_cfg.get("time_limit_s"))
+        finally:
+            env.close()
     return _finish(summary, env_id, setup)
+
+
+def _worker_restarts(train_cfg: dict) -> int:
+    n = train_cfg.get("max_worker_restarts", 3)
+    if not isinstance(n, int) or n < 0:
+        raise ValueError(f"train.max_worker_restarts={n!r}: an int >= 0")
+    return n
 
 
 def _short(v):

@@ -133,7 +133,7 @@ class Runner(SavesOnStop):
         summary = dict(mode=self.mode, stage=c["stage"], env_steps=c["env_steps"], iterations=c["iteration"],
                        task_success_last_100_episodes=_mean(self.episodes), episodes_counted=len(self.episodes),
                        seconds=elapsed, env_steps_per_s=(c["env_steps"] - steps0) / elapsed if elapsed > 0 else None,
-                       stopped_by=self._stop_signal,
+                       stopped_by=self._stop_signal, worker_restarts=self.venv.env.worker_restarts,
                        **self.summary_fields(elapsed, c["env_steps"] - steps0))
         if self.log_dir is not None:
             summary["checkpoint"] = str(self.save())

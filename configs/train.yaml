@@ -22,6 +22,7 @@ train:
   torch_threads: null       # null: torch's default; CPU runs leave cores to the sim workers with 1
   distributed: false        # true under torchrun: one sim per rank, rsl-rl's PPO averages gradients (agents/distributed.py)
   time_limit_s: null        # stop (and save) after this many seconds of training, e.g. a cluster job's limit
+  max_worker_restarts: 3    # physx_cpu: survive this many dead sim workers (each ends every running episode as truncated)
   progress: true
 
 # The O3F state layer preset (configs/o3f/): auto = cpu (2 cm voxels) on CPU workers, default (1 cm) on

@@ -9,12 +9,19 @@ batched tensors), auto-reset of finished envs inside `step` with the true final 
 the step returned beside the post-reset one. Env i is seeded with seed + i on both backends.
 `plan_episodes` fixes the seed and reset options of each env's next episodes instead (eval.py's
 test set: the same episodes whatever the number of envs).
+
+A physx_cpu worker that dies (killed, crashed) is survived up to `max_worker_restarts` times:
+gymnasium's AsyncVectorEnv restarts only as a whole, so every worker starts afresh (reseeded from
+the run's seed) and every env's running episode ends in that step as truncated, with
+`info["worker_restart"]`; past the limit the step raises WorkerDied naming the worker and how it
+ended. The workers ignore SIGINT and SIGTERM: the main process saves and closes them.
 """
 
 from __future__ import annotations
 
 import json
 import signal
+import sys
 from functools import partial
 
 import gymnasium as gym
@@ -26,6 +33,11 @@ from o3f_maniskill.config import ENV_IDS
 from o3f_maniskill.physx_watch import PhysxOverflowWatch
 
 BACKENDS = ("auto", "gpu", "cpu")
+_WORKER_GONE = (EOFError, BrokenPipeError, ConnectionResetError)  # what a pipe to a dead worker raises
+
+
+class WorkerDied(RuntimeError):
+    """A physx_cpu worker process died and no restart is left (BatchedEnv max_worker_restarts)."""
 _BOOL_KEYS = ("object_active",)
 
 
@@ -97,9 +109,11 @@ class _CPUWorker(gym.Wrapper):
 
 
 def _make_cpu_worker(env_id: str, kwargs: dict, wrap=None) -> _CPUWorker:
-    # Ctrl-C reaches the whole process group: the main process saves a checkpoint and closes the
-    # workers, so they must not die of it first
+    # Ctrl-C and a job's SIGTERM reach the whole process group: the main process saves a checkpoint
+    # and closes the workers, so they must not die of it first (BatchedEnv.close kills, never
+    # terminates, a worker that does not answer; a worker whose parent died sees its pipe close)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs)
     return _CPUWorker(wrap(env) if wrap is not None else env)
 
@@ -120,7 +134,7 @@ class BatchedEnv:
     it must be picklable (a module-level function or a functools.partial of one)."""
 
     def __init__(self, env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None,
-                 in_process: bool = False, **env_kwargs):
+                 in_process: bool = False, max_worker_restarts: int = 0, **env_kwargs):
         if env_id not in ENV_IDS:
             raise ValueError(f"unknown env id {env_id!r}; known: {', '.join(ENV_IDS)}")
         if backend not in BACKENDS:
@@ -152,10 +166,8 @@ class BatchedEnv:
         else:
             self._overflow = None
             self.device = torch.device(device or "cpu")
-            self._env = gym.vector.AsyncVectorEnv([partial(_make_cpu_worker, env_id, env_kwargs, wrap)] * num_envs,
-                                                  shared_memory=False,
-                                                  autoreset_mode=gym.vector.AutoresetMode.DISABLED,
-                                                  context="spawn")  # fork after torch/SAPIEN init deadlocks
+            self._worker_fns = [partial(_make_cpu_worker, env_id, env_kwargs, wrap)] * num_envs
+            self._env = self._start_workers()
             static = self._env.call("o3f_static")[0]
         self.task_cfg = static["task_cfg"]
         self.joint_limits = torch.as_tensor(static["joint_limits"], device=self.device)
@@ -164,6 +176,46 @@ class BatchedEnv:
         self.max_episode_steps = static["max_episode_steps"]
         self._last_obs: dict | None = None
         self._plan: list | None = None
+        if not isinstance(max_worker_restarts, int) or max_worker_restarts < 0:
+            raise ValueError(f"max_worker_restarts={max_worker_restarts!r}: an int >= 0")
+        self.max_worker_restarts, self.worker_restarts = max_worker_restarts, 0
+        self._seed = 0  # the last seed all envs were reset with: restarted workers are seeded from it
+
+    def _start_workers(self) -> gym.vector.AsyncVectorEnv:
+        return gym.vector.AsyncVectorEnv(self._worker_fns, shared_memory=False,
+                                         autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+                                         context="spawn")  # fork after torch/SAPIEN init deadlocks
+
+    def _restart_workers(self, err: Exception) -> dict:
+        """A worker died: all workers start afresh (gymnasium's pool restarts as a whole) and every env
+        begins a new episode, its running one ending as truncated; at most max_worker_restarts times."""
+        for process in self._env.processes:
+            process.join(timeout=0.5)  # a dying worker's exit status may not be in yet
+        dead = [f"worker {i} ({_exit_reason(p.exitcode)})" for i, p in enumerate(self._env.processes)
+                if p.exitcode is not None]
+        what = ", ".join(dead) or f"a worker ({type(err).__name__})"
+        self._kill_workers()
+        if self.worker_restarts >= self.max_worker_restarts:
+            raise WorkerDied(f"sim {what} died; {self.worker_restarts} restart(s) done of the "
+                             f"{self.max_worker_restarts} allowed (train.max_worker_restarts)") from None
+        self.worker_restarts += 1
+        print(f"[o3f] sim {what} died: restarting the {self.num_envs} workers (restart {self.worker_restarts} of at "
+              f"most {self.max_worker_restarts}); every env's running episode ends here as truncated",
+              file=sys.stderr, flush=True)
+        self._env = self._start_workers()
+        if self._plan is not None:
+            self._env.set_attr("next_episode", self._plan)
+        # fresh training seeds below 2**31 (eval's test seeds lie above), apart from the earlier ones
+        seeds = [(self._seed + self.worker_restarts * 7919 * self.num_envs + i) % 2**31 for i in range(self.num_envs)]
+        obs, _ = self._env.reset(seed=seeds)
+        return _to_torch(obs, self.device)
+
+    def _kill_workers(self) -> None:
+        for process in self._env.processes:
+            if process.is_alive():
+                process.kill()  # SIGKILL: the workers ignore SIGTERM (_make_cpu_worker)
+            process.join(timeout=10)
+        self._env.closed = True
 
     def plan_episodes(self, plan: list[tuple[int, dict]] | None) -> None:
         """From now on every reset of env i (auto-resets included) starts the episode plan[i] =
@@ -222,12 +274,17 @@ class BatchedEnv:
     def reset(self, seed: int | None = None, mask: torch.Tensor | None = None) -> dict:
         """Reset all envs (env i seeded with seed + i, or as planned) or only those in `mask`; returns all obs."""
         seeds = None if seed is None else [seed + i for i in range(self.num_envs)]
+        if seed is not None:
+            self._seed = seed
         if mask is None:
             if not self.workers:
                 obs = self._in_process_reset(None, seeds)
             else:
-                obs, _ = self._env.reset(seed=seeds)
-                obs = _to_torch(obs, self.device)
+                try:
+                    obs, _ = self._env.reset(seed=seeds)
+                    obs = _to_torch(obs, self.device)
+                except _WORKER_GONE as err:
+                    obs = self._restart_workers(err)
         else:
             mask = mask.to(self.device)
             if not mask.any():
@@ -235,9 +292,12 @@ class BatchedEnv:
             if not self.workers:
                 obs = self._in_process_reset(mask.nonzero().flatten(), None)
             else:
-                fresh, _ = self._env.reset(options=dict(reset_mask=mask.cpu().numpy()))
-                fresh = _to_torch(fresh, self.device)
-                obs = {k: torch.where(_expand(mask, v), fresh[k], v) for k, v in self._last_obs.items()}
+                try:
+                    fresh, _ = self._env.reset(options=dict(reset_mask=mask.cpu().numpy()))
+                    fresh = _to_torch(fresh, self.device)
+                    obs = {k: torch.where(_expand(mask, v), fresh[k], v) for k, v in self._last_obs.items()}
+                except _WORKER_GONE as err:
+                    obs = self._restart_workers(err)  # every env restarted: all fresh
         self._last_obs = obs
         return obs
 
@@ -250,18 +310,56 @@ class BatchedEnv:
             done = term | trunc
             obs = self._in_process_reset(done.nonzero().flatten(), None) if done.any() else final
         else:
-            obs, reward, term, trunc, info = self._env.step(actions.cpu().numpy())
+            try:
+                obs, reward, term, trunc, info = self._env.step(actions.cpu().numpy())
+            except _WORKER_GONE as err:
+                return self._lost_step(err)
             final = _to_torch(info["o3f_final_obs"], self.device)
             obs, info = _to_torch(obs, self.device), _to_torch(info, self.device)
             reward, term, trunc = (torch.as_tensor(x, device=self.device) for x in (reward, term, trunc))
         self._last_obs = obs
         return obs, reward.float(), term.bool(), trunc.bool(), info, final
 
+    def worker_pids(self) -> list[int]:
+        """The physx_cpu worker processes' ids, env i's at i (none in process)."""
+        return [p.pid for p in self._env.processes] if self.workers else []
+
+    def _lost_step(self, err: Exception):
+        """The step a worker died in: every env restarted (truncated, nothing gained); its final
+        observation is the last one seen, so no reward or success comes from the lost step."""
+        obs = self._restart_workers(err)
+        final = self._last_obs
+        self._last_obs = obs
+        no = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        info = dict(success=no, fail=no, worker_restart=~no)
+        return obs, torch.zeros(self.num_envs, device=self.device), no, ~no, info, final
+
     def close(self):
-        self._env.close()
+        if not self.workers:
+            self._env.close()
+        else:
+            try:
+                self._env.close(timeout=60)
+            except (OSError, EOFError, TimeoutError):  # a worker already gone (killed, crashed): end the rest
+                for process in self._env.processes:
+                    if process.is_alive():
+                        process.kill()  # SIGKILL: the workers ignore SIGTERM (_make_cpu_worker)
+                    process.join(timeout=10)
+                self._env.closed = True
         if self._overflow is not None:
             PhysxOverflowWatch.release()
             self._overflow = None
+
+
+def _exit_reason(code: int | None) -> str:
+    if code is None:
+        return "running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
 
 
 def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -269,10 +367,10 @@ def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 
 
 def make_vec_env(env_id: str, num_envs: int, backend: str = "auto", device=None, wrap=None, in_process: bool = False,
-                 **env_kwargs) -> BatchedEnv:
+                 max_worker_restarts: int = 0, **env_kwargs) -> BatchedEnv:
     """num_envs envs of env_id on physx_cuda (one process) or physx_cpu (one worker process each;
     in_process=True: one env in this process)."""
-    return BatchedEnv(env_id, num_envs, backend, device, wrap, in_process, **env_kwargs)
+    return BatchedEnv(env_id, num_envs, backend, device, wrap, in_process, max_worker_restarts, **env_kwargs)
 
 
 def check_actions(actions: torch.Tensor, num_envs: int, num_actions: int) -> None:

@@ -30,7 +30,8 @@ from pathlib import Path
 import torch
 import yaml
 
-from o3f_maniskill.tables import aggregate, markdown, summarize, write_results
+from o3f_maniskill.batched_env import WorkerDied
+from o3f_maniskill.tables import aggregate, markdown, summarize, to_csv, write_results
 
 TEST_SEED_BASE = 2**31  # ManiSkill's training episode seeds are < 2**31
 SUITE_STRIDE = 10_000  # episodes per suite at most
@@ -94,10 +95,12 @@ class O3FAgent:
         return obs, extras
 
 
-def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before_step=None) -> list[dict]:
+def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before_step=None,
+                 records: list | None = None) -> list[dict]:
     """Run every test episode once on `venv` (an ExecutorVecEnv, FlatVecEnv or PrimitiveVecEnv) with
     `agent`; one record each, in test-set order. `before_step(venv, running)` is called before each
-    step (videos)."""
+    step (videos). `records`: a list the records are appended to as episodes end (kept by a caller
+    whose run fails midway)."""
     env, n = venv.env, venv.num_envs
     queue = iter(episodes)
     running = [next(queue, None) for _ in range(n)]
@@ -113,7 +116,7 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
     obs = agent.begin(venv)
     env.plan_episodes(plan(upcoming))
     counts = {k: torch.zeros(n, dtype=torch.long, device=venv.device) for k in ("reached", "failed", "timed_out", "ended")}
-    records = []
+    records = [] if records is None else records
     while any(e is not None for e in running):
         if before_step is not None:
             before_step(venv, running)
@@ -274,7 +277,11 @@ def evaluate(cfg: dict) -> dict:
             agent = make_agent(run, venv, ev, env_id)
             with tqdm(total=len(episodes), desc=f"eval {run.path.parent.name}/{run.path.name}", unit="ep",
                       disable=not ev.get("progress", True)) as bar:
-                records = run_episodes(venv, agent, episodes, progress=bar)
+                records = []
+                try:
+                    run_episodes(venv, agent, episodes, progress=bar, records=records)
+                except WorkerDied as err:
+                    raise _partial(err, out_dir, methods, run, records, episodes) from None
             per_suite = {s: summarize([r for r in records if r["suite"] == s]) for s in suite_names}
             methods.setdefault(run.method, dict(checkpoints=[]))["checkpoints"].append(
                 dict(path=str(run.path), executor=run.executor, suites=per_suite, episodes=records))
@@ -301,6 +308,21 @@ def evaluate(cfg: dict) -> dict:
     print(markdown(results))
     print(f"[o3f] wrote {', '.join(str(p) for p in paths.values())}")
     return dict(results=results, out_dir=str(out_dir), paths={k: str(p) for k, p in paths.items()})
+
+
+def _partial(err: WorkerDied, out_dir: Path, methods: dict, run: Run, records: list, episodes: list) -> WorkerDied:
+    """A sim worker died mid-evaluation: the finished episodes (of every checkpoint so far) go to
+    episodes_partial.csv; the error names the ones lost."""
+    rows = [dict(method=m, checkpoint=ck["path"], **r) for m, v in methods.items() for ck in v["checkpoints"]
+            for r in ck["episodes"]] + [dict(method=run.method, checkpoint=str(run.path), **r) for r in records]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "episodes_partial.csv"
+    path.write_text(to_csv(rows))
+    done = {(r["suite"], r["index"]) for r in records}
+    lost = [f"{e.suite}/{e.index}" for e in episodes if (e.suite, e.index) not in done]
+    shown = ", ".join(lost[:12]) + (f" and {len(lost) - 12} more" if len(lost) > 12 else "")
+    return WorkerDied(f"{err}, evaluating {run.path}: wrote the {len(rows)} finished episode(s) to {path}; "
+                      f"lost {len(lost)} of this checkpoint's (suite/index): {shown}")
 
 
 def _oet_pictures(venv, episodes: list[EvalEpisode], out_dir: Path) -> None:

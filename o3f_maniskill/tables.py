@@ -118,7 +118,7 @@ def markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _csv(rows: list[dict]) -> str:
+def to_csv(rows: list[dict]) -> str:
     buf = io.StringIO()
     if rows:
         w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
@@ -148,7 +148,7 @@ def write_results(results: dict, out_dir: Path) -> dict[str, Path]:
                  runs_csv=out_dir / "runs.csv", episodes_csv=out_dir / "episodes.csv")
     paths["md"].write_text(markdown(results))
     paths["json"].write_text(json.dumps(results, indent=2))
-    paths["summary_csv"].write_text(_csv(summary_rows))
-    paths["runs_csv"].write_text(_csv(run_rows))
-    paths["episodes_csv"].write_text(_csv(episode_rows))
+    paths["summary_csv"].write_text(to_csv(summary_rows))
+    paths["runs_csv"].write_text(to_csv(run_rows))
+    paths["episodes_csv"].write_text(to_csv(episode_rows))
     return paths

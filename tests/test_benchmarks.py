@@ -84,3 +84,15 @@ def test_scaling_writes_rates_memory_storage_and_a_plot(tmp_path):
     assert row["storage"]["oet_bytes_per_env_step"] == 25 * 35 * 17
     assert 25 * 35 * 17 < row["storage"]["bytes_per_env_step"] < 2 * 25 * 35 * 17
     assert Path(r["plot"]).stat().st_size > 1000
+
+
+def test_soak_samples_every_process_and_reports_slopes(tmp_path):
+    tiny = ["agent=o3f_cpu", "agent.num_steps_per_env=8", "agent.save_interval=1", "agent.keep_checkpoints=2",
+            "env.task.option_steps=4", *[f"agent.{p}.{part}.encoder_cfg.channels=[2,2,2]" for p in ("executor", "planner")
+                                         for part in ("actor", "critic")]]
+    _run("soak.py", "--minutes", "1.0", "--every", "8", "--warmup", "0", "--out", str(tmp_path), "--", *tiny)
+    r = json.loads((tmp_path / "soak.json").read_text())
+    assert r["exit_status"] == 0 and len(r["samples"]) >= 3 and (tmp_path / "soak.png").is_file()
+    names = set(r["rss_slope_pct_per_hour"])
+    assert {"main", "worker0", "worker1"} <= names  # the two sim workers, apart from multiprocessing's tracker
+    assert r["keep_checkpoints"] == 2 and r["max_checkpoints"] <= 3 and r["folder_within_target"]

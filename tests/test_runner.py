@@ -199,3 +199,36 @@ def test_resuming_in_another_mode_follows_the_new_mode(env, tmp_path):
     second.resume_from(tmp_path)
     second.learn(total_steps=STEPS * 2 * 2, progress=False)
     assert second.counters["stage"] == "joint" and second.counters["planner_updates"] > 0
+
+
+def test_training_survives_a_dead_sim_worker_and_logs_the_restart(tmp_path, capfd):
+    import os
+    import signal
+    import time
+
+    from o3f_maniskill.batched_env import WorkerDied
+
+    env = make_vec_env("O3FGrasp-v0", 2, backend="cpu", option_steps=4, max_options=3, level="easy",
+                       max_worker_restarts=1)
+    try:
+        runner = O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), tiny_agent("joint"), log_dir=tmp_path,
+                           env_id="O3FGrasp-v0")
+        runner.learn(total_steps=STEPS * 2, progress=False)
+
+        def kill(i):
+            pid = env.worker_pids()[i]
+            os.kill(pid, signal.SIGKILL)
+            psutil = pytest.importorskip("psutil")  # dead but unreaped: multiprocessing reads its exit status
+            while psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                time.sleep(0.05)
+
+        kill(0)
+        summary = runner.learn(total_steps=STEPS * 2 * 3, progress=False)
+        assert runner.counters["iteration"] == 3 and summary["worker_restarts"] == 1
+        assert "sim worker 0 (killed by SIGKILL) died: restarting the 2 workers" in capfd.readouterr().err
+        kill(1)
+        with pytest.raises(WorkerDied, match=r"worker 1 \(killed by SIGKILL\)") as err:
+            runner.learn(total_steps=STEPS * 2 * 6, progress=False)
+        assert os.path.isfile(err.value.saved_checkpoint)  # the weights of the interval are kept
+    finally:
+        env.close()

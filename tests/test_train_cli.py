@@ -1,5 +1,6 @@
-"""train.py end to end on CPU workers at tiny sizes: a run stopped by SIGTERM saves a checkpoint,
-resume=true continues its counters, bad input gets one clear line."""
+"""train.py end to end on CPU workers at tiny sizes: a run stopped by SIGTERM saves a checkpoint and
+exits with the signal's status without a traceback, resume=true continues its counters, bad input
+gets one clear line, a second train.py on the same run folder is refused."""
 
 import json
 import os
@@ -34,12 +35,12 @@ def _start_and_stop(run, how):
     while not list(run.glob("model_*.pt")) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.5)
     assert proc.poll() is None, proc.communicate()[1][-3000:]
-    if how == "SIGTERM":  # what a cluster scheduler sends to the process
-        proc.send_signal(signal.SIGTERM)
-    else:  # Ctrl-C: the terminal signals the whole process group, sim workers included
-        os.killpg(proc.pid, signal.SIGINT)
+    # a cluster's time limit and Ctrl-C both reach the whole process group, sim workers included
+    os.killpg(proc.pid, getattr(signal, how))
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err[-3000:]
+    assert proc.returncode == 128 + getattr(signal, how), err[-3000:]  # the documented status of a requested stop
+    assert "Traceback" not in err and "Error" not in err, err[-3000:]  # one line, no traceback
+    assert f"train.py: stopped by {how}" in err and "continue with resume=true" in err
     return out
 
 
@@ -82,3 +83,22 @@ def test_a_fresh_run_refuses_a_folder_that_holds_checkpoints(tmp_path):
     proc = train("train.total_steps=8", f"run_dir={tmp_path}")
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 2 and "already holds checkpoints" in err and "resume=true" in err
+
+
+def test_a_second_train_py_on_the_same_run_folder_is_refused(tmp_path):
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; from o3f_maniskill.agents.run_lock import RunLock\n"
+        f"with RunLock({str(tmp_path)!r}):\n    print('locked', flush=True); time.sleep(120)")],
+        cwd=REPO, text=True, stdout=subprocess.PIPE)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        proc = train("train.total_steps=8", f"run_dir={tmp_path}")
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 2 and "is in use by another train.py" in err and f"pid {holder.pid}" in err, err
+    finally:
+        holder.kill()  # a killed holder leaves no stale lock: the OS drops it
+        holder.wait()
+    from o3f_maniskill.agents.run_lock import RunLock
+
+    with RunLock(tmp_path):
+        pass

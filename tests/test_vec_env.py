@@ -1,12 +1,15 @@
 """The batched env over CPU workers and the executor-level rsl-rl VecEnv (real simulator)."""
 
 import math
+import os
+import signal
+import time
 
 import pytest
 import torch
 from rsl_rl.env import VecEnv
 
-from o3f_maniskill.batched_env import make_vec_env
+from o3f_maniskill.batched_env import WorkerDied, make_vec_env
 from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_options
 from o3f_maniskill.executor_env import ExecutorVecEnv
 
@@ -142,3 +145,34 @@ def test_authors_reward_needs_and_uses_per_object_grasp_flags():
         assert ex.env.reset(seed=0)["object_grasped"].shape == (1, flagged.task_cfg["max_objects"])
     finally:
         flagged.close()
+
+
+def _kill_worker(env, i):
+    pid = env.worker_pids()[i]
+    os.kill(pid, signal.SIGKILL)
+    psutil = pytest.importorskip("psutil")
+    deadline = time.time() + 10  # dead (a zombie) but left for multiprocessing to reap: it reads the exit status
+    while time.time() < deadline and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+        time.sleep(0.05)
+
+
+def test_a_dead_worker_is_restarted_then_the_env_stops_with_a_clear_error():
+    env = make_vec_env("O3FGrasp-v0", 2, backend="cpu", max_worker_restarts=1)
+    try:
+        env.reset(seed=0)
+        zero = torch.zeros(2, env.action_dim)
+        env.step(zero)
+        before = env.worker_pids()
+        _kill_worker(env, 1)
+        obs, reward, term, trunc, info, _ = env.step(zero)
+        # every env's running episode ends in that step, truncated (bootstrapped), nothing gained
+        assert trunc.all() and not term.any() and info["worker_restart"].all() and not info["success"].any()
+        assert (reward == 0).all() and env.worker_restarts == 1 and env.worker_pids() != before
+        obs, _, term, trunc, _, _ = env.step(zero)  # the fresh workers go on
+        assert not (term | trunc).any() and obs["object_centers"].shape[0] == 2
+        _kill_worker(env, 0)
+        with pytest.raises(WorkerDied, match=r"worker 0 \(killed by SIGKILL\) died; 1 restart\(s\) done of the 1 "
+                                             r"allowed \(train.max_worker_restarts\)"):
+            env.step(zero)
+    finally:
+        env.close()  # the rest is taken down, whatever state the pool is in
