@@ -13,6 +13,7 @@ under torchrun (`ranks`) every rank stops at the same iteration and only rank 0 
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import io
 import json
@@ -29,7 +30,7 @@ from o3f_maniskill.agents.checkpoint import (SavesOnStop, check_signature, load_
 from o3f_maniskill.outcome import Outcome
 
 
-class Runner(SavesOnStop):
+class Runner(SavesOnStop, abc.ABC):
     """See the module docstring. `cfg`: the agent config (save_interval, keep_checkpoints, ...)."""
 
     signature: dict
@@ -48,16 +49,17 @@ class Runner(SavesOnStop):
         self._stop_signal: str | None = None
 
     # ------------------------------------------------------------------ what an agent gives
+    @abc.abstractmethod
     def iteration(self, total_steps: int) -> dict:
         """One rollout and its updates; counts env steps; returns the history row."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def state_dict(self) -> dict:
-        raise NotImplementedError
+        """The learned parts to checkpoint (the skeleton adds cfg, counters, signature, history)."""
 
+    @abc.abstractmethod
     def load_state_dict(self, state: dict, path: Path) -> None:
         """The learned parts of checkpoint `state` (read from `path`, for error messages)."""
-        raise NotImplementedError
 
     def comparable(self, saved: dict) -> dict:
         """A checkpoint's signature as this runner's is compared with it."""
