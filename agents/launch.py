@@ -178,7 +178,9 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
             runner = FlatRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, ranks=ranks)
         else:
             venv = ExecutorVecEnv(env, o3f_cfg, seed=seed)
-            scripted = ScriptedExecutor(agent["scripted_executor"]).check(venv) if executor_kind == "scripted" else None
+            # the scripted executor acts (train.executor=scripted) or teaches (train.mode=distill)
+            scripted = (ScriptedExecutor(agent["scripted_executor"]).check(venv)
+                        if executor_kind == "scripted" or mode == "distill" else None)
             runner = O3FRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, scripted_executor=scripted,
                                ranks=ranks, seed=seed)
         resume_ckpt = setup["resume_ckpt"]
@@ -189,7 +191,8 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
         elif train_cfg["executor_checkpoint"]:
             runner.load_executor(train_cfg["executor_checkpoint"])
             if setup["main"]:
-                print(f"[o3f] executor from {train_cfg['executor_checkpoint']} (frozen unless train.mode=joint)")
+                role = {"executor": "PPO fine-tunes it, the critic warming up first", "joint": "it learns on"}
+                print(f"[o3f] executor from {train_cfg['executor_checkpoint']} ({role.get(mode, 'frozen')})")
         if setup["main"]:
             _write_config(cfg, setup, mode)
         summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)) and

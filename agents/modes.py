@@ -5,7 +5,7 @@ allows: checked here and nowhere else (train.py's `train.mode`, defaulting to th
 from __future__ import annotations
 
 # mode -> the kind of agent that trains in it
-MODES = {"executor": "o3f", "planner": "o3f", "joint": "o3f", "sequential": "o3f", "flat": "flat", "vpg": "vpg"}
+MODES = {"executor": "o3f", "distill": "o3f", "planner": "o3f", "joint": "o3f", "sequential": "o3f", "flat": "flat", "vpg": "vpg"}
 EXECUTORS = ("learned", "scripted")
 
 
@@ -26,6 +26,9 @@ def resolve_mode(train_cfg: dict, agent: dict) -> str:
     if given and kind != "o3f":
         raise ValueError(f"agent {name!r} has no option executor: train.executor_checkpoint and "
                          "train.executor=scripted belong to O3F's planner and executor")
+    if mode == "distill" and given:
+        raise ValueError("train.mode=distill trains the executor from the scripted teacher: drop "
+                         "train.executor_checkpoint and train.executor=scripted")
     if executor == "scripted" and mode not in ("planner", "sequential"):
         raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {mode!r}")
     if train_cfg.get("distributed") and kind == "vpg":

@@ -11,13 +11,16 @@ alone, the planner otherwise). Both policies are rsl-rl PPO:
   ends; semi-MDP advantages with gamma^k (smdp.py), copied into a one-step RolloutStorage of K
   decisions for rsl-rl's PPO.update.
 
-Modes (agents/modes.py): `executor` (sampled options, only the executor learns), `planner` (frozen
-deterministic executor, or the scripted one), `joint` (both learn from the same rollouts),
-`sequential` (executor, then planner, over one step budget: the authors' schedule).
+Modes (agents/modes.py): `executor` (sampled options, only the executor learns), `distill`
+(sampled options, the executor imitates the scripted teacher with rsl-rl's Distillation:
+agents/distill.py), `planner` (frozen deterministic executor, or the scripted one), `joint` (both
+learn from the same rollouts), `sequential` (executor, then planner, over one step budget: the
+authors' schedule).
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -27,7 +30,8 @@ from tensordict import TensorDict
 from rsl_rl.storage import RolloutStorage
 
 from o3f_maniskill.agents import distributed
-from o3f_maniskill.agents.checkpoint import check_signature, load_checkpoint
+from o3f_maniskill.agents.checkpoint import CheckpointError, check_signature, load_checkpoint, newest_checkpoint
+from o3f_maniskill.agents.distill import ExecutorDistillation, set_action_std
 from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signature, obs_shapes
 from o3f_maniskill.agents.proposers import PlannerOptions, SampledOptions, give_options, start_options
 from o3f_maniskill.agents.runner import _fmt, _mean
@@ -43,20 +47,31 @@ class O3FRunner(PPORunner):
 
     def __init__(self, venv, cfg: dict, log_dir: str | Path | None = None, device="cpu", env_id: str = "",
                  scripted_executor=None, ranks=None, seed: int | None = None):
+        """`scripted_executor`: acts instead of the learned executor (mode planner), or is the teacher
+        the executor is distilled from (mode distill)."""
         super().__init__(venv, cfg, log_dir, device, ranks)
-        if scripted_executor is not None and self.mode != "planner":
+        if scripted_executor is not None and self.mode not in ("planner", "distill"):
             raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {self.mode!r}")
+        if self.mode == "distill" and scripted_executor is None:
+            raise ValueError("train.mode=distill needs the scripted teacher (agents/scripted.py) to distil from")
         p_cfg = cfg["planner"]
         for key in ("decisions_per_update", "buffer_rows_per_env"):
             if not isinstance(p_cfg[key], int) or p_cfg[key] < 1:
                 raise ValueError(f"agent planner.{key}={p_cfg[key]!r}: a positive int")
-        self.scripted_executor = scripted_executor
+        self.scripted_executor = scripted_executor if self.mode == "planner" else None
         self.decisions_per_update, self.buffer_rows = int(p_cfg["decisions_per_update"]), int(p_cfg["buffer_rows_per_env"])
         self.sampled = SampledOptions.for_env(venv, venv.seed if seed is None else seed)
         # the envs begin with sampled options, whose observations the executor is built from; the first
         # iteration then begins the stage's own (the planner's, or the sampler's afresh)
         exec_obs = start_options(venv, self.sampled)
         self.executor = self.build_executor(exec_obs)
+        self.distill = None
+        if self.mode == "distill":
+            d_cfg = cfg["distill"]
+            set_action_std(self.executor.actor, float(d_cfg["student_std"]))
+            self.distill = ExecutorDistillation(self.executor.actor, scripted_executor, exec_obs, venv.num_envs,
+                                                venv.num_actions, self.num_steps, d_cfg, device,
+                                                seed=venv.seed if seed is None else seed, multi_gpu=self.multi_gpu)
         p_obs = venv.planner_observations()
         one = p_obs[torch.zeros(self.decisions_per_update, dtype=torch.long, device=p_obs.device)]
         self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
@@ -67,7 +82,7 @@ class O3FRunner(PPORunner):
         # (thousands of envs, 1 cm voxels) it is large.
         num_params = len(self._planner_params(p_obs[:1]))
         self.buffer = (DecisionBuffer(p_obs, OPTION_DIM, num_params, self.buffer_rows + self.num_steps + 1, device)
-                       if self.mode != "executor" else None)
+                       if self.mode not in ("executor", "distill") else None)
         self.recording = False  # decisions go into the buffer (the planner learns this iteration)
         self.reward_cfg = venv.cfg["rewards"]["planner"]
         self.signature = dict(env_id=env_id, num_actions=venv.num_actions, option_dim=OPTION_DIM,
@@ -85,7 +100,10 @@ class O3FRunner(PPORunner):
         """Switch the stage's proposer: every env begins a fresh option from it."""
         if self.proposer is not proposer:
             self.proposer = proposer
-            return start_options(self.venv, proposer)
+            obs = start_options(self.venv, proposer)
+            if self.distill is not None:
+                self.distill.draw(torch.ones_like(self.distill.teacher_drives), self.counters["env_steps"])
+            return obs
         return self.venv.get_observations()
 
     def after_step(self, obs: TensorDict, extras: dict) -> TensorDict:
@@ -98,7 +116,11 @@ class O3FRunner(PPORunner):
             envs = over.nonzero().flatten()
             self.buffer.close(envs, decision_reward(self.reward_cfg, outcome), outcome.option_length,
                               outcome.episode_over)
+        if self.distill is not None:
+            self.distill.record(outcome)
         obs = give_options(self.venv, self.proposer, over, outcome.episode_over)
+        if self.distill is not None:
+            self.distill.draw(over, self.counters["env_steps"])
         if self.proposer is self.sampled:
             extras["log"].update(self.sampled.log(over))
         elif self.recording:
@@ -126,14 +148,15 @@ class O3FRunner(PPORunner):
             self.counters["stage"] = "executor" if self.counters["env_steps"] < switch else "planner"
             return self.counters["stage"] == "executor", self.counters["stage"] == "planner"
         self.counters["stage"] = self.mode  # also after resuming a checkpoint saved in another mode
-        return self.mode in ("executor", "joint"), self.mode in ("planner", "joint")
+        return self.mode in ("executor", "joint", "distill"), self.mode in ("planner", "joint")
 
     def iteration(self, total_steps: int) -> dict:
         learn_executor, learn_planner = self._stage(total_steps)
         self.planned.stochastic = learn_planner  # before the switch: its first decisions count too
         self.recording = learn_planner
-        first = self.proposer is not (self.sampled if self.counters["stage"] == "executor" else self.planned)
-        self._use_proposer(self.sampled if self.counters["stage"] == "executor" else self.planned)
+        proposer = self.sampled if self.counters["stage"] in ("executor", "distill") else self.planned
+        first = self.proposer is not proposer
+        self._use_proposer(proposer)
         if first and self.recording:  # the fresh options of a switch are decisions too
             self._open_decisions()
         self.planner.eval_mode()
@@ -149,16 +172,48 @@ class O3FRunner(PPORunner):
                    task_success=_mean(self.episodes), option_success=_mean(self.options),
                    planner_updates=c["planner_updates"])
         row.update({f"executor_{k}": float(v) for k, v in losses.items()})
+        if self.distill is not None:
+            row.update(student_option_success=_mean(self.distill.student_options),
+                       teacher_option_success=_mean(self.distill.teacher_options),
+                       teacher_share=self.distill.share(c["env_steps"]))
         row.update({f"planner_{k}": v for k, v in (planner_losses or {}).items()})
         self.log_iteration(row, losses, collect, learn)
         if self.writer is not None:
             for k, v in (planner_losses or {}).items():
                 self.writer.add_scalar(f"Planner/{k}", v, c["env_steps"])
+            for k in ("student_option_success", "teacher_option_success", "teacher_share"):
+                if row.get(k) is not None:
+                    self.writer.add_scalar(f"Distill/{k}", row[k], c["env_steps"])
         return row
+
+    @contextlib.contextmanager
+    def updating(self):
+        """PPO fine-tuning a loaded executor: for its first `finetune.critic_warmup_iterations`
+        updates only the critic learns (the actor's parameters frozen), so that an untrained
+        critic's advantages cannot wreck the policy it was loaded with."""
+        warm = self.counters.get("critic_warmup_left", 0) > 0
+        actor = list(self.executor.actor.parameters())
+        wanted = [p.requires_grad for p in actor]
+        if warm:
+            for p in actor:
+                p.requires_grad_(False)
+        try:
+            yield
+        finally:
+            for p, w in zip(actor, wanted):
+                p.requires_grad_(w)
+            if warm:
+                self.counters["critic_warmup_left"] -= 1
+
+    @property
+    def learner(self):
+        return self.distill.alg if self.distill is not None else self.executor
 
     def act(self, obs: TensorDict, learn: bool) -> torch.Tensor:
         if self.scripted_executor is not None:
             return self.scripted_executor(obs)
+        if self.distill is not None and learn:
+            return self.distill.act(obs)
         return super().act(obs, learn)
 
     # ------------------------------------------------------------------ the planner's update
@@ -209,26 +264,47 @@ class O3FRunner(PPORunner):
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        return dict(executor=self.executor.save(), planner=self.planner.save())
+        state = dict(executor=self.executor.save(), planner=self.planner.save())
+        if self.distill is not None:  # the student is the executor's actor; its optimiser is Distillation's
+            state["distill"] = dict(optimizer_state_dict=self.distill.alg.optimizer.state_dict())
+        return state
 
     def load_state_dict(self, state: dict, path: Path, policies=("executor", "planner")) -> None:
         for name in policies:
             (self.executor if name == "executor" else self.planner).load(state[name], None, strict=True)
+        if self.distill is not None and "distill" in state and "executor" in policies:
+            self.distill.alg.optimizer.load_state_dict(state["distill"]["optimizer_state_dict"])
 
     def load_executor(self, path: str | Path) -> dict:
         """Only the executor of checkpoint `path`, e.g. one trained on another task: the executor is
-        universal (paper V) as long as its observations and actions match; a planner belongs to its task."""
+        universal (paper V) as long as its observations and actions match; a planner belongs to its task.
+        A run folder stands for its newest checkpoint."""
+        if Path(path).is_dir():
+            newest = newest_checkpoint(path)
+            if newest is None:
+                raise CheckpointError(f"train.executor_checkpoint={str(path)!r}: a folder without any model_<i>.pt")
+            path = newest
         state = load_checkpoint(path, self.device)
         check_signature(path, self.comparable(state["signature"]), self.signature,
                         ["num_actions", "option_dim", "executor_obs", "executor_model"])
         self.load_state_dict(state, Path(path), policies=("executor",))
+        if self.mode == "executor":  # PPO fine-tunes it: the critic warms up first
+            self.counters["critic_warmup_left"] = int(self.cfg.get("finetune", {}).get("critic_warmup_iterations", 0))
         return state
 
     def summary_fields(self, elapsed: float, steps: int) -> dict:
         c = self.counters
+        extra = {}
+        if self.distill is not None:
+            extra = dict(student_option_success_last_200=_mean(self.distill.student_options),
+                         teacher_option_success_last_200=_mean(self.distill.teacher_options))
         return dict(planner_updates=c["planner_updates"], decisions=c["decisions"],
-                    option_success_last_200_options=_mean(self.options), **super().summary_fields(elapsed, steps))
+                    option_success_last_200_options=_mean(self.options), **extra,
+                    **super().summary_fields(elapsed, steps))
 
     def postfix(self, row: dict) -> dict:
+        if self.distill is not None:
+            return dict(stage="distill", student=_fmt(row.get("student_option_success")),
+                        teacher=_fmt(row.get("teacher_option_success")), share=_fmt(row.get("teacher_share")))
         return dict(stage=self.counters["stage"], task=_fmt(row.get("task_success")),
                     option=_fmt(row.get("option_success")))

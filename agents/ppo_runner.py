@@ -87,20 +87,30 @@ class PPORunner(Runner):
         return build_ppo(obs, self.venv.num_envs, self.venv.num_actions, self.cfg["executor"], self.num_steps,
                          self.device, self.multi_gpu)
 
+    @property
+    def learner(self):
+        """The rsl-rl algorithm that records the rollout and updates the executor (PPO here; O3F's
+        distill mode: Distillation)."""
+        return self.executor
+
     # ------------------------------------------------------------------ hooks
     def act(self, obs: TensorDict, learn: bool) -> torch.Tensor:
-        return self.executor.act(obs) if learn else self.executor.actor(obs)
+        return self.learner.act(obs) if learn else self.executor.actor(obs)
 
     def after_step(self, obs: TensorDict, extras: dict) -> TensorDict:
         """What happens between env.step and recording it (O3F: options); returns the observations."""
         return obs
+
+    def updating(self):
+        """A context around the executor's update (O3F: the critic's warm-up before fine-tuning)."""
+        return contextlib.nullcontext()
 
     # ------------------------------------------------------------------ rollout and update
     def rollout(self, learn: bool) -> tuple[int, dict, float]:
         """num_steps_per_env steps of all envs (fewer if a signal came); with `learn`, the executor's
         PPO update after it. Returns (steps, losses, seconds spent collecting)."""
         t0 = time.time()
-        ex, venv = self.executor, self.venv
+        ex, venv = self.learner, self.venv
         ex.eval_mode()  # rollouts with BatchNorm's running statistics, as SB3 (the authors' library) did
         obs = venv.get_observations()
         steps = 0
@@ -123,9 +133,10 @@ class PPORunner(Runner):
         losses = {}
         if learn and complete:
             ex.train_mode()
-            losses = ex.update()
+            with self.updating():
+                losses = ex.update()
             if self.ranks is not None:
-                distributed.average_buffers([ex.actor, ex.critic])
+                distributed.average_buffers([self.executor.actor, self.executor.critic])
         elif learn:
             ex.storage.clear()  # a rollout cut short by a signal: rsl-rl's storage wants full ones
         return steps, losses, collect
@@ -164,7 +175,7 @@ class PPORunner(Runner):
         it, step = self.counters["iteration"], self.counters["env_steps"]
         with self.quiet():
             self.logger.log(it=it, start_it=0, total_it=it, collect_time=collect, learn_time=learn, loss_dict=losses,
-                            learning_rate=self.executor.learning_rate, action_std=self._executor_std(),
+                            learning_rate=self.learner.learning_rate, action_std=self._executor_std(),
                             rnd_weight=None)
         for key in ("task_success", "option_success"):
             if row.get(key) is not None:

@@ -1,14 +1,27 @@
-"""A scripted pick-and-place executor: an oracle option executor for the planner.
+"""A scripted pick-and-place executor: the teacher the learned executor is distilled from, and an
+oracle executor for the planner.
 
 It reads the privileged state of the executor observation's "teacher" group (gripper, option
-object, goal: states.TEACHER), not the OET, and moves the
-option's object with a fixed top-down grasp: over the object, down, close, carry to above the goal,
-down, open, back up. Batched over envs, stateless (each step's phase follows from the state).
+object, goal, the heights around them: states.TEACHER), not the OET, and moves the option's
+object with a top-down grasp. Batched over envs and stateless: each step's phase follows from
+the state, so it can label any state a student visits (DAgger).
 
-Why it exists: the planner's learning can be tested, debugged and compared (against random options)
-independently of how good a learned executor is yet; a CPU-trained executor cannot grasp, so on
-CPU it is the only executor the planner can succeed with. `train.executor=scripted` selects it
-(planner mode only). Not part of the paper's method.
+Not holding the object (fingers apart, or on another object):
+  1. fingers still closed (on the last option's object, or empty): open them, rising straight up;
+  2. otherwise follow a funnel over the object: the tcp's height above the grasp point may be
+     at most `funnel_slope` x (its xy distance - `align`), capped at the travel height (above
+     every other object's top). Far away it travels high; it comes down as it centres, so open
+     fingers never sweep sideways through the neighbours. Below the funnel it first rises
+     straight up;
+  3. within `grasp_radius` of the object's centre: close.
+Holding it: the same funnel over the goal for the object (carried above every other object's top),
+then, for a goal resting on something (the table, a stack top), open once the object is within
+`release_radius` of the goal and back off upwards; an in-air goal (nothing under it) and the task's
+own move (lift) are held there.
+
+The commands are continuous in the state except at the grasp / release switches, so a student's
+small errors change its behaviour only a little. `train.executor=scripted` selects it as the
+planner's executor; `train.mode=distill` distils it. Not part of the paper's method.
 """
 
 from __future__ import annotations
@@ -38,39 +51,74 @@ class ScriptedExecutor:
 
     def __call__(self, obs: TensorDict) -> torch.Tensor:
         c = self.cfg
-        teacher = dict(zip([name for name, _ in TEACHER], obs["teacher"].split([n for _, n in TEACHER], dim=1)))
-        tcp, obj, goal = teacher["tcp"], teacher["object"], teacher["goal"]
-        half, width = teacher["half_height"][:, 0], teacher["finger_width"][:, 0]  # Panda fingers: ~0.08 m open
-        is_task = teacher["is_task"][:, 0].bool()
+        s = dict(zip([name for name, _ in TEACHER], obs["teacher"].split([n for _, n in TEACHER], dim=1)))
+        tcp, obj, goal = s["tcp"], s["object"], s["goal"]
+        half, width = s["half_height"][:, 0], s["finger_width"][:, 0]  # Panda fingers: ~0.08 m open
+        is_task, clear_top, support = s["is_task"][:, 0].bool(), s["clear_top"][:, 0], s["goal_support"][:, 0]
+        # fingers opened just wider than the object across them: they reach past fewer neighbours
+        pregrasp = (s["grip_extent"][:, 0] + c["pregrasp_margin"]).clamp(max=c["open_width"])
 
-        xy_off = (tcp[:, :2] - obj[:, :2]).norm(dim=1)
-        at_object = (tcp - obj).norm(dim=1) < c["grasp_radius"]
-        held = at_object & (width < 2 * half + c["width_slack"]) & (width > c["width_empty"])
-        over_goal = (obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_radius"]
-        # let go once on the goal, or just above it (the arm cannot reach down everywhere near its base)
-        # (never for the task's own move: the grasp task wants its target held up there)
-        placed = over_goal & (obj[:, 2] - goal[:, 2] < c["release_drop"]) & ~is_task
+        near = (tcp - obj).norm(dim=1) < c["grasp_radius"]
+        # closed on it: the fingers came together past the pre-grasp opening, and not fully
+        held = near & (width < pregrasp - c["closing"]) & (width > c["width_empty"])
+        opened = width > pregrasp - c["closing"]
+        in_air = is_task | (goal[:, 2] - half > support + c["support_gap"])
+        at_goal = ((obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_xy"]) & (obj[:, 2] - goal[:, 2] < c["release_dz"])
+        placed = ~held & ~in_air & at_goal
 
-        hover = obj.clone()
-        hover[:, 2] = obj[:, 2] + half + c["hover"]
-        # not holding: above the object (rising first if low and off to the side), then straight down
-        low = tcp[:, 2] < obj[:, 2] + half + c["hover"] / 2
-        rise = tcp.clone()
-        rise[:, 2] = hover[:, 2]
-        approach = torch.where(((xy_off > c["align"]) & low)[:, None], rise, hover)
-        reach = torch.where((xy_off <= c["align"])[:, None], obj, approach)
-        # holding: over the goal at carry height, then down onto it
-        # the task's own move aims a little past its goal: position tracking stops short by ~1 cm
-        goal = torch.where(is_task[:, None], goal + torch.tensor([0.0, 0.0, c["task_overshoot"]], device=goal.device), goal)
-        carry = goal.clone()
-        carry[:, 2] = torch.maximum(goal[:, 2], obj[:, 2]).clamp(min=c["carry_height"])
-        to_goal = torch.where(((tcp[:, :2] - goal[:, :2]).norm(dim=1) <= c["align"])[:, None], goal, carry)
-        target = torch.where(held[:, None], to_goal, reach)
-        grip = torch.where(held | (at_object & (xy_off <= c["align"])), CLOSE, OPEN)
-        # placed: let go and back off upwards
-        up = tcp.clone()
-        up[:, 2] = tcp[:, 2] + c["hover"]
-        target = torch.where(placed[:, None], up, target)
-        grip = torch.where(placed, OPEN, grip)
-        move = ((target - tcp) * c["gain"] / c["action_scale"]).clamp(-c["max_action"], c["max_action"])
+        # not holding: a funnel down onto the object, travelling above everything else
+        travel = torch.maximum(clear_top, obj[:, 2] + half) + c["clearance"]
+        reach = self._funnel(tcp, obj, travel - obj[:, 2])
+        reach = torch.where((~opened & ~near)[:, None], _above(tcp, tcp[:, 2] + c["hover"]), reach)
+        grip = torch.where(near & ~placed, CLOSE, self._command(pregrasp))
+
+        # holding: the object down a funnel onto its goal, carried with its bottom above every other top
+        aim = goal + torch.where(is_task, c["task_overshoot"], 0.0)[:, None] * _up(goal)
+        carry = torch.maximum(clear_top + half + c["clearance"], aim[:, 2])
+        offset = obj - tcp  # the object hangs in the hand: steer its centre, not the tcp
+        bring = self._funnel(obj, aim, carry - aim[:, 2]) - offset
+        release = held & ~in_air & at_goal
+
+        target = torch.where(held[:, None], bring, reach)
+        grip = torch.where(held, torch.where(release, OPEN, CLOSE), grip)
+        # released: back off upwards with open fingers until the option ends
+        target = torch.where((placed | release)[:, None], _above(tcp, tcp[:, 2] + c["hover"]), target)
+        limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]
+        move = ((target - tcp) * c["gain"] / c["action_scale"]).clamp(-limit, limit)
         return torch.cat([move, grip[:, None]], dim=1)
+
+    def _command(self, width: torch.Tensor) -> torch.Tensor:
+        """The gripper command that opens the fingers `width` apart (ManiSkill's Panda gripper:
+        [-1, 1] onto each finger's joint range, the two fingers' sum the opening)."""
+        lo, hi = self.cfg["finger_joint_range"]
+        return (2 * (width / 2 - lo) / (hi - lo) - 1).clamp(-1, 1)
+
+    def _funnel(self, point: torch.Tensor, dest: torch.Tensor, ceiling: torch.Tensor) -> torch.Tensor:
+        """Where `point` should head for `dest`: above it at a height (over dest) of slope x (xy distance
+        - align), within [0, ceiling]. Below that height and off to the side it rises first: its xy
+        step is scaled by clamp(1 - (deficit - below) / side_rise, 0, 1) (full at most `below`
+        under the funnel, none `below + side_rise` under it), times a ramp from 1 at `side` (m) xy
+        distance to 0 at twice that; so the commands stay continuous in the state (a student's small
+        errors change them only a little), open fingers never sweep sideways low through neighbours,
+        and near the object it centres while it rises (the arm drifts sideways when it only rises)."""
+        c = self.cfg
+        xy = (point[:, :2] - dest[:, :2]).norm(dim=1)
+        height = ((xy - c["align"]) * c["funnel_slope"]).clamp(min=0)
+        height = torch.minimum(height, ceiling.clamp(min=0))
+        deficit = dest[:, 2] + height - point[:, 2]  # how far below the funnel
+        low = ((deficit - c["below"]) / c["side_rise"]).clamp(0, 1)
+        aside = ((xy - c["side"]) / c["side"]).clamp(0, 1)
+        keep = (low * aside)[:, None]  # 1: hold the xy and only rise
+        xy_to = point[:, :2] + (1 - keep) * (dest[:, :2] - point[:, :2])
+        return torch.cat([xy_to, (dest[:, 2] + height)[:, None]], dim=1)
+
+
+def _above(xy_from: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """(B, 3): the xy of `xy_from` at height z."""
+    return torch.cat([xy_from[:, :2], z[:, None]], dim=1)
+
+
+def _up(v: torch.Tensor) -> torch.Tensor:
+    up = torch.zeros_like(v)
+    up[:, 2] = 1
+    return up

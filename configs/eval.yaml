@@ -1,5 +1,5 @@
 # python eval.py env=<ID> checkpoint=PATH [key=value ...]: a trained policy on a seeded test set.
-# checkpoint: a model_<i>.pt, a run folder (its newest checkpoint), or a list [a,b,c,d,e], one per
+# checkpoint: a model_<i>.pt, a run folder (its newest checkpoint), `scripted` (with eval.options), or a list [a,b,c,d,e], one per
 # training seed: the tables then give mean +- std over them, one row per method (the agent's `method`).
 # The test suites and the table's columns come from env/<ID>.yaml (test_suites, table_columns); the
 # O3F state layer each policy needs comes from its run folder's config.yaml.
@@ -31,6 +31,11 @@ eval:
   video_suites: null        # null: the table's columns (the levels)
   video_size: [512, 512]    # human render camera, pixels (width, height)
   video_fps: 30
+  # The executor alone on N sampled options (o3f_maniskill/option_eval.py), instead of the test set;
+  # checkpoint=scripted evaluates the scripted teacher.
+  options: null             # N options, or null: the test set above
+  option_modes: null        # sampler modes (sampling.py), e.g. [stack,dismantle,random,unblock]; null: the run's
+  option_tolerance: train   # train (0.02 m, the executor's training success) | deploy (0.05 m)
 
 hydra:
   run:

@@ -16,8 +16,8 @@ train:
   num_envs: null            # null: 2048 on physx_cuda, one per CPU core on CPU workers
   backend: auto             # auto (physx_cuda when torch sees CUDA) | gpu | cpu
   device: null              # policy device; null: the backend's (cuda or cpu)
-  mode: ${agent.mode}       # executor | planner | joint | sequential (O3F agents), flat (ppo*), vpg: agents/modes.py
-  executor_checkpoint: null # a trained executor (e.g. from O3FGrasp-v0) to reuse: trains only the planner
+  mode: ${agent.mode}       # executor | distill | planner | joint | sequential (O3F agents), flat (ppo*), vpg: agents/modes.py
+  executor_checkpoint: null # a trained executor (a model_<i>.pt or its run folder, e.g. from O3FGrasp-v0): the planner trains over it (mode planner), or PPO fine-tunes it (mode executor)
   executor: learned         # learned | scripted (a pick-and-place oracle, planner mode only: agents/scripted.py)
   torch_threads: null       # null: torch's default; CPU runs leave cores to the sim workers with 1
   distributed: false        # true under torchrun: one sim per rank, rsl-rl's PPO averages gradients (agents/distributed.py)

@@ -254,6 +254,11 @@ def evaluate(cfg: dict) -> dict:
     from o3f_maniskill.video import record_videos
 
     env_cfg, ev, seed = cfg["env"], cfg["eval"], cfg["seed"]
+    if ev.get("options") is not None:  # the executor alone, on sampled options
+        from o3f_maniskill.option_eval import evaluate_options
+        return evaluate_options(cfg)
+    if cfg["checkpoint"] == "scripted":
+        raise ValueError("checkpoint=scripted (the scripted teacher) evaluates the executor alone: add eval.options=N")
     env_id = env_cfg["env_id"]
     runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"])]
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))

@@ -6,6 +6,11 @@
 - random: a random active object goes to a free spot on the table;
 - nearby: a random free object goes to a table spot `nearby_distance` [min, max] away from it
   (an easy, push-sized option distribution for short CPU runs; not in the authors' code);
+- unblock: what a planner asks in the grasp task (ours, for distilling the executor): while
+  something blocks the task's target (rests on it, or stands where a top-down gripper's fingers
+  go down beside it: `finger_clearance`), the highest free blocker goes to a free spot; then the
+  task's own move (the target to the task's goal, `is_task`). Tasks without a target
+  (collecting) get dismantle's options instead;
 - the last option of an episode may instead have an in-air goal (up to 0.30 m above the table).
 
 Works for any clutter task (it only reads the O3F observation dict). Batched: each call fills the
@@ -21,7 +26,7 @@ import torch
 
 from o3f_maniskill.options import Option, OptionSpace
 
-SAMPLER_MODES = ("stack", "dismantle", "random", "nearby")
+SAMPLER_MODES = ("stack", "dismantle", "random", "nearby", "unblock")
 
 
 class OptionSampler:
@@ -71,26 +76,39 @@ class OptionSampler:
             spot = torch.where(nearby[:, None], self._nearby_spot(centers, random_obj, half), spot)
         stack_goal = centers[rows, highest].clone()
         stack_goal[:, 2] = tops[rows, highest] + half[rows, free_obj.clamp(min=0)] + 0.002
+        # unblock: the target's own lift once nothing blocks it, before that its highest (free) blocker's move
+        unblock = mode == SAMPLER_MODES.index("unblock")
+        target_index = obs.get("target_index", torch.full((b,), -1, device=self.device))  # -1: no target
+        target = target_index.clamp(min=0)
+        blockers = self._blockers(centers, active, half, target) & (target_index >= 0)[:, None]
+        lift = unblock & (target_index >= 0) & ~blockers.any(dim=1) & active[rows, target]
+        # the highest blocker, a free one where there is one
+        pick = torch.where((blockers & free).any(dim=1, keepdim=True), blockers & free, blockers)
+        blocker = torch.where(pick, tops, neg).argmax(dim=1)
         # no free table spot (a packed table): stack instead, which needs none
-        stack = ((mode == SAMPLER_MODES.index("stack")) | (~spot_found & ~nearby)) & can_stack
-        dismantle = mode == SAMPLER_MODES.index("dismantle")
+        stack = ((mode == SAMPLER_MODES.index("stack")) | (~spot_found & ~nearby & ~lift)) & can_stack
+        unblocking = unblock & ~lift & blockers.any(dim=1)
+        dismantle = (mode == SAMPLER_MODES.index("dismantle")) | (unblock & ~lift & ~unblocking)  # no target
         obj = torch.where(stack, free_obj, torch.where(dismantle, highest, random_obj))
+        obj = torch.where(lift, target, torch.where(unblocking & ~stack, blocker, obj))
         goal = torch.where(stack[:, None], stack_goal, spot)
         goal[:, 2] = torch.where(stack, goal[:, 2], half[rows, obj])
+        if lift.any():
+            goal = torch.where(lift[:, None], obs["task_goal"].nan_to_num(), goal)
 
         # the episode's last option may go in the air (table-spot goals only: a stack goal's height is set)
         last = self.options_done >= self.cfg["options_per_episode"] - 1
-        in_air = last & ~stack & (self._rand(b) < self.cfg["in_air_probability"])
+        in_air = last & ~stack & ~lift & (self._rand(b) < self.cfg["in_air_probability"])
         z_low = half[rows, obj] + 0.05
         z_air = z_low + self._rand(b) * (self.cfg["in_air_max_height"] - z_low).clamp(min=0)
         goal[:, 2] = torch.where(in_air, z_air, goal[:, 2])
         goal = goal.clamp(self.space.lower, self.space.upper)
 
-        # plain relocations, also of the task's target: only a planner's choice is the task's own move
-        option = Option(obj, goal, torch.zeros_like(obj, dtype=torch.bool))
+        # plain relocations, also of the task's target: only a planner's choice (or unblock's lift) is the task's own move
+        option = Option(obj, goal, lift)
         # a packed table with nothing to stack on: the goal is the best of the tries, not a clear
         # spot; counted so the executor env can log it
-        self.last_unplaced = mask & ~spot_found & ~stack & ~nearby
+        self.last_unplaced = mask & ~spot_found & ~stack & ~nearby & ~lift
         self.options_done = self.options_done + mask.long()
         return option if current is None else option.where(mask, current)
 
@@ -114,14 +132,33 @@ class OptionSampler:
         best = score.argmax(dim=1)
         return torch.where(allowed.any(dim=1), best, -1)
 
+    def _blockers(self, centers, active, half, target) -> torch.Tensor:
+        """(B, N) the active objects in the way of a top-down grasp of `target` (B,): resting on it,
+        or within `finger_clearance` = [along x, along y] (m, beyond both objects' half sizes) of it
+        below its top, where the fingers (closing along world y) go down."""
+        b, n = active.shape
+        rows = torch.arange(b, device=self.device)
+        on = self._covered_by(centers, active, half)[rows, target]  # (B, N): j rests on the target
+        d = (centers - centers[rows, target][:, None]).abs()  # (B, N, 3)
+        reach_x, reach_y = self.cfg["finger_clearance"]
+        h_t = half[rows, target][:, None]
+        beside = ((d[..., 0] < h_t + half + reach_x) & (d[..., 1] < h_t + half + reach_y)
+                  & (centers[..., 2] - half < centers[rows, target][:, None, 2] + h_t))
+        others = torch.arange(n, device=self.device)[None] != target[:, None]
+        return (on | beside) & active & others
+
     @staticmethod
-    def _covered(centers, active, half) -> torch.Tensor:
-        """(B, N) an active object rests on this one (xy overlap, higher)."""
+    def _covered_by(centers, active, half) -> torch.Tensor:
+        """(B, i, j): object j rests on object i (xy overlap, higher), both active."""
         d_xy = (centers[:, :, None, :2] - centers[:, None, :, :2]).norm(dim=-1)  # (B, i, j)
         above = centers[:, None, :, 2] > centers[:, :, None, 2] + half[:, :, None]
         reach = 2 * math.sqrt(2) * half[:, :, None]  # yawed cubes can rest on a corner this far off
-        on = (d_xy < reach) & above & active[:, None, :] & active[:, :, None]
-        return on.any(dim=2)
+        return (d_xy < reach) & above & active[:, None, :] & active[:, :, None]
+
+    @staticmethod
+    def _covered(centers, active, half) -> torch.Tensor:
+        """(B, N) an active object rests on this one (xy overlap, higher)."""
+        return OptionSampler._covered_by(centers, active, half).any(dim=2)
 
     def _free_spot(self, centers, active, half) -> torch.Tensor:
         """(B, 3) a table spot clear of every active object (z filled in by the caller), and (B,)

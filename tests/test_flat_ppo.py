@@ -75,7 +75,7 @@ def test_flat_ppo_trains_two_iterations_and_evaluates_beside_o3f(tmp_path):
 def test_flat_mode_only_with_the_flat_agent(tmp_path):
     from o3f_maniskill.agents.launch import train
 
-    with pytest.raises(ValueError, match="with agent 'o3f_cpu' .*this agent trains in executor, planner, joint, sequential"):
+    with pytest.raises(ValueError, match="with agent 'o3f_cpu' .*this agent trains in executor, distill, planner, joint, sequential"):
         train(compose_cfg("train", [*TINY_AGENT, "train.mode=flat", f"run_dir={tmp_path}"]))
     with pytest.raises(ValueError, match="belong to O3F's planner and executor"):
         train(compose_cfg("train", [*FLAT, "train.executor=scripted", f"run_dir={tmp_path}"]))

@@ -22,7 +22,7 @@ def test_each_agent_kind_trains_in_its_own_modes_only():
 
 
 def test_unknown_values_are_named_with_what_is_allowed():
-    with pytest.raises(ValueError, match="train.mode='dance'; allowed: executor, planner"):
+    with pytest.raises(ValueError, match="train.mode='dance'; allowed: executor, distill, planner"):
         resolve_mode(train("dance"), O3F)
     with pytest.raises(ValueError, match="train.executor='magic'; allowed: learned, scripted"):
         resolve_mode(train("planner", executor="magic"), O3F)
@@ -43,3 +43,9 @@ def test_vpg_trains_in_one_process():
     with pytest.raises(ValueError, match="agent 'vpg' trains in one process"):
         resolve_mode(train("vpg", distributed=True), VPG)
     assert resolve_mode(train("flat", distributed=True), FLAT) == "flat"
+
+
+def test_distill_learns_from_the_teacher_alone():
+    for given in (dict(executor="scripted"), dict(executor_checkpoint="runs/x")):
+        with pytest.raises(ValueError, match="train.mode=distill trains the executor from the scripted teacher"):
+            resolve_mode(train("distill", **given), O3F)

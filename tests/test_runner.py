@@ -11,6 +11,7 @@ from o3f_maniskill.agents.checkpoint import CheckpointError, list_checkpoints
 from o3f_maniskill.agents.policy import OptionPolicy
 from o3f_maniskill.agents.modes import MODES
 from o3f_maniskill.agents.o3f_runner import O3FRunner
+from o3f_maniskill.agents.scripted import ScriptedExecutor
 from o3f_maniskill.agents.proposers import RandomOptions, give_options, start_options
 from o3f_maniskill.config import load_agent_config, load_o3f_config
 from o3f_maniskill.batched_env import make_vec_env
@@ -43,7 +44,9 @@ def env():
 
 def make_runner(env, mode, tmp_path, **kw):
     venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
-    return O3FRunner(venv, tiny_agent(mode, **kw), log_dir=tmp_path, env_id="O3FGrasp-v0")
+    agent = tiny_agent(mode, **kw)
+    teacher = ScriptedExecutor(agent["scripted_executor"]) if mode == "distill" else None  # distill's teacher
+    return O3FRunner(venv, agent, log_dir=tmp_path, env_id="O3FGrasp-v0", scripted_executor=teacher)
 
 
 def params(alg):
@@ -56,7 +59,7 @@ def test_each_mode_trains_two_iterations_and_writes_logs_and_checkpoints(env, tm
     ex0, pl0 = params(runner.executor), params(runner.planner)
     summary = runner.learn(total_steps=2 * STEPS * env.num_envs, progress=False)
     assert runner.counters["iteration"] == 2 and runner.counters["env_steps"] == 2 * STEPS * 2
-    executor_learns = mode in ("executor", "joint", "sequential")
+    executor_learns = mode in ("executor", "joint", "sequential", "distill")
     planner_learns = mode in ("planner", "joint", "sequential")
     assert (not torch.equal(params(runner.executor), ex0)) == executor_learns
     assert (not torch.equal(params(runner.planner), pl0)) == planner_learns

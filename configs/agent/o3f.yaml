@@ -80,18 +80,44 @@ planner:
     <<: *planner_model
     distribution_cfg: null
 
-# train.executor=scripted: a pick-and-place oracle instead of the learned executor, for the planner
-# alone (agents/scripted.py; not the paper's method). Distances in m, ours.
+# train.mode=distill (agents/distill.py): the executor's actor imitates the scripted executor below with
+# rsl-rl's Distillation (DAgger: the student acts, the teacher labels every state). Ours throughout.
+distill:
+  teacher_share: [1.0, 0.0] # share of options the teacher drives itself: at the start, after teacher_share_steps
+  teacher_share_steps: 20000  # env steps (all envs) over which that share falls linearly
+  student_std: 0.05         # the student's Gaussian action std while it acts (0.5 mm a step per 0.01); PPO fine-tuning starts from it
+  algorithm:                # rsl-rl Distillation's arguments
+    num_learning_epochs: 4
+    gradient_length: 8      # steps of all envs per gradient step; divides num_steps_per_env x epochs
+    learning_rate: 1.0e-3
+    max_grad_norm: 1.0
+    loss_type: mse
+
+# train.mode=executor from train.executor_checkpoint (e.g. a distilled one): PPO fine-tuning. Ours.
+finetune:
+  critic_warmup_iterations: 20  # the first updates train only the critic: a fresh critic's advantages would wreck the loaded actor
+
+# The scripted pick-and-place executor (agents/scripted.py): the teacher of train.mode=distill and the
+# planner's oracle executor with train.executor=scripted (not the paper's method). Distances in m, ours.
 scripted_executor:
-  grasp_radius: 0.02        # the gripper is "at" the object within this of its centre
-  width_slack: 0.01         # fingers closed on the object: opening below its width + this
-  width_empty: 0.01         # ... and above this (fully closed = missed it)
-  release_radius: 0.015     # object this close to the goal in xy ...
-  release_drop: 0.05        # ... and at most this above it: open and back off
-  align: 0.008              # xy alignment before going straight down
-  hover: 0.06               # approach height above the object's top
-  carry_height: 0.12        # carry height above the table top
+  grasp_radius: 0.015       # the tcp is "at" the object within this of its centre: close
+  pregrasp_margin: 0.012    # fingers opened to the object's extent across them + this before the grasp
+  open_width: 0.08          # the Panda's fingers fully open
+  closing: 0.005            # holding it: fingers this much closer than that opening ...
+  width_empty: 0.01         # ... and further apart than this (fully closed = missed it)
+  finger_joint_range: [-0.01, 0.04]  # ManiSkill's Panda gripper controller (pd_joint_pos, per finger, m)
+  release_xy: 0.006         # the carried object this close to a resting goal in xy ...
+  release_dz: 0.012         # ... and at most this above it: open and back off
+  support_gap: 0.01         # a goal this far above what is under it is in the air: hold it there
+  align: 0.003              # funnel: xy distance at which the tcp may be at the grasp point's height
+  funnel_slope: 8.0         # funnel: height allowed over the grasp point (or goal) per m of xy distance beyond align
+  below: 0.01               # funnel: up to this far below it, move sideways freely ...
+  side_rise: 0.02           # ... and this much further below it, only rise (in between: a linear blend) ...
+  side: 0.02                # ... where more than 2 x this off in xy (ramping from `side`: nearer, rising and centring go together)
+  clearance: 0.04           # travel with the fingers (carry with the object's bottom) this far above every other top
+  hover: 0.06               # backing off: this far up (after a release, or while opening)
+  task_overshoot: 0.03      # the task's own move (lift) aims this far above its goal: tracking sags ~1 cm
   gain: 1.0                 # proportional gain on the position error
-  task_overshoot: 0.03      # the task's own move (lift) aims this far above its goal
-  max_action: 0.4           # at most 4 cm a step: faster jerks shake the cube out of the fingers
+  max_action: 0.6           # at most 6 cm a step commanded with empty fingers (the arm covers ~40 % of it in a step)
+  max_action_held: 0.35     # and 3.5 cm carrying: faster jerks shake the cube out of the fingers
   action_scale: 0.1         # pd_ee_delta_pos: one action unit = 0.1 m

@@ -1,0 +1,106 @@
+"""Executor distillation (train.mode=distill): rsl-rl's Distillation with the scripted teacher.
+
+DAgger, as rsl-rl implements it: the student (the executor's actor, the very network PPO later
+fine-tunes) acts, sampling from its Gaussian; the teacher (agents/scripted.py, reading the
+privileged `teacher` observation group, which no learned model is given) labels every visited
+state; after each rollout, Distillation regresses the student's mean action onto the labels.
+
+beta-DAgger on top (ours): a share of the options is driven by the teacher itself, so early on the
+student sees options completed before its own states dominate. The share falls linearly from
+`teacher_share[0]` to `teacher_share[1]` over `teacher_share_steps` env steps. Who drives is drawn
+per option, so each option's trajectory is one policy's, and the log says how each does
+(`Distill/student_option_success`, `Distill/teacher_option_success`); every step is labelled and
+learned from either way.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import torch
+from torch import nn
+from tensordict import TensorDict
+
+from rsl_rl.algorithms import Distillation
+from rsl_rl.storage import RolloutStorage
+
+from o3f_maniskill.outcome import Outcome
+
+
+class ScriptedTeacher(nn.Module):
+    """A scripted executor with the model interface rsl-rl's Distillation calls on its teacher
+    (call, reset, hidden state): no parameters, no memory."""
+
+    def __init__(self, executor):
+        super().__init__()
+        self.executor = executor
+
+    def forward(self, obs: TensorDict, **_) -> torch.Tensor:
+        return self.executor(obs)
+
+    def reset(self, dones=None, hidden_state=None) -> None:
+        pass
+
+    def get_hidden_state(self):
+        return None
+
+    def detach_hidden_state(self, dones=None) -> None:
+        pass
+
+
+def set_action_std(actor, std: float) -> None:
+    """Set a Gaussian actor's state-independent action std (rsl-rl's scalar or log parameter)."""
+    dist = getattr(actor, "distribution", None)
+    if hasattr(dist, "std_param"):
+        dist.std_param.data.fill_(std)
+    elif hasattr(dist, "log_std_param"):
+        dist.log_std_param.data.fill_(float(torch.tensor(std).log()))
+    else:
+        raise ValueError(f"distill.student_std: the executor's actor has no Gaussian std to set ({type(dist).__name__})")
+
+
+class ExecutorDistillation:
+    """Distillation of `student` (the executor's actor) from `teacher`, with the teacher driving a
+    decaying share of the options; see the module docstring. `cfg`: the agent's `distill` block."""
+
+    def __init__(self, student, teacher, obs: TensorDict, num_envs: int, num_actions: int, num_steps: int,
+                 cfg: dict, device, seed: int = 0, multi_gpu: dict | None = None):
+        lo, hi = cfg["teacher_share"]
+        if not (0 <= hi <= 1 and 0 <= lo <= 1) or int(cfg["teacher_share_steps"]) < 0:
+            raise ValueError(f"distill.teacher_share={cfg['teacher_share']!r} (two shares in [0, 1]) and "
+                             f"teacher_share_steps={cfg['teacher_share_steps']!r} (>= 0)")
+        self.cfg, self.device = cfg, torch.device(device)
+        storage = RolloutStorage("distillation", num_envs, num_steps, obs, [num_actions], str(device))
+        self.alg = Distillation(student, ScriptedTeacher(teacher), storage, device=str(device),
+                                multi_gpu_cfg=multi_gpu, **cfg["algorithm"])
+        self.alg.teacher_loaded = True  # nothing to load: the teacher is a script
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.teacher_drives = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self.student_options: deque = deque(maxlen=200)  # option reached, student-driven options
+        self.teacher_options: deque = deque(maxlen=200)
+
+    def share(self, env_steps: int) -> float:
+        """The teacher's share of newly drawn options after `env_steps` env steps."""
+        (start, end), span = self.cfg["teacher_share"], int(self.cfg["teacher_share_steps"])
+        frac = min(env_steps / span, 1.0) if span > 0 else 1.0
+        return start + (end - start) * frac
+
+    def draw(self, mask: torch.Tensor, env_steps: int) -> None:
+        """Who drives the options beginning in the `mask` envs."""
+        drive = torch.rand(mask.shape[0], generator=self.generator, device=self.device) < self.share(env_steps)
+        self.teacher_drives = torch.where(mask, drive, self.teacher_drives)
+
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        """The actions to step with: the student's sample, or the teacher's label where it drives;
+        both are recorded for the update."""
+        student = self.alg.act(obs)
+        label = self.alg.transition.privileged_actions
+        return torch.where(self.teacher_drives[:, None], label, student)
+
+    def record(self, outcome: Outcome) -> None:
+        """The ended options' results, by who drove them."""
+        over = outcome.option_over
+        for drives, log in ((~self.teacher_drives, self.student_options), (self.teacher_drives, self.teacher_options)):
+            ended = over & drives
+            if ended.any():
+                log.extend(outcome.option_reached[ended].float().tolist())

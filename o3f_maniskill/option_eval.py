@@ -1,0 +1,174 @@
+"""The executor alone on sampled options: `python eval.py env=O3FGrasp-v0 checkpoint=<run | scripted>
+eval.options=300`.
+
+No planner: the executor-training sampler (sampling.py; modes from `eval.option_modes`, else the
+run's O3F config) draws the options on held-out scenes (seeded like the test set, never a training
+seed), and the executor acts deterministically until `eval.options` options have ended. Reported,
+overall and per sampler mode and per goal kind (table spot, stack top, in the air, the task's own
+lift): option success (beta reached), failures by reason (another object displaced, an object
+dropped off the table, the robot hitting the table), time-outs (T_max steps), options cut short by
+their episode ending for another reason (the task completing mid-option), and steps per option.
+`checkpoint=scripted` evaluates the scripted teacher (agents/scripted.py) on the same options.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import torch
+
+from o3f_maniskill.states import TEACHER
+
+RESULTS = ("reached", "displaced", "dropped", "table_collision", "timeout", "cut")
+
+
+def outcome_kinds(outcome) -> list[str | None]:
+    """Per env, how its option ended (one of RESULTS), None where it has not."""
+    kinds = []
+    for e in range(outcome.option_over.shape[0]):
+        if not outcome.option_over[e]:
+            kinds.append(None)
+        elif outcome.option_reached[e]:
+            kinds.append("reached")
+        elif outcome.option_failed[e]:
+            kinds.append("dropped" if outcome.fail_dropped[e] else
+                         "table_collision" if outcome.fail_table_collision[e] else "displaced")
+        else:
+            kinds.append("timeout" if outcome.option_out_of_time[e] else "cut")
+    return kinds
+
+
+def goal_kinds(teacher: torch.Tensor, support_gap: float = 0.01) -> list[str]:
+    """Per env, the kind of its option's goal from the executor observation's teacher group: lift
+    (the task's own move), air (nothing under it), stack (on another object) or table."""
+    s = dict(zip([n for n, _ in TEACHER], teacher.split([k for _, k in TEACHER], dim=1)))
+    lift = s["is_task"][:, 0] > 0.5
+    air = s["goal"][:, 2] - s["half_height"][:, 0] > s["goal_support"][:, 0] + support_gap
+    stack = s["goal_support"][:, 0] > 0
+    return ["lift" if li else "air" if a else "stack" if st else "table"
+            for li, a, st in zip(lift.tolist(), air.tolist(), stack.tolist())]
+
+
+def run_options(venv, act, proposer, num_options: int, progress=None) -> list[dict]:
+    """Step `venv` with `act(obs) -> actions` on `proposer`'s options until `num_options` ended;
+    one record per option: sampler mode, goal kind, result, steps."""
+    from o3f_maniskill.agents.proposers import give_options, start_options
+    from o3f_maniskill.sampling import SAMPLER_MODES
+
+    def labels(obs):
+        modes = [SAMPLER_MODES[int(m)] for m in proposer.sampler.episode_mode]
+        return list(zip(modes, goal_kinds(obs["teacher"])))
+
+    records: list[dict] = []
+    obs = start_options(venv, proposer)
+    current = labels(obs)
+    with torch.inference_mode():
+        while len(records) < num_options:
+            obs, _, over, extras = venv.step(act(obs))
+            outcome = extras["outcome"]
+            for e, kind in enumerate(outcome_kinds(outcome)):
+                if kind is not None and len(records) < num_options:
+                    records.append(dict(mode=current[e][0], goal=current[e][1], result=kind,
+                                        steps=int(outcome.option_length[e])))
+                    if progress is not None:
+                        progress.update(1)
+            if over.any():
+                obs = give_options(venv, proposer, over, outcome.episode_over)
+                fresh = labels(obs)
+                current = [fresh[e] if over[e] else current[e] for e in range(len(current))]
+    return records
+
+
+def summarize_options(records: list[dict]) -> dict:
+    """Rates of each result overall, per sampler mode and per goal kind."""
+    def rates(rows):
+        n = len(rows)
+        counts = Counter(r["result"] for r in rows)
+        out = {f"{k}_rate": counts[k] / n for k in RESULTS} if n else {}
+        out.update(options=n, mean_steps=sum(r["steps"] for r in rows) / n if n else None)
+        return out
+
+    groups = {"mode": defaultdict(list), "goal": defaultdict(list)}
+    for r in records:
+        groups["mode"][r["mode"]].append(r)
+        groups["goal"][r["goal"]].append(r)
+    return dict(overall=rates(records), **{f"by_{k}": {name: rates(rows) for name, rows in sorted(v.items())}
+                                             for k, v in groups.items()})
+
+
+def markdown_options(summary: dict, title: str) -> str:
+    head = "| options | n | reached | displaced | dropped | table coll. | time-out | cut | steps |"
+    lines = [f"### {title}", "", head, "|" + "---|" * 9]
+
+    def row(name, r):
+        cells = [f"{100 * r[f'{k}_rate']:.1f}" for k in RESULTS]
+        return f"| {name} | {r['options']} | " + " | ".join(cells) + f" | {r['mean_steps']:.1f} |"
+
+    lines.append(row("**all**", summary["overall"]))
+    for key in ("by_mode", "by_goal"):
+        for name, r in summary[key].items():
+            lines.append(row(f"{key[3:]}: {name}", r))
+    return "\n".join(lines)
+
+
+def evaluate_options(cfg: dict) -> dict:
+    """eval.py with eval.options=N: see the module docstring. Writes options.json, options.md,
+    options.csv into the out folder."""
+    from tqdm import tqdm
+
+    from o3f_maniskill.agents.launch import resolve_backend
+    from o3f_maniskill.agents.proposers import SampledOptions
+    from o3f_maniskill.agents.scripted import ScriptedExecutor
+    from o3f_maniskill.batched_env import make_vec_env
+    from o3f_maniskill.config import load_o3f_config, load_agent_config
+    from o3f_maniskill.evaluation import TEST_SEED_BASE, SET_STRIDE, load_run, resolve_checkpoints
+    from o3f_maniskill.executor_env import ExecutorVecEnv
+    from o3f_maniskill.tables import to_csv
+
+    env_cfg, ev, seed = cfg["env"], cfg["eval"], cfg["seed"]
+    env_id, n = env_cfg["env_id"], ev["options"]
+    if not isinstance(n, int) or n < 1:
+        raise ValueError(f"eval.options={n!r}: a positive number of options (or null for the task's test set)")
+    tolerance = ev.get("option_tolerance", "train")
+    if tolerance not in ("train", "deploy"):
+        raise ValueError(f"eval.option_tolerance={tolerance!r}; allowed: train, deploy")
+    backend, num_envs, device = resolve_backend(ev)
+    scripted = cfg["checkpoint"] == "scripted"
+    if scripted:
+        agent, o3f = load_agent_config("o3f"), load_o3f_config("cpu" if backend == "cpu" else "default")
+        title, out_dir = "Scripted teacher", Path(ev["out_dir"] or Path("runs") / env_id / "eval" / "scripted")
+    else:
+        (path,) = resolve_checkpoints(cfg["checkpoint"])
+        run = load_run(path, env_id, ev.get("method"), "learned")
+        agent, o3f = run.agent, run.o3f
+        title = f"{run.method} executor ({path.parent.name}/{path.name})"
+        out_dir = Path(ev["out_dir"] or path.parent / "eval" / f"{path.stem}-options-seed{seed}")
+    if ev.get("option_modes"):
+        o3f = dict(o3f, sampler=dict(o3f["sampler"], modes=list(ev["option_modes"])))
+    env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_cfg["task"])
+    try:
+        held_out = TEST_SEED_BASE + seed * SET_STRIDE  # the test set's seed range: no training seed
+        venv = ExecutorVecEnv(env, o3f, seed=held_out, deploy=tolerance == "deploy")
+        if scripted:
+            act = ScriptedExecutor(agent["scripted_executor"]).check(venv)
+        else:
+            from o3f_maniskill.agents.policy import OptionPolicy
+            act = OptionPolicy.load(path, venv).act
+        proposer = SampledOptions.for_env(venv, seed=held_out)
+        print(f"[o3f] executor on sampled options, {env_id}: {title}, {n} options, modes {o3f['sampler']['modes']}, "
+              f"{tolerance} tolerance ({venv.tolerance} m), {num_envs} envs; out {out_dir}")
+        with tqdm(total=n, desc="options", unit="option", disable=not ev.get("progress", True)) as bar:
+            records = run_options(venv, act, proposer, n, progress=bar)
+    finally:
+        env.close()
+    summary = dict(env_id=env_id, executor=title, seed=seed, tolerance=tolerance, tolerance_m=venv.tolerance,
+                   modes=list(o3f["sampler"]["modes"]), **summarize_options(records))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "options.json").write_text(json.dumps(summary, indent=2))
+    (out_dir / "options.csv").write_text(to_csv(records))
+    text = markdown_options(summary, f"{title}: {env_id}, {tolerance} tolerance, seed {seed}")
+    (out_dir / "options.md").write_text(text + "\n")
+    print(text)
+    return dict(summary=summary, out_dir=str(out_dir))

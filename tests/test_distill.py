@@ -1,0 +1,96 @@
+"""train.mode=distill end to end at tiny sizes (CPU workers): rsl-rl's Distillation trains the executor's
+actor from the scripted teacher, logs both policies' option success, checkpoints and resumes; its
+checkpoint starts PPO fine-tuning (train.mode=executor) and is evaluated on sampled options
+(eval.options), as the scripted teacher is (checkpoint=scripted)."""
+
+import json
+import subprocess
+import sys
+
+import torch
+
+from test_train_cli import REPO, TINY, train
+
+from o3f_maniskill.agents.checkpoint import load_checkpoint
+
+
+def _eval(*args):
+    return subprocess.run([sys.executable, str(REPO / "eval.py"), "eval.num_envs=1", "eval.backend=cpu",
+                           "eval.progress=false", "env.task.option_steps=4", *args],
+                          cwd=REPO, text=True, capture_output=True, timeout=600)
+
+
+def _tags(run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run))
+    acc.Reload()
+    return set(acc.Tags()["scalars"])
+
+
+def _check_options(path, n):
+    summary = json.loads(path.read_text())
+    overall = summary["overall"]
+    assert overall["options"] == n
+    total = sum(overall[f"{k}_rate"] for k in ("reached", "displaced", "dropped", "table_collision", "timeout", "cut"))
+    assert abs(total - 1) < 1e-9  # every option ended one way
+    assert sum(v["options"] for v in summary["by_mode"].values()) == n
+    return summary
+
+
+def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
+    run = tmp_path / "distill"
+    proc = train("train.mode=distill", "train.total_steps=16", f"run_dir={run}",
+                 "agent.distill.teacher_share=[0.5,0.5]")
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert "mode distill" in out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["mode"] == "distill" and summary["iterations"] == 2
+    assert "teacher_option_success_last_200" in summary and "student_option_success_last_200" in summary
+    state = load_checkpoint(summary["checkpoint"], "cpu")
+    assert "optimizer_state_dict" in state["distill"] and "actor_state_dict" in state["executor"]
+    std = state["executor"]["actor_state_dict"]["distribution.std_param"]
+    assert torch.allclose(std, torch.full_like(std, 0.05))  # agent.distill.student_std: Distillation never trains it
+    tags = _tags(run)
+    assert {"Loss/behavior", "Distill/teacher_share"} <= tags, tags
+
+    proc = train("train.mode=distill", "train.total_steps=24", f"run_dir={run}", "resume=true",
+                 "agent.distill.teacher_share=[0.5,0.5]")
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert f"resumed from {run}" in out and json.loads((run / "summary.json").read_text())["iterations"] == 3
+
+    # PPO fine-tuning starts from the distilled executor
+    tuned = tmp_path / "tuned"
+    proc = train("train.mode=executor", "train.total_steps=8", f"run_dir={tuned}", f"train.executor_checkpoint={run}")
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert f"executor from {run}" in out
+    before = load_checkpoint(json.loads((run / "summary.json").read_text())["checkpoint"], "cpu")["executor"]
+    after = load_checkpoint(json.loads((tuned / "summary.json").read_text())["checkpoint"], "cpu")
+    # the critic's warm-up (agent.finetune.critic_warmup_iterations): one update, only the critic learned
+    assert after["counters"]["critic_warmup_left"] == 19
+    for key, value in before["actor_state_dict"].items():
+        if "normalizer" not in key:  # the observation statistics keep running
+            assert torch.equal(value, after["executor"]["actor_state_dict"][key]), key
+    assert any(not torch.equal(v, after["executor"]["critic_state_dict"][k])
+               for k, v in before["critic_state_dict"].items())
+
+    # the student alone on sampled options; the scripted teacher on the same ones
+    res = _eval(f"checkpoint={run}", "eval.options=3", f"eval.out_dir={tmp_path / 'student'}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    _check_options(tmp_path / "student" / "options.json", 3)
+    res = _eval("checkpoint=scripted", "eval.options=3", "eval.option_modes=[unblock]",
+                f"eval.out_dir={tmp_path / 'teacher'}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    summary = _check_options(tmp_path / "teacher" / "options.json", 3)
+    assert list(summary["by_mode"]) == ["unblock"] and "Scripted teacher" in res.stdout
+
+
+def test_distill_refuses_what_it_cannot_use():
+    proc = train("train.mode=distill", "train.total_steps=8", "train.executor=scripted")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and "train.mode=distill trains the executor from the scripted teacher" in err, err
+    res = _eval("checkpoint=scripted")
+    assert res.returncode == 2 and "checkpoint=scripted" in res.stderr and "eval.options=N" in res.stderr

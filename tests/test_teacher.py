@@ -1,0 +1,214 @@
+"""The scripted teacher (agents/scripted.py) and what it reads (states.TEACHER), on hand-built states;
+the sampler's unblock mode; the distillation wrapper (agents/distill.py) around rsl-rl's Distillation."""
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from o3f_maniskill.agents.distill import ExecutorDistillation, ScriptedTeacher, set_action_std
+from o3f_maniskill.agents.scripted import CLOSE, OPEN, ScriptedExecutor
+from o3f_maniskill.config import load_agent_config, load_o3f_config
+from o3f_maniskill.options import Option, OptionSpace
+from o3f_maniskill.sampling import OptionSampler
+from o3f_maniskill.states import TEACHER, StateBuilder
+
+CFG = load_agent_config("o3f")["scripted_executor"]
+H = 0.025  # the grasp task's cubes: 5 cm
+
+
+def _quat_z(yaw):
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def _scene(centers, yaws=None, active=None, tcp=(0.0, 0.0, 0.3), fingers=0.04):
+    n = len(centers)
+    yaws = yaws or [0.0] * n
+    return dict(object_centers=torch.tensor([centers], dtype=torch.float32),
+                object_quats=torch.tensor([[_quat_z(y) for y in yaws]]),
+                object_half_sizes=torch.full((1, n, 3), H),
+                object_active=torch.tensor([active or [True] * n]),
+                tcp_pos=torch.tensor([tcp]), qpos=torch.tensor([[0.0] * 7 + [fingers, fingers]]),
+                target_index=torch.tensor([0]), task_goal=torch.tensor([[centers[0][0], centers[0][1], 0.135]]))
+
+
+def _fields(vec):
+    return dict(zip([n for n, _ in TEACHER], vec[0].split([k for _, k in TEACHER])))
+
+
+def test_teacher_fields_heights_under_the_goal_and_the_extent_across_the_fingers():
+    # slot 0 the option object (yawed 45 deg); slot 1 a 2-high stack's top at (0.2, 0, 0.075); slot 2 parked
+    scene = _scene([[0.0, 0.0, H], [0.2, 0.0, 3 * H], [0.3, 0.3, 0.5]], yaws=[math.pi / 4, 0, 0],
+                   active=[True, True, False])
+    on_stack = Option(torch.tensor([0]), torch.tensor([[0.2, 0.01, 5 * H + 0.002]]), torch.tensor([False]))
+    t = _fields(StateBuilder.teacher(scene, on_stack, scene["object_centers"][:, 0]))
+    assert t["clear_top"].item() == pytest.approx(4 * H)  # the stack's top; the parked slot 2 does not count
+    assert t["goal_support"].item() == pytest.approx(4 * H)  # the goal rests on it
+    assert t["grip_extent"].item() == pytest.approx(2 * H * math.sqrt(2), abs=1e-5)  # a cube's diagonal
+    assert t["finger_width"].item() == pytest.approx(0.08)
+    table = Option(torch.tensor([1]), torch.tensor([[-0.2, 0.0, H]]), torch.tensor([False]))
+    t = _fields(StateBuilder.teacher(scene, table, scene["object_centers"][:, 1]))
+    assert t["goal_support"].item() == 0.0 and t["clear_top"].item() == pytest.approx(2 * H)  # slot 0's top
+    assert t["grip_extent"].item() == pytest.approx(2 * H, abs=1e-5)
+
+
+def _teacher_obs(tcp, obj, goal, width, clear_top=0.05, support=0.0, is_task=0.0, extent=2 * H):
+    vec = torch.tensor([[*tcp, *obj, H, *goal, width, is_task, clear_top, support, extent]])
+    return TensorDict(teacher=vec, batch_size=[1])
+
+
+def _target(action, tcp):
+    """Where the teacher heads (before the clamp): tcp + action * action_scale / gain."""
+    return torch.tensor(tcp) + action[0, :3] * CFG["action_scale"] / CFG["gain"]
+
+
+def test_teacher_travels_above_the_others_then_comes_down_a_funnel_and_closes_at_the_object():
+    teacher = ScriptedExecutor(CFG)
+    obj = [0.0, 0.0, H]
+    # 5 cm away, above: heads over the object at the travel height (the others' top 0.05 + clearance)
+    far = teacher(_teacher_obs([0.05, 0.0, 0.12], obj, [0.1, 0.1, H], 0.08))
+    assert torch.allclose(_target(far, [0.05, 0.0, 0.12]), torch.tensor([0.0, 0.0, 0.05 + CFG["clearance"]]),
+                          atol=1e-6)
+    # 1 cm off in xy at the object's height: too low for the funnel, but near: it rises while it centres
+    beside = teacher(_teacher_obs([0.01, 0.0, H], obj, [0.1, 0.1, H], 0.08))
+    assert beside[0, 0] < 0 and beside[0, 2] > 0
+    # 5 cm off in xy and low: straight up first (no sideways sweep through the neighbours)
+    low = teacher(_teacher_obs([0.05, 0.0, H], obj, [0.1, 0.1, H], 0.08))
+    assert low[0, 0] == pytest.approx(0, abs=1e-6) and low[0, 2] > 0
+    # centred above it: straight down, fingers pre-opened to its width + margin
+    above = teacher(_teacher_obs([0.001, 0.0, 0.1], obj, [0.1, 0.1, H], 0.08))
+    assert above[0, 2] < 0 and abs(above[0, 0]) < 0.02
+    pre = 2 * H + CFG["pregrasp_margin"]
+    lo, hi = CFG["finger_joint_range"]
+    assert above[0, 3].item() == pytest.approx(2 * (pre / 2 - lo) / (hi - lo) - 1)
+    # at the grasp point: close
+    at = teacher(_teacher_obs([0.0, 0.0, H + 0.005], obj, [0.1, 0.1, H], 0.08))
+    assert at[0, 3].item() == CLOSE
+
+
+def test_teacher_carries_the_held_object_and_releases_on_a_resting_goal_but_holds_in_the_air():
+    teacher = ScriptedExecutor(CFG)
+    held_w = 2 * H  # fingers closed on the cube
+    # holding it over its goal at carry height: down the funnel onto the goal, still closed
+    carry = teacher(_teacher_obs([0.1, 0.1, 0.15], [0.1, 0.1, 0.14], [0.1, 0.1, H], held_w))
+    assert carry[0, 2] < 0 and carry[0, 3].item() == CLOSE
+    # holding it, off to the side and low: up first, with the object's bottom above the others' tops
+    lift = teacher(_teacher_obs([0.0, 0.0, H + 0.005], [0.0, 0.0, H], [0.2, 0.0, H], held_w))
+    assert lift[0, 2] > 0 and lift[0, 0] == pytest.approx(0, abs=1e-6) and lift[0, 3].item() == CLOSE
+    # at a resting goal: open and back off upwards
+    placed = teacher(_teacher_obs([0.1, 0.1, H + 0.006], [0.1, 0.1, H + 0.005], [0.1, 0.1, H], held_w))
+    assert placed[0, 3].item() == OPEN and placed[0, 2] > 0
+    # the same place in the air (nothing under the goal): held there
+    air_goal = [0.1, 0.1, 0.2]
+    hold = teacher(_teacher_obs([0.1, 0.1, 0.201], [0.1, 0.1, 0.2], air_goal, held_w))
+    assert hold[0, 3].item() == CLOSE
+    # the task's own lift: held too, aimed task_overshoot above its goal
+    task = teacher(_teacher_obs([0.0, 0.0, 0.135], [0.0, 0.0, 0.135], [0.0, 0.0, 0.135], held_w, is_task=1.0))
+    assert task[0, 3].item() == CLOSE and task[0, 2] > 0
+
+
+def test_teacher_opens_before_it_leaves_a_previous_object():
+    teacher = ScriptedExecutor(CFG)
+    # fingers closed (on the last option's cube), the new object far away: open, rise, no sideways move
+    a = teacher(_teacher_obs([0.0, 0.0, 0.03], [0.2, 0.0, H], [0.1, 0.1, H], 2 * H))
+    assert a[0, 3] > 0 and a[0, 0] == pytest.approx(0, abs=1e-6) and a[0, 2] > 0
+
+
+def _sampler(modes, b=1):
+    cfg = dict(load_o3f_config()["sampler"], modes=modes, in_air_probability=0.0)
+    space = OptionSpace(torch.tensor([-0.35, -0.35, 0.0]), torch.tensor([0.15, 0.35, 0.34]))
+    s = OptionSampler(cfg, space, b, "cpu", seed=0)
+    s.new_episodes(torch.ones(b, dtype=torch.bool))
+    return s
+
+
+def test_unblock_moves_blockers_highest_free_first_then_lifts_the_target():
+    reach_x, reach_y = load_o3f_config()["sampler"]["finger_clearance"]
+    # target (0) with a cube on top (1); a cube beside it along y within the fingers' reach (2); one along x
+    # just outside the x reach (3); one far away (4)
+    centers = [[-0.1, 0.0, H], [-0.1, 0.0, 3 * H], [-0.1, 2 * H + reach_y - 0.005, H],
+               [-0.1 + 2 * H + reach_x + 0.005, 0.0, H], [0.1, 0.25, H]]
+    scene = _scene(centers)
+    s = _sampler(["unblock"])
+    everyone = torch.ones(1, dtype=torch.bool)
+    first = s.sample(scene, everyone)
+    assert int(first.object_index) == 1 and not bool(first.is_task)  # the top cube, the highest blocker
+    scene["object_active"][0, 1] = False  # it is gone: next the side cube
+    second = s.sample(scene, everyone)
+    assert int(second.object_index) == 2 and not bool(second.is_task)
+    scene["object_active"][0, 2] = False  # nothing in the way (cube 3 is outside the reach): the lift
+    third = s.sample(scene, everyone)
+    assert int(third.object_index) == 0 and bool(third.is_task)
+    assert torch.allclose(third.goal, scene["task_goal"])
+
+
+def test_unblock_without_a_target_dismantles():
+    scene = _scene([[-0.1, 0.0, H], [-0.1, 0.0, 3 * H], [0.1, 0.2, H]])
+    scene["target_index"] = torch.tensor([-1])  # the collect task: no target
+    option = _sampler(["unblock"]).sample(scene, torch.ones(1, dtype=torch.bool))
+    assert int(option.object_index) == 1 and not bool(option.is_task)  # the highest object
+
+
+# ---------------------------------------------------------------------- distillation
+class _Fixed:
+    """A stand-in teacher: always the same action."""
+
+    def __init__(self, action):
+        self.action = torch.tensor(action)
+
+    def __call__(self, obs):
+        return self.action.expand(obs.batch_size[0], -1).clone()
+
+
+def _distill(share=(1.0, 0.0), steps=100, num_envs=4, num_steps=8):
+    from rsl_rl.models import MLPModel
+
+    obs = TensorDict(policy=torch.randn(num_envs, 5), teacher=torch.zeros(num_envs, 1), batch_size=[num_envs])
+    student = MLPModel(obs, {"actor": ["policy"]}, "actor", 4, hidden_dims=[32],
+                       distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0})
+    cfg = dict(teacher_share=list(share), teacher_share_steps=steps, student_std=0.05,
+               algorithm=dict(num_learning_epochs=4, gradient_length=8, learning_rate=3e-3, loss_type="mse"))
+    d = ExecutorDistillation(student, _Fixed([0.5, -0.5, 0.2, 1.0]), obs, num_envs, 4, num_steps, cfg, "cpu", seed=1)
+    return d, obs, student
+
+
+def test_teacher_share_falls_linearly_and_options_are_drawn_per_env():
+    d, _, _ = _distill(share=(1.0, 0.2), steps=100)
+    assert d.share(0) == 1.0 and d.share(50) == pytest.approx(0.6) and d.share(1000) == pytest.approx(0.2)
+    d.draw(torch.ones(4, dtype=torch.bool), 0)
+    assert d.teacher_drives.all()  # share 1: the teacher drives every new option
+    d.cfg["teacher_share"] = [0.0, 0.0]
+    d.draw(torch.tensor([True, False, True, False]), 0)
+    assert d.teacher_drives.tolist() == [False, True, False, True]  # only the drawn envs change
+    with pytest.raises(ValueError, match="teacher_share"):
+        _distill(share=(1.5, 0.0))
+
+
+def test_distillation_acts_as_drawn_and_regresses_the_student_onto_the_teacher():
+    d, obs, student = _distill()
+    d.teacher_drives = torch.tensor([True, True, False, False])
+    set_action_std(student, 0.05)
+    actions = d.act(obs)
+    label = torch.tensor([0.5, -0.5, 0.2, 1.0])
+    assert torch.equal(actions[0], label) and torch.equal(actions[1], label)
+    assert not torch.allclose(actions[2], label, atol=0.05)  # an untrained student's own sample
+    d.alg.transition.clear()
+    losses = []
+    for _ in range(25):  # rollouts of num_steps steps, then rsl-rl's update
+        for _ in range(8):
+            d.alg.act(obs)
+            d.alg.process_env_step(obs, torch.zeros(4), torch.zeros(4), {})
+        losses.append(d.alg.update()["behavior"])
+    assert losses[-1] < 0.02 * losses[0]
+    mean = student(obs)
+    assert torch.allclose(mean, label.expand(4, -1), atol=0.1)
+
+
+def test_scripted_teacher_has_the_model_interface_distillation_calls():
+    teacher = ScriptedTeacher(_Fixed([0.0, 0.0, 0.0, 1.0]))
+    obs = TensorDict(teacher=torch.zeros(3, 1), batch_size=[3])
+    assert teacher(obs).shape == (3, 4)
+    teacher.reset(torch.zeros(3))
+    teacher.reset(hidden_state=None)
+    assert teacher.get_hidden_state() is None and list(teacher.parameters()) == []
