@@ -7,7 +7,8 @@ state; after each rollout, Distillation regresses the student's mean action onto
 
 beta-DAgger on top (ours): a share of the options is driven by the teacher itself, so early on the
 student sees options completed before its own states dominate. The share falls linearly from
-`teacher_share[0]` to `teacher_share[1]` over `teacher_share_steps` env steps. Who drives is drawn
+`teacher_share[0]` to `teacher_share[1]` over `teacher_share_iterations` iterations (so the schedule
+means the same for 2 CPU envs and 2048 GPU envs). Who drives is drawn
 per option, so each option's trajectory is one policy's, and the log says how each does
 (`Distill/student_option_success`, `Distill/teacher_option_success`); every step is labelled and
 learned from either way.
@@ -50,6 +51,8 @@ class ScriptedTeacher(nn.Module):
 
 def set_action_std(actor, std: float) -> None:
     """Set a Gaussian actor's state-independent action std (rsl-rl's scalar or log parameter)."""
+    if not std > 0:
+        raise ValueError(f"distill.student_std={std!r}: the student's action std, a positive number")
     dist = getattr(actor, "distribution", None)
     if hasattr(dist, "std_param"):
         dist.std_param.data.fill_(std)
@@ -66,9 +69,9 @@ class ExecutorDistillation:
     def __init__(self, student, teacher, obs: TensorDict, num_envs: int, num_actions: int, num_steps: int,
                  cfg: dict, device, seed: int = 0, multi_gpu: dict | None = None):
         lo, hi = cfg["teacher_share"]
-        if not (0 <= hi <= 1 and 0 <= lo <= 1) or int(cfg["teacher_share_steps"]) < 0:
+        if not (0 <= hi <= 1 and 0 <= lo <= 1) or int(cfg["teacher_share_iterations"]) < 0:
             raise ValueError(f"distill.teacher_share={cfg['teacher_share']!r} (two shares in [0, 1]) and "
-                             f"teacher_share_steps={cfg['teacher_share_steps']!r} (>= 0)")
+                             f"teacher_share_iterations={cfg['teacher_share_iterations']!r} (>= 0)")
         self.cfg, self.device = cfg, torch.device(device)
         storage = RolloutStorage("distillation", num_envs, num_steps, obs, [num_actions], str(device))
         self.alg = Distillation(student, ScriptedTeacher(teacher), storage, device=str(device),
@@ -79,15 +82,15 @@ class ExecutorDistillation:
         self.student_options: deque = deque(maxlen=200)  # option reached, student-driven options
         self.teacher_options: deque = deque(maxlen=200)
 
-    def share(self, env_steps: int) -> float:
-        """The teacher's share of newly drawn options after `env_steps` env steps."""
-        (start, end), span = self.cfg["teacher_share"], int(self.cfg["teacher_share_steps"])
-        frac = min(env_steps / span, 1.0) if span > 0 else 1.0
+    def share(self, iteration: int) -> float:
+        """The teacher's share of the options drawn in iteration `iteration` (0 = the first)."""
+        (start, end), span = self.cfg["teacher_share"], int(self.cfg["teacher_share_iterations"])
+        frac = min(iteration / span, 1.0) if span > 0 else 1.0
         return start + (end - start) * frac
 
-    def draw(self, mask: torch.Tensor, env_steps: int) -> None:
+    def draw(self, mask: torch.Tensor, iteration: int) -> None:
         """Who drives the options beginning in the `mask` envs."""
-        drive = torch.rand(mask.shape[0], generator=self.generator, device=self.device) < self.share(env_steps)
+        drive = torch.rand(mask.shape[0], generator=self.generator, device=self.device) < self.share(iteration)
         self.teacher_drives = torch.where(mask, drive, self.teacher_drives)
 
     def act(self, obs: TensorDict) -> torch.Tensor:

@@ -43,7 +43,7 @@ from o3f_maniskill.rewards import decision_reward
 
 class O3FRunner(PPORunner):
     """Trains the option policy; see the module docstring. `scripted_executor`: an oracle executor
-    acting on the executor observations (planner mode only)."""
+    acting on the executor observations (planner mode), or the teacher (distill mode)."""
 
     def __init__(self, venv, cfg: dict, log_dir: str | Path | None = None, device="cpu", env_id: str = "",
                  scripted_executor=None, ranks=None, seed: int | None = None):
@@ -60,7 +60,9 @@ class O3FRunner(PPORunner):
                 raise ValueError(f"agent planner.{key}={p_cfg[key]!r}: a positive int")
         self.scripted_executor = scripted_executor if self.mode == "planner" else None
         self.decisions_per_update, self.buffer_rows = int(p_cfg["decisions_per_update"]), int(p_cfg["buffer_rows_per_env"])
-        self.sampled = SampledOptions.for_env(venv, venv.seed if seed is None else seed)
+        # distillation draws from its own sampler modes (the planner-like `unblock` among them)
+        modes = cfg["distill"]["sampler_modes"] if self.mode == "distill" else None
+        self.sampled = SampledOptions.for_env(venv, venv.seed if seed is None else seed, modes=modes)
         # the envs begin with sampled options, whose observations the executor is built from; the first
         # iteration then begins the stage's own (the planner's, or the sampler's afresh)
         exec_obs = start_options(venv, self.sampled)
@@ -72,6 +74,7 @@ class O3FRunner(PPORunner):
             self.distill = ExecutorDistillation(self.executor.actor, scripted_executor, exec_obs, venv.num_envs,
                                                 venv.num_actions, self.num_steps, d_cfg, device,
                                                 seed=venv.seed if seed is None else seed, multi_gpu=self.multi_gpu)
+            self.executor.storage = None  # PPO's rollout storage goes unused: Distillation has its own
         p_obs = venv.planner_observations()
         one = p_obs[torch.zeros(self.decisions_per_update, dtype=torch.long, device=p_obs.device)]
         self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
@@ -102,7 +105,7 @@ class O3FRunner(PPORunner):
             self.proposer = proposer
             obs = start_options(self.venv, proposer)
             if self.distill is not None:
-                self.distill.draw(torch.ones_like(self.distill.teacher_drives), self.counters["env_steps"])
+                self.distill.draw(torch.ones_like(self.distill.teacher_drives), self.counters["iteration"])
             return obs
         return self.venv.get_observations()
 
@@ -120,7 +123,7 @@ class O3FRunner(PPORunner):
             self.distill.record(outcome)
         obs = give_options(self.venv, self.proposer, over, outcome.episode_over)
         if self.distill is not None:
-            self.distill.draw(over, self.counters["env_steps"])
+            self.distill.draw(over, self.counters["iteration"])
         if self.proposer is self.sampled:
             extras["log"].update(self.sampled.log(over))
         elif self.recording:
@@ -175,7 +178,7 @@ class O3FRunner(PPORunner):
         if self.distill is not None:
             row.update(student_option_success=_mean(self.distill.student_options),
                        teacher_option_success=_mean(self.distill.teacher_options),
-                       teacher_share=self.distill.share(c["env_steps"]))
+                       teacher_share=self.distill.share(c["iteration"] - 1))  # this iteration's
         row.update({f"planner_{k}": v for k, v in (planner_losses or {}).items()})
         self.log_iteration(row, losses, collect, learn)
         if self.writer is not None:
@@ -191,18 +194,20 @@ class O3FRunner(PPORunner):
         """PPO fine-tuning a loaded executor: for its first `finetune.critic_warmup_iterations`
         updates only the critic learns (the actor's parameters frozen), so that an untrained
         critic's advantages cannot wreck the policy it was loaded with."""
-        warm = self.counters.get("critic_warmup_left", 0) > 0
-        actor = list(self.executor.actor.parameters())
-        wanted = [p.requires_grad for p in actor]
+        warm = self.counters.get("critic_warmup_left", 0) > 0  # absent: no loaded executor to protect
+        actor = self.executor.actor
+        wanted = [p.requires_grad for p in actor.parameters()]
         if warm:
-            for p in actor:
+            for p in actor.parameters():
                 p.requires_grad_(False)
+            actor.eval()  # BatchNorm statistics and the observation normaliser stay as loaded too
         try:
             yield
         finally:
-            for p, w in zip(actor, wanted):
+            for p, w in zip(actor.parameters(), wanted):
                 p.requires_grad_(w)
             if warm:
+                actor.train()
                 self.counters["critic_warmup_left"] -= 1
 
     @property
@@ -289,7 +294,7 @@ class O3FRunner(PPORunner):
                         ["num_actions", "option_dim", "executor_obs", "executor_model"])
         self.load_state_dict(state, Path(path), policies=("executor",))
         if self.mode == "executor":  # PPO fine-tunes it: the critic warms up first
-            self.counters["critic_warmup_left"] = int(self.cfg.get("finetune", {}).get("critic_warmup_iterations", 0))
+            self.counters["critic_warmup_left"] = int(self.cfg["finetune"]["critic_warmup_iterations"])
         return state
 
     def summary_fields(self, elapsed: float, steps: int) -> dict:

@@ -31,9 +31,11 @@ class SampledOptions:
         self.options_per_episode = int(sampler.cfg["options_per_episode"])
 
     @classmethod
-    def for_env(cls, venv, seed: int = 0) -> "SampledOptions":
-        """A sampler over `venv`'s workspace from its O3F config's `sampler` block."""
-        return cls(OptionSampler(venv.cfg["sampler"], venv.option_space, venv.num_envs, venv.device, seed))
+    def for_env(cls, venv, seed: int = 0, modes: list | None = None) -> "SampledOptions":
+        """A sampler over `venv`'s workspace from its O3F config's `sampler` block (`modes`: other
+        modes than the block's)."""
+        cfg = dict(venv.cfg["sampler"], modes=list(modes)) if modes else venv.cfg["sampler"]
+        return cls(OptionSampler(cfg, venv.option_space, venv.num_envs, venv.device, seed))
 
     def propose(self, scene: dict, mask: torch.Tensor, new_episode: torch.Tensor) -> Option:
         self.sampler.new_episodes(new_episode)

@@ -17,7 +17,8 @@ Not holding the object (fingers apart, or on another object):
 Holding it: the same funnel over the goal for the object (carried above every other object's top),
 then, for a goal resting on something (the table, a stack top), open once the object is within
 `release_radius` of the goal and back off upwards; an in-air goal (nothing under it) and the task's
-own move (lift) are held there.
+own move (lift) are held there. (Release: within `release_xy` of the goal in xy and at most
+`release_dz` above it.)
 
 The commands are continuous in the state except at the grasp / release switches, so a student's
 small errors change its behaviour only a little. `train.executor=scripted` selects it as the
@@ -38,15 +39,24 @@ OPEN, CLOSE = 1.0, -1.0  # pd_ee_delta_pos gripper command
 class ScriptedExecutor:
     """`actions = ScriptedExecutor(cfg)(obs)`: (B, 4) pd_ee_delta_pos actions from executor observations."""
 
+    KEYS = ("grasp_radius", "pregrasp_margin", "open_width", "closing", "width_empty", "finger_joint_range",
+            "release_xy", "release_dz", "support_gap", "align", "funnel_slope", "below", "side_rise", "side",
+            "clearance", "hover", "task_overshoot", "gain", "max_action", "max_action_held", "action_scale")
+
     def __init__(self, cfg: dict):
+        missing = [k for k in self.KEYS if k not in cfg]
+        if missing:
+            raise ValueError(f"scripted_executor config lacks {missing} (an older run's config.yaml?); the keys are "
+                             "in configs/agent/o3f.yaml: evaluate that run with eval.executor=learned, or retrain")
         self.cfg = cfg
 
     def check(self, venv) -> "ScriptedExecutor":
         """Refuse envs it cannot drive: it writes a Panda's 4-D pd_ee_delta_pos actions."""
         robot = venv.env.task_cfg.get("robot_uids")
         if robot != "panda" or venv.num_actions != 4:
-            raise ValueError(f"the scripted executor drives a Panda with pd_ee_delta_pos (4-D actions); "
-                             f"{venv.env.env_id} has {robot!r} with {venv.num_actions}-D actions: use the learned executor")
+            raise ValueError(f"the scripted executor (the planner's oracle, train.mode=distill's teacher) drives a Panda "
+                             f"with pd_ee_delta_pos (4-D actions); {venv.env.env_id} has {robot!r} with "
+                             f"{venv.num_actions}-D actions")
         return self
 
     def __call__(self, obs: TensorDict) -> torch.Tensor:
@@ -96,11 +106,12 @@ class ScriptedExecutor:
     def _funnel(self, point: torch.Tensor, dest: torch.Tensor, ceiling: torch.Tensor) -> torch.Tensor:
         """Where `point` should head for `dest`: above it at a height (over dest) of slope x (xy distance
         - align), within [0, ceiling]. Below that height and off to the side it rises first: its xy
-        step is scaled by clamp(1 - (deficit - below) / side_rise, 0, 1) (full at most `below`
-        under the funnel, none `below + side_rise` under it), times a ramp from 1 at `side` (m) xy
-        distance to 0 at twice that; so the commands stay continuous in the state (a student's small
-        errors change them only a little), open fingers never sweep sideways low through neighbours,
-        and near the object it centres while it rises (the arm drifts sideways when it only rises)."""
+        step is scaled by 1 - low x aside, low = clamp((deficit - below) / side_rise, 0, 1) (0 at
+        most `below` under the funnel, 1 from `below + side_rise` under it), aside = clamp((xy -
+        side) / side, 0, 1) (0 within `side` in xy, 1 from twice that); so the commands stay
+        continuous in the state (a student's small errors change them only a little), open fingers
+        never sweep sideways low through neighbours, and near the object it centres while it rises
+        (the arm drifts sideways when it only rises)."""
         c = self.cfg
         xy = (point[:, :2] - dest[:, :2]).norm(dim=1)
         height = ((xy - c["align"]) * c["funnel_slope"]).clamp(min=0)

@@ -3,7 +3,9 @@ eval.options=300`.
 
 No planner: the executor-training sampler (sampling.py; modes from `eval.option_modes`, else the
 run's O3F config) draws the options on held-out scenes (seeded like the test set, never a training
-seed), and the executor acts deterministically until `eval.options` options have ended. Reported,
+seed), and the executor acts deterministically; each env's first ceil(N / envs) options count (so
+N rounded up to a multiple of the env count: counting the first N to end anywhere would favour
+the quick ones). Reported,
 overall and per sampler mode and per goal kind (table spot, stack top, in the air, the task's own
 lift): option success (beta reached), failures by reason (another object displaced, an object
 dropped off the table, the robot hitting the table), time-outs (T_max steps), options cut short by
@@ -40,37 +42,42 @@ def outcome_kinds(outcome) -> list[str | None]:
     return kinds
 
 
-def goal_kinds(teacher: torch.Tensor, support_gap: float = 0.01) -> list[str]:
+def goal_kinds(teacher: torch.Tensor, support_gap: float) -> list[str]:
     """Per env, the kind of its option's goal from the executor observation's teacher group: lift
-    (the task's own move), air (nothing under it), stack (on another object) or table."""
+    (the task's own move), air (more than `support_gap` above what is under it), stack (resting on
+    another object's top) or table."""
     s = dict(zip([n for n, _ in TEACHER], teacher.split([k for _, k in TEACHER], dim=1)))
     lift = s["is_task"][:, 0] > 0.5
-    air = s["goal"][:, 2] - s["half_height"][:, 0] > s["goal_support"][:, 0] + support_gap
-    stack = s["goal_support"][:, 0] > 0
+    bottom, support = s["goal"][:, 2] - s["half_height"][:, 0], s["goal_support"][:, 0]
+    air = bottom > support + support_gap
+    stack = (support > 0) & ((bottom - support).abs() <= support_gap)
     return ["lift" if li else "air" if a else "stack" if st else "table"
             for li, a, st in zip(lift.tolist(), air.tolist(), stack.tolist())]
 
 
-def run_options(venv, act, proposer, num_options: int, progress=None) -> list[dict]:
-    """Step `venv` with `act(obs) -> actions` on `proposer`'s options until `num_options` ended;
-    one record per option: sampler mode, goal kind, result, steps."""
+def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=None) -> list[dict]:
+    """Step `venv` with `act(obs) -> actions` on `proposer`'s options until every env has ended
+    `per_env` options; one record per option (env, sampler mode, goal kind, result, steps), each
+    env's first `per_env`."""
     from o3f_maniskill.agents.proposers import give_options, start_options
     from o3f_maniskill.sampling import SAMPLER_MODES
 
     def labels(obs):
         modes = [SAMPLER_MODES[int(m)] for m in proposer.sampler.episode_mode]
-        return list(zip(modes, goal_kinds(obs["teacher"])))
+        return list(zip(modes, goal_kinds(obs["teacher"], support_gap)))
 
     records: list[dict] = []
+    counted = [0] * venv.num_envs
     obs = start_options(venv, proposer)
     current = labels(obs)
     with torch.inference_mode():
-        while len(records) < num_options:
+        while min(counted) < per_env:
             obs, _, over, extras = venv.step(act(obs))
             outcome = extras["outcome"]
             for e, kind in enumerate(outcome_kinds(outcome)):
-                if kind is not None and len(records) < num_options:
-                    records.append(dict(mode=current[e][0], goal=current[e][1], result=kind,
+                if kind is not None and counted[e] < per_env:
+                    counted[e] += 1
+                    records.append(dict(env=e, mode=current[e][0], goal=current[e][1], result=kind,
                                         steps=int(outcome.option_length[e])))
                     if progress is not None:
                         progress.update(1)
@@ -123,7 +130,7 @@ def evaluate_options(cfg: dict) -> dict:
     from o3f_maniskill.agents.scripted import ScriptedExecutor
     from o3f_maniskill.batched_env import make_vec_env
     from o3f_maniskill.config import load_o3f_config, load_agent_config
-    from o3f_maniskill.evaluation import TEST_SEED_BASE, SET_STRIDE, load_run, resolve_checkpoints
+    from o3f_maniskill.evaluation import TEST_SEED_BASE, SET_STRIDE, env_kwargs, load_run, resolve_checkpoints
     from o3f_maniskill.executor_env import ExecutorVecEnv
     from o3f_maniskill.tables import to_csv
 
@@ -131,23 +138,34 @@ def evaluate_options(cfg: dict) -> dict:
     env_id, n = env_cfg["env_id"], ev["options"]
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"eval.options={n!r}: a positive number of options (or null for the task's test set)")
-    tolerance = ev.get("option_tolerance", "train")
+    tolerance = ev["option_tolerance"]
     if tolerance not in ("train", "deploy"):
         raise ValueError(f"eval.option_tolerance={tolerance!r}; allowed: train, deploy")
     backend, num_envs, device = resolve_backend(ev)
+    num_envs = min(num_envs, n)
+    per_env = -(-n // num_envs)
     scripted = cfg["checkpoint"] == "scripted"
     if scripted:
         agent, o3f = load_agent_config("o3f"), load_o3f_config("cpu" if backend == "cpu" else "default")
         title, out_dir = "Scripted teacher", Path(ev["out_dir"] or Path("runs") / env_id / "eval" / "scripted")
+        kwargs = dict(env_cfg["task"])
     else:
-        (path,) = resolve_checkpoints(cfg["checkpoint"])
+        paths = resolve_checkpoints(cfg["checkpoint"])
+        if len(paths) != 1:
+            raise ValueError(f"eval.options evaluates one executor: checkpoint={cfg['checkpoint']!r} names {len(paths)}")
+        path = paths[0]
         run = load_run(path, env_id, ev.get("method"), "learned")
+        if run.agent["mode"] in ("flat", "vpg") or run.executor == "scripted":
+            raise ValueError(f"checkpoint {str(path)!r} (mode {run.agent['mode']}, executor {run.executor}) has no "
+                             "learned option executor: eval.options wants an O3F run with a learned executor, "
+                             "or checkpoint=scripted")
         agent, o3f = run.agent, run.o3f
         title = f"{run.method} executor ({path.parent.name}/{path.name})"
         out_dir = Path(ev["out_dir"] or path.parent / "eval" / f"{path.stem}-options-seed{seed}")
-    if ev.get("option_modes"):
+        kwargs = env_kwargs(env_cfg, run, o3f["rewards"]["executor"]["variant"] == "authors")
+    if ev["option_modes"]:
         o3f = dict(o3f, sampler=dict(o3f["sampler"], modes=list(ev["option_modes"])))
-    env = make_vec_env(env_id, num_envs, backend=backend, device=device, **env_cfg["task"])
+    env = make_vec_env(env_id, num_envs, backend=backend, device=device, **kwargs)
     try:
         held_out = TEST_SEED_BASE + seed * SET_STRIDE  # the test set's seed range: no training seed
         venv = ExecutorVecEnv(env, o3f, seed=held_out, deploy=tolerance == "deploy")
@@ -157,10 +175,12 @@ def evaluate_options(cfg: dict) -> dict:
             from o3f_maniskill.agents.policy import OptionPolicy
             act = OptionPolicy.load(path, venv).act
         proposer = SampledOptions.for_env(venv, seed=held_out)
-        print(f"[o3f] executor on sampled options, {env_id}: {title}, {n} options, modes {o3f['sampler']['modes']}, "
-              f"{tolerance} tolerance ({venv.tolerance} m), {num_envs} envs; out {out_dir}")
-        with tqdm(total=n, desc="options", unit="option", disable=not ev.get("progress", True)) as bar:
-            records = run_options(venv, act, proposer, n, progress=bar)
+        print(f"[o3f] executor on sampled options, {env_id}: {title}, {per_env * num_envs} options ({per_env} per "
+              f"env), modes {o3f['sampler']['modes']}, {tolerance} tolerance ({venv.tolerance} m), {num_envs} envs; "
+              f"out {out_dir}")
+        with tqdm(total=per_env * num_envs, desc="options", unit="option", disable=not ev["progress"]) as bar:
+            records = run_options(venv, act, proposer, per_env, load_agent_config("o3f")["scripted_executor"]["support_gap"],
+                                  progress=bar)
     finally:
         env.close()
     summary = dict(env_id=env_id, executor=title, seed=seed, tolerance=tolerance, tolerance_m=venv.tolerance,

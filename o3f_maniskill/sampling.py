@@ -78,7 +78,7 @@ class OptionSampler:
         stack_goal[:, 2] = tops[rows, highest] + half[rows, free_obj.clamp(min=0)] + 0.002
         # unblock: the target's own lift once nothing blocks it, before that its highest (free) blocker's move
         unblock = mode == SAMPLER_MODES.index("unblock")
-        target_index = obs.get("target_index", torch.full((b,), -1, device=self.device))  # -1: no target
+        target_index = obs["target_index"]  # -1: the task has no target (collecting)
         target = target_index.clamp(min=0)
         blockers = self._blockers(centers, active, half, target) & (target_index >= 0)[:, None]
         lift = unblock & (target_index >= 0) & ~blockers.any(dim=1) & active[rows, target]
@@ -94,7 +94,7 @@ class OptionSampler:
         goal = torch.where(stack[:, None], stack_goal, spot)
         goal[:, 2] = torch.where(stack, goal[:, 2], half[rows, obj])
         if lift.any():
-            goal = torch.where(lift[:, None], obs["task_goal"].nan_to_num(), goal)
+            goal = torch.where(lift[:, None], obs["task_goal"], goal)
 
         # the episode's last option may go in the air (table-spot goals only: a stack goal's height is set)
         last = self.options_done >= self.cfg["options_per_episode"] - 1
@@ -134,16 +134,22 @@ class OptionSampler:
 
     def _blockers(self, centers, active, half, target) -> torch.Tensor:
         """(B, N) the active objects in the way of a top-down grasp of `target` (B,): resting on it,
-        or within `finger_clearance` = [along x, along y] (m, beyond both objects' half sizes) of it
-        below its top, where the fingers (closing along world y) go down."""
+        or where a finger goes down beside it. The fingers close along world y, each
+        `finger_clearance[0]` (m) to either side of the target's centre in x and reaching
+        `finger_clearance[1]` past its faces in y: an object j is in the way if
+        |dx| < h_j + clearance_x and |dy| < h_t + h_j + clearance_y, and it stands beside the target
+        (its top above the target's bottom, and not under the target)."""
         b, n = active.shape
         rows = torch.arange(b, device=self.device)
-        on = self._covered_by(centers, active, half)[rows, target]  # (B, N): j rests on the target
-        d = (centers - centers[rows, target][:, None]).abs()  # (B, N, 3)
+        covered_by = self._covered_by(centers, active, half)  # (B, i, j): j rests on i
+        on = covered_by[rows, target]  # (B, N): j rests on the target
+        under = covered_by[rows, :, target]  # (B, N): the target rests on j
+        c_t = centers[rows, target][:, None]
+        d = (centers - c_t).abs()  # (B, N, 3)
         reach_x, reach_y = self.cfg["finger_clearance"]
         h_t = half[rows, target][:, None]
-        beside = ((d[..., 0] < h_t + half + reach_x) & (d[..., 1] < h_t + half + reach_y)
-                  & (centers[..., 2] - half < centers[rows, target][:, None, 2] + h_t))
+        beside = ((d[..., 0] < half + reach_x) & (d[..., 1] < h_t + half + reach_y)
+                  & (centers[..., 2] + half > c_t[..., 2] - h_t) & ~under)
         others = torch.arange(n, device=self.device)[None] != target[:, None]
         return (on | beside) & active & others
 

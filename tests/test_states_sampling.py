@@ -122,7 +122,7 @@ def test_nearby_mode_puts_table_goals_at_the_configured_distance_and_direction()
     centers = torch.zeros(b, 2, 3)
     centers[:, 0] = torch.tensor([-0.20, 0.0, 0.025])  # one free cube mid-table; slot 1 inactive
     obs = dict(object_centers=centers, object_active=torch.tensor([[True, False]]).expand(b, -1),
-               object_half_sizes=torch.full((b, 2, 3), 0.025))
+               object_half_sizes=torch.full((b, 2, 3), 0.025), target_index=torch.zeros(b, dtype=torch.long))
     everyone = torch.ones(b, dtype=torch.bool)
     sampler.new_episodes(everyone)
     opt = sampler.sample(obs, everyone)

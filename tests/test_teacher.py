@@ -143,6 +143,18 @@ def test_unblock_moves_blockers_highest_free_first_then_lifts_the_target():
     assert torch.allclose(third.goal, scene["task_goal"])
 
 
+def test_unblock_leaves_the_cube_under_the_target_and_neighbours_along_x():
+    # target (0) on a cube (1), a cube on top (2); a cube touching it along x (3): the fingers close along y
+    centers = [[-0.1, 0.0, 3 * H], [-0.1, 0.0, H], [-0.1, 0.0, 5 * H], [-0.1 + 2 * H + 0.002, 0.0, H]]
+    scene = _scene(centers)
+    s = _sampler(["unblock"])
+    everyone = torch.ones(1, dtype=torch.bool)
+    assert int(s.sample(scene, everyone).object_index) == 2  # the cube on top
+    scene["object_active"][0, 2] = False
+    lift = s.sample(scene, everyone)
+    assert int(lift.object_index) == 0 and bool(lift.is_task)  # from its pedestal, past the x neighbour
+
+
 def test_unblock_without_a_target_dismantles():
     scene = _scene([[-0.1, 0.0, H], [-0.1, 0.0, 3 * H], [0.1, 0.2, H]])
     scene["target_index"] = torch.tensor([-1])  # the collect task: no target
@@ -167,7 +179,7 @@ def _distill(share=(1.0, 0.0), steps=100, num_envs=4, num_steps=8):
     obs = TensorDict(policy=torch.randn(num_envs, 5), teacher=torch.zeros(num_envs, 1), batch_size=[num_envs])
     student = MLPModel(obs, {"actor": ["policy"]}, "actor", 4, hidden_dims=[32],
                        distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0})
-    cfg = dict(teacher_share=list(share), teacher_share_steps=steps, student_std=0.05,
+    cfg = dict(teacher_share=list(share), teacher_share_iterations=steps, student_std=0.05,
                algorithm=dict(num_learning_epochs=4, gradient_length=8, learning_rate=3e-3, loss_type="mse"))
     d = ExecutorDistillation(student, _Fixed([0.5, -0.5, 0.2, 1.0]), obs, num_envs, 4, num_steps, cfg, "cpu", seed=1)
     return d, obs, student
@@ -183,6 +195,8 @@ def test_teacher_share_falls_linearly_and_options_are_drawn_per_env():
     assert d.teacher_drives.tolist() == [False, True, False, True]  # only the drawn envs change
     with pytest.raises(ValueError, match="teacher_share"):
         _distill(share=(1.5, 0.0))
+    with pytest.raises(ValueError, match="distill.student_std=0.0: .* a positive number"):
+        set_action_std(_distill()[2], 0.0)
 
 
 def test_distillation_acts_as_drawn_and_regresses_the_student_onto_the_teacher():

@@ -3,7 +3,7 @@
 # the authors' released values instead. "ours" = our choice where both are silent.
 name: o3f
 method: O3F                 # the row label in eval.py's tables (baselines: PPO, VPG)
-mode: sequential            # executor | planner | joint | sequential (authors' code: executor first, then the planner)
+mode: sequential            # executor | distill | planner | joint | sequential (authors' code: executor first, then the planner)
 executor_fraction: 0.5      # sequential: share of train.total_steps for the executor stage (ours; the paper gives none)
 num_steps_per_env: 64       # executor steps per env per iteration (ours; rsl-rl's rollout length)
 save_interval: 50           # iterations between checkpoints (ours)
@@ -83,9 +83,10 @@ planner:
 # train.mode=distill (agents/distill.py): the executor's actor imitates the scripted executor below with
 # rsl-rl's Distillation (DAgger: the student acts, the teacher labels every state). Ours throughout.
 distill:
-  teacher_share: [1.0, 0.0] # share of options the teacher drives itself: at the start, after teacher_share_steps
-  teacher_share_steps: 20000  # env steps (all envs) over which that share falls linearly
-  student_std: 0.05         # the student's Gaussian action std while it acts (0.5 mm a step per 0.01); PPO fine-tuning starts from it
+  sampler_modes: [stack, dismantle, random, unblock]  # the executor-training sampler's modes, with the planner-like unblock
+  teacher_share: [1.0, 0.0] # share of options the teacher drives itself: at the start, after teacher_share_iterations
+  teacher_share_iterations: 150  # iterations over which that share falls linearly (on 2 CPU envs: 19,200 env steps)
+  student_std: 0.05         # the student's Gaussian action std while it acts (0.01 = 1 mm a step); PPO fine-tuning starts from it
   algorithm:                # rsl-rl Distillation's arguments
     num_learning_epochs: 4
     gradient_length: 8      # steps of all envs per gradient step; divides num_steps_per_env x epochs

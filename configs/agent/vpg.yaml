@@ -22,10 +22,10 @@ primitives:
   held_rise: 0.04                # ours: an obstacle this much higher after the lift ...
   held_radius: 0.05              # ... and this close to the TCP in xy was grasped
   change_threshold: 0.01         # ours: a push "changed the scene" when an object moved this far (VPG: heightmap change)
-  gain: 1.0                      # position error -> action, as the scripted executor
+  gain: 1.0                      # position error -> action (ours)
   action_scale: 0.1              # ManiSkill's Panda pd_ee_delta_pose: one position action unit = 0.1 m
   controller_rot_scale: -0.1     # ManiSkill's Panda pd_ee_delta_pose: rotation = action x rot_lower (-0.1 rad)
-  max_action: 0.4                # at most 4 cm a step, as the scripted executor
+  max_action: 0.4                # at most 4 cm a step commanded (ours)
   phase_steps:                   # ours: control steps per phase, the same for every env (lock-step batching)
     rise: 8
     over: 24
