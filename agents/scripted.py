@@ -39,7 +39,7 @@ OPEN, CLOSE = 1.0, -1.0  # pd_ee_delta_pos gripper command
 class ScriptedExecutor:
     """`actions = ScriptedExecutor(cfg)(obs)`: (B, 4) pd_ee_delta_pos actions from executor observations."""
 
-    KEYS = ("grasp_radius", "pregrasp_margin", "open_width", "closing", "width_empty", "finger_joint_range",
+    KEYS = ("grasp_radius", "open_width", "closing", "width_slack", "width_empty",
             "release_xy", "release_dz", "support_gap", "align", "funnel_slope", "below", "side_rise", "side",
             "clearance", "hover", "task_overshoot", "gain", "max_action", "max_action_held", "action_scale")
 
@@ -65,13 +65,14 @@ class ScriptedExecutor:
         tcp, obj, goal = s["tcp"], s["object"], s["goal"]
         half, width = s["half_height"][:, 0], s["finger_width"][:, 0]  # Panda fingers: ~0.08 m open
         is_task, clear_top, support = s["is_task"][:, 0].bool(), s["clear_top"][:, 0], s["goal_support"][:, 0]
-        # fingers opened just wider than the object across them: they reach past fewer neighbours
-        pregrasp = (s["grip_extent"][:, 0] + c["pregrasp_margin"]).clamp(max=c["open_width"])
-
+        # Every switch below reads only what the student sees too (its joints give the finger opening,
+        # its option and gripper groups the object and the tcp): a switch on a hidden quantity (say,
+        # fingers pre-shaped to the object's yaw) labels states the student cannot tell apart
+        # differently, and the student hovers between them.
         near = (tcp - obj).norm(dim=1) < c["grasp_radius"]
-        # closed on it: the fingers came together past the pre-grasp opening, and not fully
-        held = near & (width < pregrasp - c["closing"]) & (width > c["width_empty"])
-        opened = width > pregrasp - c["closing"]
+        # closed on it: the fingers came together from fully open, and not all the way
+        held = near & (width < c["open_width"] - c["closing"]) & (width > c["width_empty"])
+        opened = width > 2 * half + c["width_slack"]
         in_air = is_task | (goal[:, 2] - half > support + c["support_gap"])
         at_goal = ((obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_xy"]) & (obj[:, 2] - goal[:, 2] < c["release_dz"])
         placed = ~held & ~in_air & at_goal
@@ -80,7 +81,7 @@ class ScriptedExecutor:
         travel = torch.maximum(clear_top, obj[:, 2] + half) + c["clearance"]
         reach = self._funnel(tcp, obj, travel - obj[:, 2])
         reach = torch.where((~opened & ~near)[:, None], _above(tcp, tcp[:, 2] + c["hover"]), reach)
-        grip = torch.where(near & ~placed, CLOSE, self._command(pregrasp))
+        grip = torch.where(near & ~placed, CLOSE, OPEN)
 
         # holding: the object down a funnel onto its goal, carried with its bottom above every other top
         aim = goal + torch.where(is_task, c["task_overshoot"], 0.0)[:, None] * _up(goal)
@@ -96,12 +97,6 @@ class ScriptedExecutor:
         limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]
         move = ((target - tcp) * c["gain"] / c["action_scale"]).clamp(-limit, limit)
         return torch.cat([move, grip[:, None]], dim=1)
-
-    def _command(self, width: torch.Tensor) -> torch.Tensor:
-        """The gripper command that opens the fingers `width` apart (ManiSkill's Panda gripper:
-        [-1, 1] onto each finger's joint range, the two fingers' sum the opening)."""
-        lo, hi = self.cfg["finger_joint_range"]
-        return (2 * (width / 2 - lo) / (hi - lo) - 1).clamp(-1, 1)
 
     def _funnel(self, point: torch.Tensor, dest: torch.Tensor, ceiling: torch.Tensor) -> torch.Tensor:
         """Where `point` should head for `dest`: above it at a height (over dest) of slope x (xy distance

@@ -28,10 +28,9 @@ OPTION_INFO_DIM = 7
 # the executor observation's "teacher" group, in order: gripper (tcp) position, option object centre,
 # its half height, the option's goal, the finger opening, whether it is the task's own move, the highest
 # top of the other active objects (what a carried object must clear; 0 = the table top), the height
-# of the surface under the goal (a stacking goal: the top it rests on; 0: the table; above it: in the air),
-# the object's extent along world y (the top-down Panda gripper's closing axis)
+# of the surface under the goal (a stacking goal: the top it rests on; 0: the table; above it: in the air)
 TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_width", 1), ("is_task", 1),
-           ("clear_top", 1), ("goal_support", 1), ("grip_extent", 1))
+           ("clear_top", 1), ("goal_support", 1))
 
 
 @dataclass
@@ -112,13 +111,12 @@ class StateBuilder:
 
     @staticmethod
     def teacher(obs: dict, option: Option, centre: torch.Tensor) -> torch.Tensor:
-        """(B, 15) the privileged state a scripted teacher executor reads and no learned executor is
+        """(B, 14) the privileged state a scripted teacher executor reads and no learned executor is
         given (in no obs_groups): the TEACHER fields in order.
 
         clear_top = max over the other active objects j of (z_j + h_j), 0 if none;
         goal_support = the same max over those whose bounding circle (radius sqrt(2) * max half
-        size) holds the goal's xy: what an object put at the goal would rest on;
-        grip_extent = 2 sum_k |R_yk| h_k, the box's extent along world y (R its rotation matrix)."""
+        size) holds the goal's xy: what an object put at the goal would rest on."""
         half_z = gather_slot(obs["object_half_sizes"], option.object_index)[:, 2:3]
         width = obs["qpos"][:, -2:].sum(dim=1, keepdim=True)  # the two finger joints (m apart, summed)
         n = obs["object_active"].shape[1]
@@ -128,11 +126,8 @@ class StateBuilder:
         radius = obs["object_half_sizes"][..., :2].amax(dim=-1) * 2 ** 0.5
         under = (obs["object_centers"][..., :2] - option.goal[:, None, :2]).norm(dim=-1) < radius
         support = torch.where(under, tops, torch.zeros_like(tops))
-        w, x, y, z = gather_slot(obs["object_quats"], option.object_index).unbind(dim=1)  # wxyz
-        row_y = torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], dim=1)
-        extent = 2 * (row_y.abs() * gather_slot(obs["object_half_sizes"], option.object_index)).sum(dim=1, keepdim=True)
         return torch.cat([obs["tcp_pos"], centre, half_z, option.goal, width, option.is_task[:, None].float(),
-                          tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True), extent], dim=1)
+                          tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True)], dim=1)
 
     def planner_obs(self, obs: dict) -> TensorDict:
         """Planner (paper IV-C): OET with the task's target and goal marked, joints, task info."""

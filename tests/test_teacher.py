@@ -37,7 +37,7 @@ def _fields(vec):
     return dict(zip([n for n, _ in TEACHER], vec[0].split([k for _, k in TEACHER])))
 
 
-def test_teacher_fields_heights_under_the_goal_and_the_extent_across_the_fingers():
+def test_teacher_fields_heights_around_the_object_and_under_the_goal():
     # slot 0 the option object (yawed 45 deg); slot 1 a 2-high stack's top at (0.2, 0, 0.075); slot 2 parked
     scene = _scene([[0.0, 0.0, H], [0.2, 0.0, 3 * H], [0.3, 0.3, 0.5]], yaws=[math.pi / 4, 0, 0],
                    active=[True, True, False])
@@ -45,16 +45,14 @@ def test_teacher_fields_heights_under_the_goal_and_the_extent_across_the_fingers
     t = _fields(StateBuilder.teacher(scene, on_stack, scene["object_centers"][:, 0]))
     assert t["clear_top"].item() == pytest.approx(4 * H)  # the stack's top; the parked slot 2 does not count
     assert t["goal_support"].item() == pytest.approx(4 * H)  # the goal rests on it
-    assert t["grip_extent"].item() == pytest.approx(2 * H * math.sqrt(2), abs=1e-5)  # a cube's diagonal
     assert t["finger_width"].item() == pytest.approx(0.08)
     table = Option(torch.tensor([1]), torch.tensor([[-0.2, 0.0, H]]), torch.tensor([False]))
     t = _fields(StateBuilder.teacher(scene, table, scene["object_centers"][:, 1]))
     assert t["goal_support"].item() == 0.0 and t["clear_top"].item() == pytest.approx(2 * H)  # slot 0's top
-    assert t["grip_extent"].item() == pytest.approx(2 * H, abs=1e-5)
 
 
-def _teacher_obs(tcp, obj, goal, width, clear_top=0.05, support=0.0, is_task=0.0, extent=2 * H):
-    vec = torch.tensor([[*tcp, *obj, H, *goal, width, is_task, clear_top, support, extent]])
+def _teacher_obs(tcp, obj, goal, width, clear_top=0.05, support=0.0, is_task=0.0):
+    vec = torch.tensor([[*tcp, *obj, H, *goal, width, is_task, clear_top, support]])
     return TensorDict(teacher=vec, batch_size=[1])
 
 
@@ -76,12 +74,9 @@ def test_teacher_travels_above_the_others_then_comes_down_a_funnel_and_closes_at
     # 5 cm off in xy and low: straight up first (no sideways sweep through the neighbours)
     low = teacher(_teacher_obs([0.05, 0.0, H], obj, [0.1, 0.1, H], 0.08))
     assert low[0, 0] == pytest.approx(0, abs=1e-6) and low[0, 2] > 0
-    # centred above it: straight down, fingers pre-opened to its width + margin
+    # centred above it: straight down, fingers open
     above = teacher(_teacher_obs([0.001, 0.0, 0.1], obj, [0.1, 0.1, H], 0.08))
-    assert above[0, 2] < 0 and abs(above[0, 0]) < 0.02
-    pre = 2 * H + CFG["pregrasp_margin"]
-    lo, hi = CFG["finger_joint_range"]
-    assert above[0, 3].item() == pytest.approx(2 * (pre / 2 - lo) / (hi - lo) - 1)
+    assert above[0, 2] < 0 and abs(above[0, 0]) < 0.02 and above[0, 3].item() == OPEN
     # at the grasp point: close
     at = teacher(_teacher_obs([0.0, 0.0, H + 0.005], obj, [0.1, 0.1, H], 0.08))
     assert at[0, 3].item() == CLOSE

@@ -102,11 +102,10 @@ finetune:
 # planner's oracle executor with train.executor=scripted (not the paper's method). Distances in m, ours.
 scripted_executor:
   grasp_radius: 0.015       # the tcp is "at" the object within this of its centre: close
-  pregrasp_margin: 0.012    # fingers opened to the object's extent across them + this before the grasp
-  open_width: 0.08          # the Panda's fingers fully open
-  closing: 0.005            # holding it: fingers this much closer than that opening ...
+  open_width: 0.08          # the Panda's fingers fully open (ManiSkill's gripper: 0.04 m a finger)
+  closing: 0.005            # holding it: fingers this much closer than fully open ...
   width_empty: 0.01         # ... and further apart than this (fully closed = missed it)
-  finger_joint_range: [-0.01, 0.04]  # ManiSkill's Panda gripper controller (pd_joint_pos, per finger, m)
+  width_slack: 0.01         # open enough to go down around it: wider than the object + this
   release_xy: 0.006         # the carried object this close to a resting goal in xy ...
   release_dz: 0.012         # ... and at most this above it: open and back off
   support_gap: 0.01         # a goal this far above what is under it is in the air: hold it there
