@@ -28,17 +28,15 @@ RESULTS = ("reached", "displaced", "dropped", "table_collision", "timeout", "cut
 
 def outcome_kinds(outcome) -> list[str | None]:
     """Per env, how its option ended (one of RESULTS), None where it has not."""
-    kinds = []
-    for e in range(outcome.option_over.shape[0]):
-        if not outcome.option_over[e]:
-            kinds.append(None)
-        elif outcome.option_reached[e]:
-            kinds.append("reached")
+    kinds: list[str | None] = [None] * outcome.option_over.shape[0]
+    for e in outcome.option_over.nonzero().flatten().tolist():  # only the ended ones: few per step
+        if outcome.option_reached[e]:
+            kinds[e] = "reached"
         elif outcome.option_failed[e]:
-            kinds.append("dropped" if outcome.fail_dropped[e] else
-                         "table_collision" if outcome.fail_table_collision[e] else "displaced")
+            kinds[e] = ("dropped" if outcome.fail_dropped[e] else
+                        "table_collision" if outcome.fail_table_collision[e] else "displaced")
         else:
-            kinds.append("timeout" if outcome.option_out_of_time[e] else "cut")
+            kinds[e] = "timeout" if outcome.option_out_of_time[e] else "cut"
     return kinds
 
 
