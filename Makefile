@@ -23,11 +23,12 @@ vulkan:
 test: install vulkan
 	$(PY) -m pytest -q
 
-# make train ARGS="agent=o3f_cpu train.total_steps=1000000"
+# make train: without CUDA the CPU recipe (agent o3f_cpu: distill -> PPO fine-tuning -> planner, ~2.5 h on
+# 2 cores), with CUDA the paper's (agent o3f); ARGS="resume=true" continues the newest run at any stage
 train: install vulkan
 	$(PY) train.py env=O3FGrasp-v0 $(ARGS)
 
-# make eval ARGS="checkpoint=runs/O3FGrasp-v0/o3f/<time>/ eval.video=true"
+# make eval: the newest run of O3FGrasp-v0 on the test set; ARGS="checkpoint=pretrained/O3FGrasp-v0 eval.video=true"
 eval: install vulkan
 	$(PY) eval.py env=O3FGrasp-v0 $(ARGS)
 

@@ -1,4 +1,4 @@
-"""Train O3F: python train.py env=O3FGrasp-v0 [agent=o3f_cpu] [train.total_steps=...] [train.mode=joint] [seed=...].
+"""Train O3F: python train.py env=O3FGrasp-v0 [agent=auto|o3f|o3f_cpu|...] [train.total_steps=...] [train.mode=joint] [seed=...].
 
 Configs: configs/train.yaml (+ env/, agent/, o3f/). What it does: o3f_maniskill/agents/launch.py.
 """
@@ -10,6 +10,25 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 
+def pick_agent(cfg: DictConfig) -> DictConfig:
+    """agent=auto (the default): the paper's agent on a CUDA machine, the CPU recipe elsewhere
+    (configs/agent/auto.yaml); the start-up line says which and why."""
+    if cfg.agent.get("name") != "auto":
+        return cfg
+    from hydra import compose
+    from hydra.core.hydra_config import HydraConfig
+
+    from o3f_maniskill.agents.launch import resolve_backend
+
+    backend = resolve_backend({k: cfg.train[k] for k in ("backend", "num_envs", "device")})[0]
+    name, why = (("o3f", "CUDA is available: the paper's recipe (PPO from scratch, both levels)") if backend == "gpu"
+                 else ("o3f_cpu", "no CUDA device (or train.backend=cpu): the CPU recipe, the executor distilled "
+                       "from the scripted teacher, then PPO fine-tuning, then the planner"))
+    print(f"[o3f] agent auto -> {name}: {why}; pick one with agent=<name>")
+    overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("agent=")]
+    return compose(config_name="train", overrides=[*overrides, f"agent={name}"])
+
+
 @hydra.main(version_base=None, config_path="pkg://o3f_maniskill.configs", config_name="train")
 def main(cfg: DictConfig) -> None:
     from o3f_maniskill.agents.checkpoint import CheckpointError
@@ -17,6 +36,7 @@ def main(cfg: DictConfig) -> None:
     from o3f_maniskill.batched_env import WorkerDied
 
     try:
+        cfg = pick_agent(cfg)
         summary = train(OmegaConf.to_container(cfg, resolve=True))
     except (CheckpointError, ValueError) as err:  # bad input: one clear message, no traceback
         print(f"train.py: {err}", file=sys.stderr)

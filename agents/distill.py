@@ -3,7 +3,9 @@
 DAgger, as rsl-rl implements it: the student (the executor's actor, the very network PPO later
 fine-tunes) acts, sampling from its Gaussian; the teacher (agents/scripted.py, reading the
 privileged `teacher` observation group, which no learned model is given) labels every visited
-state; after each rollout, Distillation regresses the student's mean action onto the labels.
+state; every labelled state joins a dataset, on which the student's mean action is regressed onto
+the labels after each rollout (agents/dagger.py: rsl-rl's Distillation, which trains on the last
+rollout only, with the aggregated dataset of DAgger proper).
 
 beta-DAgger on top (ours): a share of the options is driven by the teacher itself, so early on the
 student sees options completed before its own states dominate. The share falls linearly from
@@ -22,8 +24,9 @@ import torch
 from torch import nn
 from tensordict import TensorDict
 
-from rsl_rl.algorithms import Distillation
 from rsl_rl.storage import RolloutStorage
+
+from o3f_maniskill.agents.dagger import DAggerDistillation
 
 from o3f_maniskill.outcome import Outcome
 
@@ -74,8 +77,8 @@ class ExecutorDistillation:
                              f"teacher_share_iterations={cfg['teacher_share_iterations']!r} (>= 0)")
         self.cfg, self.device = cfg, torch.device(device)
         storage = RolloutStorage("distillation", num_envs, num_steps, obs, [num_actions], str(device))
-        self.alg = Distillation(student, ScriptedTeacher(teacher), storage, device=str(device),
-                                multi_gpu_cfg=multi_gpu, **cfg["algorithm"])
+        self.alg = DAggerDistillation(student, ScriptedTeacher(teacher), storage, device=str(device),
+                                      multi_gpu_cfg=multi_gpu, seed=seed, **cfg["algorithm"])
         self.alg.teacher_loaded = True  # nothing to load: the teacher is a script
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.teacher_drives = torch.zeros(num_envs, dtype=torch.bool, device=self.device)

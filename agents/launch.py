@@ -19,7 +19,7 @@ import yaml
 from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
 from o3f_maniskill.agents.flat_runner import FlatRunner
-from o3f_maniskill.agents.modes import resolve_mode
+from o3f_maniskill.agents.modes import resolve_mode, resolve_stages
 from o3f_maniskill.agents.o3f_runner import O3FRunner
 from o3f_maniskill.agents.run_lock import RunLock
 from o3f_maniskill.agents.scripted import ScriptedExecutor
@@ -127,6 +127,9 @@ def train(cfg: dict) -> dict:
     """Train as configured; returns the summary (also written to <run>/summary.json)."""
     cfg = copy.deepcopy(cfg)
     env_id, train_cfg, agent = cfg["env"]["env_id"], cfg["train"], cfg["agent"]
+    if agent.get("name") == "auto":
+        raise ValueError("agent 'auto' picks o3f or o3f_cpu in train.py (by CUDA); called directly, pass agent=<name>")
+    train_cfg["total_steps"] = resolve_total_steps(train_cfg, agent)
     mode = resolve_mode(train_cfg, agent)  # every mode rule lives there
     if mode == "vpg":
         return train_vpg(cfg)
@@ -148,7 +151,7 @@ def train(cfg: dict) -> dict:
     if setup["main"]:
         print(f"[o3f] {env_id}: backend {backend} ({sim}), {num_envs} envs, policy on {device}, "
               f"O3F preset {setup['preset']!r} ({o3f_cfg['oet']['voxel_size'] * 100:g} cm voxels), agent "
-              f"{agent['name']!r}, mode {mode}; expected ~{rate if rate else 'unmeasured'} env steps/s; run folder {run_dir}")
+              f"{agent['name']!r}, mode {mode}{_stages_text(agent, mode, train_cfg['total_steps'])}; expected ~{rate if rate else 'unmeasured'} env steps/s; run folder {run_dir}")
     if backend == "cpu" and agent["executor"]["actor"]["encoder_cfg"].get("channels", [32])[0] >= 32 and setup["main"]:
         print("[o3f] hint: the authors' Conv3d encoder is slow to train on CPU; agent=o3f_cpu is ~20x cheaper")
 
@@ -179,8 +182,9 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
         else:
             venv = ExecutorVecEnv(env, o3f_cfg, seed=seed)
             # the scripted executor acts (train.executor=scripted) or teaches (train.mode=distill)
+            teaches = "distill" in [name for name, _ in resolve_stages(agent, mode)]
             scripted = (ScriptedExecutor(agent["scripted_executor"]).check(venv)
-                        if executor_kind == "scripted" or mode == "distill" else None)
+                        if executor_kind == "scripted" or teaches else None)
             runner = O3FRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, scripted_executor=scripted,
                                ranks=ranks, seed=seed)
         resume_ckpt = setup["resume_ckpt"]
@@ -200,6 +204,17 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
     finally:
         env.close()
     return _finish(summary, env_id, setup)
+
+
+def resolve_total_steps(train_cfg: dict, agent: dict) -> int:
+    """train.total_steps, or the agent's own budget (its `total_steps`) when that is null."""
+    steps = train_cfg.get("total_steps")
+    if steps is None:
+        steps = agent.get("total_steps")
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+        raise ValueError(f"train.total_steps={train_cfg.get('total_steps')!r} (agent {agent['name']!r} total_steps="
+                         f"{agent.get('total_steps')!r}): a positive int of env steps")
+    return steps
 
 
 def _check_seed(seed, num_envs: int) -> None:
@@ -241,6 +256,14 @@ def _worker_restarts(train_cfg: dict) -> int:
     if not isinstance(n, int) or n < 0:
         raise ValueError(f"train.max_worker_restarts={n!r}: an int >= 0")
     return n
+
+
+def _stages_text(agent: dict, mode: str, total_steps: int) -> str:
+    """' (distill 46,800 -> executor 61,200 -> planner 252,000 env steps)' for a sequential run."""
+    if mode != "sequential":
+        return f" ({total_steps:,} env steps)"
+    return " (" + " -> ".join(f"{name} {round(share * total_steps):,}" for name, share in resolve_stages(agent, mode)) + \
+        " env steps)"
 
 
 def _short(v):

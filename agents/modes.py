@@ -7,6 +7,30 @@ from __future__ import annotations
 # mode -> the kind of agent that trains in it
 MODES = {"executor": "o3f", "distill": "o3f", "planner": "o3f", "joint": "o3f", "sequential": "o3f", "flat": "flat", "vpg": "vpg"}
 EXECUTORS = ("learned", "scripted")
+STAGES = ("distill", "executor", "planner", "joint")  # what a `sequential` run's stages may be
+
+
+def resolve_stages(agent: dict, mode: str) -> list[tuple[str, float]]:
+    """The run's stages in order, each with its share of the step budget: the agent's `stages` in
+    mode sequential, else the mode alone. Refuses a malformed list, naming what is allowed."""
+    if mode != "sequential":
+        return [(mode, 1.0)]
+    stages = agent.get("stages")
+    form = ("agent.stages: a list of [stage, share] pairs, each stage one of " + ", ".join(STAGES) +
+            " at most once, shares > 0 summing to 1, e.g. [[distill, 0.3], [executor, 0.2], [planner, 0.5]]")
+    if not isinstance(stages, (list, tuple)) or not stages:
+        raise ValueError(f"agent.stages={stages!r}; {form}")
+    out = []
+    for item in stages:
+        ok = isinstance(item, (list, tuple)) and len(item) == 2 and item[0] in STAGES and \
+            isinstance(item[1], (int, float)) and not isinstance(item[1], bool) and item[1] > 0
+        if not ok:
+            raise ValueError(f"agent.stages entry {item!r}; {form}")
+        out.append((str(item[0]), float(item[1])))
+    names = [n for n, _ in out]
+    if len(set(names)) != len(names) or abs(sum(s for _, s in out) - 1) > 1e-6:
+        raise ValueError(f"agent.stages={stages!r}; {form}")
+    return out
 
 
 def resolve_mode(train_cfg: dict, agent: dict) -> str:
@@ -36,4 +60,5 @@ def resolve_mode(train_cfg: dict, agent: dict) -> str:
                          "trains in one process")
     if given and mode == "sequential":
         return "planner"  # the executor is given: only the planner's stage is left
+    resolve_stages(agent, mode)  # a malformed stage list fails here, before any env starts
     return mode

@@ -14,8 +14,9 @@ alone, the planner otherwise). Both policies are rsl-rl PPO:
 Modes (agents/modes.py): `executor` (sampled options, only the executor learns), `distill`
 (sampled options, the executor imitates the scripted teacher with rsl-rl's Distillation:
 agents/distill.py), `planner` (frozen deterministic executor, or the scripted one), `joint` (both
-learn from the same rollouts), `sequential` (executor, then planner, over one step budget: the
-authors' schedule).
+learn from the same rollouts), `sequential` (the agent's `stages` in order over one step budget,
+each a share of it: the authors' executor then planner; the CPU recipe's distill, PPO fine-tuning,
+planner).
 """
 
 from __future__ import annotations
@@ -30,8 +31,10 @@ from tensordict import TensorDict
 from rsl_rl.storage import RolloutStorage
 
 from o3f_maniskill.agents import distributed
-from o3f_maniskill.agents.checkpoint import CheckpointError, check_signature, load_checkpoint, newest_checkpoint
+from o3f_maniskill.agents.checkpoint import (CheckpointError, check_signature, load_checkpoint, newest_checkpoint,
+                                             save_checkpoint)
 from o3f_maniskill.agents.distill import ExecutorDistillation, set_action_std
+from o3f_maniskill.agents.modes import resolve_stages
 from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signature, obs_shapes
 from o3f_maniskill.agents.proposers import PlannerOptions, SampledOptions, give_options, start_options
 from o3f_maniskill.agents.runner import _fmt, _mean
@@ -39,6 +42,8 @@ from o3f_maniskill.agents.smdp import DecisionBuffer
 from o3f_maniskill.options import OPTION_DIM
 from o3f_maniskill.outcome import Outcome
 from o3f_maniskill.rewards import decision_reward
+
+DAGGER_DATASET = "dagger_dataset.pt"  # train.mode=distill: the labelled states, beside the checkpoints
 
 
 class O3FRunner(PPORunner):
@@ -50,10 +55,12 @@ class O3FRunner(PPORunner):
         """`scripted_executor`: acts instead of the learned executor (mode planner), or is the teacher
         the executor is distilled from (mode distill)."""
         super().__init__(venv, cfg, log_dir, device, ranks)
-        if scripted_executor is not None and self.mode not in ("planner", "distill"):
+        self.stages = resolve_stages(cfg, self.mode)
+        teaches = "distill" in [name for name, _ in self.stages]
+        if scripted_executor is not None and self.mode != "planner" and not teaches:
             raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {self.mode!r}")
-        if self.mode == "distill" and scripted_executor is None:
-            raise ValueError("train.mode=distill needs the scripted teacher (agents/scripted.py) to distil from")
+        if teaches and scripted_executor is None:
+            raise ValueError("a distill stage needs the scripted teacher (agents/scripted.py) to distil from")
         p_cfg = cfg["planner"]
         for key in ("decisions_per_update", "buffer_rows_per_env"):
             if not isinstance(p_cfg[key], int) or p_cfg[key] < 1:
@@ -61,20 +68,21 @@ class O3FRunner(PPORunner):
         self.scripted_executor = scripted_executor if self.mode == "planner" else None
         self.decisions_per_update, self.buffer_rows = int(p_cfg["decisions_per_update"]), int(p_cfg["buffer_rows_per_env"])
         # distillation draws from its own sampler modes (the planner-like `unblock` among them)
-        modes = cfg["distill"]["sampler_modes"] if self.mode == "distill" else None
+        modes = cfg["distill"]["sampler_modes"] if teaches else None
         self.sampled = SampledOptions.for_env(venv, venv.seed if seed is None else seed, modes=modes)
         # the envs begin with sampled options, whose observations the executor is built from; the first
         # iteration then begins the stage's own (the planner's, or the sampler's afresh)
         exec_obs = start_options(venv, self.sampled)
         self.executor = self.build_executor(exec_obs)
         self.distill = None
-        if self.mode == "distill":
+        if teaches:
             d_cfg = cfg["distill"]
             set_action_std(self.executor.actor, float(d_cfg["student_std"]))
             self.distill = ExecutorDistillation(self.executor.actor, scripted_executor, exec_obs, venv.num_envs,
                                                 venv.num_actions, self.num_steps, d_cfg, device,
                                                 seed=venv.seed if seed is None else seed, multi_gpu=self.multi_gpu)
-            self.executor.storage = None  # PPO's rollout storage goes unused: Distillation has its own
+            if self.mode == "distill":
+                self.executor.storage = None  # PPO's rollout storage goes unused: Distillation has its own
         p_obs = venv.planner_observations()
         one = p_obs[torch.zeros(self.decisions_per_update, dtype=torch.long, device=p_obs.device)]
         self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
@@ -93,7 +101,7 @@ class O3FRunner(PPORunner):
                               planner_obs=obs_shapes(p_obs, p_cfg), executor_model=model_signature(cfg["executor"]),
                               planner_model=model_signature(p_cfg))
         self.counters.update(planner_updates=0, decisions=0, executor_steps=0,
-                             stage="executor" if self.mode == "sequential" else self.mode)
+                             stage=self.stages[0][0])
         if ranks is not None:  # every rank starts from rank 0's weights
             for alg in (self.executor, self.planner):
                 alg.broadcast_parameters()
@@ -104,7 +112,7 @@ class O3FRunner(PPORunner):
         if self.proposer is not proposer:
             self.proposer = proposer
             obs = start_options(self.venv, proposer)
-            if self.distill is not None:
+            if self.distilling:
                 self.distill.draw(torch.ones_like(self.distill.teacher_drives), self.counters["iteration"])
             return obs
         return self.venv.get_observations()
@@ -119,10 +127,10 @@ class O3FRunner(PPORunner):
             envs = over.nonzero().flatten()
             self.buffer.close(envs, decision_reward(self.reward_cfg, outcome), outcome.option_length,
                               outcome.episode_over)
-        if self.distill is not None:
+        if self.distilling:
             self.distill.record(outcome)
         obs = give_options(self.venv, self.proposer, over, outcome.episode_over)
-        if self.distill is not None:
+        if self.distilling:
             self.distill.draw(over, self.counters["iteration"])
         if self.proposer is self.sampled:
             extras["log"].update(self.sampled.log(over))
@@ -145,13 +153,24 @@ class O3FRunner(PPORunner):
 
     # ------------------------------------------------------------------ one iteration
     def _stage(self, total_steps: int) -> tuple[bool, bool]:
-        """(executor learns, planner learns) now; sets the counters' stage."""
-        if self.mode == "sequential":
-            switch = int(self.cfg["executor_fraction"] * total_steps)
-            self.counters["stage"] = "executor" if self.counters["env_steps"] < switch else "planner"
-            return self.counters["stage"] == "executor", self.counters["stage"] == "planner"
-        self.counters["stage"] = self.mode  # also after resuming a checkpoint saved in another mode
-        return self.mode in ("executor", "joint", "distill"), self.mode in ("planner", "joint")
+        """(executor learns, planner learns) now; sets the counters' stage: the first of the run's
+        stages whose share of `total_steps` is not used up (the last one after that). PPO fine-tuning
+        right after a distill stage starts with the critic's warm-up (`updating`)."""
+        end, stage = 0.0, self.stages[-1][0]
+        for name, share in self.stages:
+            end += share * total_steps
+            if self.counters["env_steps"] < int(round(end)):
+                stage = name
+                break
+        if self.counters["stage"] == "distill" and stage == "executor":
+            self.counters["critic_warmup_left"] = int(self.cfg["finetune"]["critic_warmup_iterations"])
+        self.counters["stage"] = stage  # also after resuming a checkpoint saved in another mode
+        return stage in ("executor", "joint", "distill"), stage in ("planner", "joint")
+
+    @property
+    def distilling(self) -> bool:
+        """The executor imitates the teacher now (the distill stage)."""
+        return self.distill is not None and self.counters["stage"] == "distill"
 
     def iteration(self, total_steps: int) -> dict:
         learn_executor, learn_planner = self._stage(total_steps)
@@ -175,7 +194,7 @@ class O3FRunner(PPORunner):
                    task_success=_mean(self.episodes), option_success=_mean(self.options),
                    planner_updates=c["planner_updates"])
         row.update({f"executor_{k}": float(v) for k, v in losses.items()})
-        if self.distill is not None:
+        if self.distilling:
             row.update(student_option_success=_mean(self.distill.student_options),
                        teacher_option_success=_mean(self.distill.teacher_options),
                        teacher_share=self.distill.share(c["iteration"] - 1))  # this iteration's
@@ -212,12 +231,12 @@ class O3FRunner(PPORunner):
 
     @property
     def learner(self):
-        return self.distill.alg if self.distill is not None else self.executor
+        return self.distill.alg if self.distilling else self.executor
 
     def act(self, obs: TensorDict, learn: bool) -> torch.Tensor:
         if self.scripted_executor is not None:
             return self.scripted_executor(obs)
-        if self.distill is not None and learn:
+        if self.distilling and learn:
             return self.distill.act(obs)
         return super().act(obs, learn)
 
@@ -280,6 +299,20 @@ class O3FRunner(PPORunner):
         if self.distill is not None and "distill" in state and "executor" in policies:
             self.distill.alg.optimizer.load_state_dict(state["distill"]["optimizer_state_dict"])
 
+    def save(self, path: str | Path | None = None) -> Path:
+        saved = super().save(path)
+        if self.distilling:  # DAgger's dataset beside it (one file, replaced each time): a resume keeps it
+            save_checkpoint(saved.parent / DAGGER_DATASET,
+                            dict(kind="dagger-dataset", dataset=self.distill.alg.dataset_state()))
+        return saved
+
+    def load(self, path: str | Path, counters: bool = True) -> dict:
+        state = super().load(path, counters)
+        dataset = Path(path).parent / DAGGER_DATASET
+        if self.distilling and counters and dataset.is_file():
+            self.distill.alg.load_dataset_state(load_checkpoint(dataset, self.device)["dataset"])
+        return state
+
     def load_executor(self, path: str | Path) -> dict:
         """Only the executor of checkpoint `path`, e.g. one trained on another task: the executor is
         universal (paper V) as long as its observations and actions match; a planner belongs to its task.
@@ -308,7 +341,7 @@ class O3FRunner(PPORunner):
                     **super().summary_fields(elapsed, steps))
 
     def postfix(self, row: dict) -> dict:
-        if self.distill is not None:
+        if self.distilling:
             return dict(stage="distill", student=_fmt(row.get("student_option_success")),
                         teacher=_fmt(row.get("teacher_option_success")), share=_fmt(row.get("teacher_share")))
         return dict(stage=self.counters["stage"], task=_fmt(row.get("task_success")),

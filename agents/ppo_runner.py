@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 import time
 from types import SimpleNamespace
 
@@ -173,8 +174,12 @@ class PPORunner(Runner):
         if self.writer is None:
             return
         it, step = self.counters["iteration"], self.counters["env_steps"]
+        # rsl-rl's ETA: its time per iteration since this learn() began x the iterations left at this pace
+        plan = getattr(self, "plan", None) or dict(total_steps=step, start_iteration=0, start_steps=0)
+        per_it = max((step - plan["start_steps"]) / max(it - plan["start_iteration"], 1), 1)
+        total_it = it + max(math.ceil((plan["total_steps"] - step) / per_it), 0)
         with self.quiet():
-            self.logger.log(it=it, start_it=0, total_it=it, collect_time=collect, learn_time=learn, loss_dict=losses,
+            self.logger.log(it=it - 1, start_it=plan["start_iteration"], total_it=total_it, collect_time=collect, learn_time=learn, loss_dict=losses,
                             learning_rate=self.learner.learning_rate, action_std=self._executor_std(),
                             rnd_weight=None)
         for key in ("task_success", "option_success"):

@@ -109,6 +109,7 @@ class Runner(SavesOnStop, abc.ABC):
     def learn(self, total_steps: int, progress: bool = True, time_limit_s: float | None = None) -> dict:
         """Train until `total_steps` env steps (all envs), `time_limit_s` seconds or a signal (which saves)."""
         c = self.counters
+        self.plan = dict(total_steps=total_steps, start_iteration=c["iteration"], start_steps=c["env_steps"])
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             self.open_writer()

@@ -1,5 +1,5 @@
-# python eval.py env=<ID> checkpoint=PATH [key=value ...]: a trained policy on a seeded test set.
-# checkpoint: a model_<i>.pt, a run folder (its newest checkpoint), `scripted` (with eval.options), or a list [a,b,c,d,e], one per
+# python eval.py env=<ID> [checkpoint=PATH] [key=value ...]: a trained policy on a seeded test set.
+# checkpoint: newest, a model_<i>.pt, a run folder (its newest checkpoint), `scripted` (with eval.options), or a list [a,b,c,d,e], one per
 # training seed: the tables then give mean +- std over them, one row per method (the agent's `method`).
 # The test suites and the table's columns come from env/<ID>.yaml (test_suites, table_columns); the
 # O3F state layer each policy needs comes from its run folder's config.yaml.
@@ -9,7 +9,7 @@ defaults:
   - override hydra/hydra_logging: disabled
   - _self_
 
-checkpoint: ???
+checkpoint: newest          # newest: the most recent checkpoint of any run under runs/<env>/ (make eval with no ARGS)
 seed: 0                     # the test-set seed: episode seeds 2**31 + seed * 100000 + ..., never a training seed
 
 eval:

@@ -1,8 +1,8 @@
-# python train.py env=<ID> [agent=o3f|o3f_cpu|o3f_authors] [key=value ...]
+# python train.py env=<ID> [agent=auto|o3f|o3f_cpu|o3f_authors|ppo|ppo_cpu|vpg] [key=value ...]
 # env/<ID>.yaml holds the task's defaults, agent/<name>.yaml the policy and PPO settings.
 defaults:
   - env: O3FGrasp-v0
-  - agent: o3f
+  - agent: auto            # o3f_cpu (the CPU recipe) without CUDA, o3f (the paper's) with it: train.py
   - override hydra/job_logging: disabled
   - override hydra/hydra_logging: disabled
   - _self_
@@ -12,7 +12,7 @@ resume: false               # true: continue the newest run of this env and agen
 run_dir: null               # null: runs/<env>/<agent>/<timestamp>/
 
 train:
-  total_steps: 30000000     # paper VI: 30M env steps (all envs, both levels' stages)
+  total_steps: null         # env steps (all envs, all stages); null: the agent's total_steps (o3f: the paper's 30M)
   num_envs: null            # null: 2048 on physx_cuda, one per CPU core on CPU workers
   backend: auto             # auto (physx_cuda when torch sees CUDA) | gpu | cpu
   device: null              # policy device; null: the backend's (cuda or cpu)

@@ -159,13 +159,27 @@ class Run:
     agent: dict
 
 
-def resolve_checkpoints(spec) -> list[Path]:
-    """checkpoint=PATH or [PATH, ...]; a run folder stands for its newest model_<i>.pt."""
+def newest_run_checkpoint(env_id: str, root: str | Path = "runs") -> Path:
+    """checkpoint=newest: the most recently written model_<i>.pt of any run under runs/<env_id>/."""
+    from o3f_maniskill.agents.checkpoint import CheckpointError
+
+    found = sorted(Path(root, env_id).glob("**/model_*.pt"), key=lambda p: p.stat().st_mtime)
+    if not found:
+        raise CheckpointError(f"checkpoint=newest: no run with a checkpoint under {str(Path(root, env_id))!r}; train "
+                              f"one (make train) or pass checkpoint=PATH (e.g. pretrained/{env_id})")
+    return found[-1]
+
+
+def resolve_checkpoints(spec, env_id: str | None = None) -> list[Path]:
+    """checkpoint=PATH or [PATH, ...]; a run folder stands for its newest model_<i>.pt; `newest` for the
+    newest checkpoint of any run of `env_id`."""
     from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
 
     if spec is None or spec == "???" or spec == []:
         raise ValueError("checkpoint=PATH is required: a model_<i>.pt, a run folder, or a list [a,b,...] "
                          "(one per training seed)")
+    if spec == "newest" and env_id is not None:
+        return [newest_run_checkpoint(env_id)]
     paths = []
     for item in spec if isinstance(spec, (list, tuple)) else [spec]:
         p = Path(str(item))
@@ -260,7 +274,7 @@ def evaluate(cfg: dict) -> dict:
     if cfg["checkpoint"] == "scripted":
         raise ValueError("checkpoint=scripted (the scripted teacher) evaluates the executor alone: add eval.options=N")
     env_id = env_cfg["env_id"]
-    runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"])]
+    runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"], env_id)]
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))

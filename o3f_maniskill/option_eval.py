@@ -148,7 +148,7 @@ def evaluate_options(cfg: dict) -> dict:
         title, out_dir = "Scripted teacher", Path(ev["out_dir"] or Path("runs") / env_id / "eval" / "scripted")
         kwargs = dict(env_cfg["task"])
     else:
-        paths = resolve_checkpoints(cfg["checkpoint"])
+        paths = resolve_checkpoints(cfg["checkpoint"], cfg["env"]["env_id"])
         if len(paths) != 1:
             raise ValueError(f"eval.options evaluates one executor: checkpoint={cfg['checkpoint']!r} names {len(paths)}")
         path = paths[0]

@@ -54,12 +54,16 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     assert torch.allclose(std, torch.full_like(std, 0.05))  # agent.distill.student_std: Distillation never trains it
     tags = _tags(run)
     assert {"Loss/behavior", "Distill/teacher_share"} <= tags, tags
+    dataset = load_checkpoint(run / "dagger_dataset.pt", "cpu")["dataset"]  # DAgger's, beside the checkpoints
+    assert dataset["size"] == 16 and dataset["observations"]["oet"].dtype == torch.uint8  # 2 iterations x 8 steps
 
     proc = train("train.mode=distill", "train.total_steps=24", f"run_dir={run}", "resume=true",
                  "agent.distill.teacher_share=[0.5,0.5]")
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     assert f"resumed from {run}" in out and json.loads((run / "summary.json").read_text())["iterations"] == 3
+    resumed = load_checkpoint(run / "dagger_dataset.pt", "cpu")["dataset"]
+    assert resumed["size"] == 24 and torch.equal(resumed["labels"][:16], dataset["labels"])  # kept, then grown
 
     # PPO fine-tuning starts from the distilled executor
     tuned = tmp_path / "tuned"

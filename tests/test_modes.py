@@ -2,9 +2,9 @@
 
 import pytest
 
-from o3f_maniskill.agents.modes import MODES, resolve_mode
+from o3f_maniskill.agents.modes import MODES, resolve_mode, resolve_stages
 
-O3F, FLAT, VPG = dict(name="o3f_cpu", mode="sequential"), dict(name="ppo_cpu", mode="flat"), dict(name="vpg", mode="vpg")
+O3F, FLAT, VPG = dict(name="o3f_cpu", mode="sequential", stages=[["distill", 0.2], ["executor", 0.3], ["planner", 0.5]]), dict(name="ppo_cpu", mode="flat"), dict(name="vpg", mode="vpg")
 
 
 def train(mode, **kw):
@@ -49,3 +49,19 @@ def test_distill_learns_from_the_teacher_alone():
     for given in (dict(executor="scripted"), dict(executor_checkpoint="runs/x")):
         with pytest.raises(ValueError, match="train.mode=distill trains the executor from the scripted teacher"):
             resolve_mode(train("distill", **given), O3F)
+
+
+def test_sequential_runs_the_agents_stages_and_refuses_malformed_ones():
+    assert resolve_stages(O3F, "sequential") == [("distill", 0.2), ("executor", 0.3), ("planner", 0.5)]
+    assert resolve_stages(O3F, "joint") == [("joint", 1.0)]  # any other mode is its own single stage
+    from o3f_maniskill.config import load_agent_config
+    for name in ("o3f", "o3f_cpu", "o3f_authors"):  # the shipped recipes are well formed
+        stages = resolve_stages(load_agent_config(name), "sequential")
+        assert stages[-1][0] == "planner" and isinstance(load_agent_config(name)["total_steps"], int)
+    assert [n for n, _ in resolve_stages(load_agent_config("o3f_cpu"), "sequential")] == ["distill", "executor", "planner"]
+    for bad in ([["distill", 0.5], ["planner", 0.4]],  # shares must sum to 1
+                [["planner", 0.5], ["planner", 0.5]],  # each stage once
+                [["dance", 1.0]], [["planner", 0]], [["planner"]], "planner", []):
+        with pytest.raises(ValueError, match="agent.stages.*a list of \\[stage, share\\] pairs, each stage one of "
+                                             "distill, executor, planner, joint"):
+            resolve_mode(train("sequential"), dict(O3F, stages=bad))

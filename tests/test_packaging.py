@@ -62,11 +62,30 @@ def test_wheel_in_a_fresh_venv_registers_and_runs_from_tmp(wheel, tmp_path):
     assert "tasks" not in top and "agents" not in top
 
 
-def test_eval_without_a_checkpoint_says_so_in_one_line():
-    res = subprocess.run([sys.executable, str(REPO / "eval.py"), "env=O3FGrasp-v0"], capture_output=True, text=True, cwd=REPO)
+def test_eval_without_any_run_says_so_in_one_line(tmp_path):
+    # checkpoint=newest (make eval with no ARGS) in a folder with no runs/
+    res = subprocess.run([sys.executable, str(REPO / "eval.py"), "env=O3FGrasp-v0"], capture_output=True, text=True,
+                         cwd=tmp_path)
     assert res.returncode == 2
     lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and "checkpoint=PATH is required" in lines[0]
+    assert len(lines) == 1 and "checkpoint=newest: no run with a checkpoint under 'runs/O3FGrasp-v0'" in lines[0]
+
+
+def test_newest_checkpoint_of_any_run_of_the_env(tmp_path):
+    import os
+
+    from o3f_maniskill.evaluation import newest_run_checkpoint, resolve_checkpoints
+
+    files = [tmp_path / "O3FGrasp-v0" / run / f"model_{i}.pt" for run, i in
+             (("o3f_cpu/a", 9), ("o3f_cpu/b", 2), ("mine", 5))]
+    for age, f in zip((30, 10, 20), files):  # seconds old: b's model_2.pt is the newest
+        f.parent.mkdir(parents=True)
+        f.write_bytes(b"")
+        os.utime(f, (1e9 - age, 1e9 - age))
+    (tmp_path / "O3FCollect-v0" / "x").mkdir(parents=True)
+    (tmp_path / "O3FCollect-v0" / "x" / "model_1.pt").write_bytes(b"")  # another env's run, written last
+    assert newest_run_checkpoint("O3FGrasp-v0", tmp_path) == files[1]
+    assert resolve_checkpoints(str(files[2])) == [files[2]]
 
 
 def test_unknown_env_id_lists_the_known_ones():

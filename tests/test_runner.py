@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from o3f_maniskill.agents.checkpoint import CheckpointError, list_checkpoints
+from o3f_maniskill.agents.checkpoint import CheckpointError, list_checkpoints, load_checkpoint
 from o3f_maniskill.agents.policy import OptionPolicy
 from o3f_maniskill.agents.modes import MODES
 from o3f_maniskill.agents.o3f_runner import O3FRunner
@@ -24,7 +24,8 @@ TINY_ENCODER = dict(channels=[2, 2, 2], kernels=[3, 3, 3], strides=[2, 2, 1], po
 
 def tiny_agent(mode: str, channels=(2, 2, 2)) -> dict:
     cfg = load_agent_config("o3f_cpu")
-    cfg.update(mode=mode, num_steps_per_env=STEPS, save_interval=1, executor_fraction=0.5, keep_checkpoints=0)
+    cfg.update(mode=mode, num_steps_per_env=STEPS, save_interval=1, stages=[["executor", 0.5], ["planner", 0.5]],
+               keep_checkpoints=0)
     for level in ("executor", "planner"):
         lv = cfg[level]
         lv["algorithm"].update(num_learning_epochs=1, num_mini_batches=2)
@@ -71,6 +72,30 @@ def test_each_mode_trains_two_iterations_and_writes_logs_and_checkpoints(env, tm
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["env_steps"] == 32 and saved["mode"] == mode and summary["checkpoint"].endswith("model_2.pt")
     assert len(json.loads((tmp_path / "history.json").read_text())) == 2
+
+
+def test_cpu_recipe_stages_distill_then_fine_tune_with_a_critic_warm_up_then_the_planner(env, tmp_path):
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    agent = tiny_agent("sequential")
+    agent.update(stages=[["distill", 0.25], ["executor", 0.5], ["planner", 0.25]])  # 1, 2, 1 iterations
+    runner = O3FRunner(venv, agent, log_dir=tmp_path, env_id="O3FGrasp-v0",
+                       scripted_executor=ScriptedExecutor(agent["scripted_executor"]))
+    total = 4 * STEPS * env.num_envs
+    snapshots = [(params(runner.executor), params(runner.planner))]
+    for i in range(4):
+        runner.history.append(runner.iteration(total))
+        snapshots.append((params(runner.executor), params(runner.planner)))
+        if i == 0:  # the DAgger dataset rides along with checkpoints while distilling
+            runner.save(tmp_path / "distilled.pt")
+            assert load_checkpoint(tmp_path / "dagger_dataset.pt")["dataset"]["size"] == STEPS * env.num_envs
+    assert [h["stage"] for h in runner.history] == ["distill", "executor", "executor", "planner"]
+    (ex0, pl0), (ex1, pl1), (ex2, pl2), (ex3, pl3), (ex4, pl4) = snapshots
+    assert not torch.equal(ex0, ex1) and torch.equal(pl0, pl1)  # distill: the student is the executor's actor
+    # fine-tuning right after distillation: the critic warms up first, the actor it was given is held
+    assert torch.equal(ex1, ex2) and torch.equal(ex2, ex3) and torch.equal(pl1, pl3)
+    assert runner.counters["critic_warmup_left"] == agent["finetune"]["critic_warmup_iterations"] - 2
+    assert not torch.equal(pl3, pl4) and torch.equal(ex3, ex4)  # the planner learns over the frozen executor
+    assert "student_option_success" in runner.history[0] and "student_option_success" not in runner.history[1]
 
 
 def test_resume_continues_counters_and_weights(env, tmp_path):

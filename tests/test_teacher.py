@@ -175,7 +175,7 @@ def _distill(share=(1.0, 0.0), steps=100, num_envs=4, num_steps=8):
     student = MLPModel(obs, {"actor": ["policy"]}, "actor", 4, hidden_dims=[32],
                        distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0})
     cfg = dict(teacher_share=list(share), teacher_share_iterations=steps, student_std=0.05,
-               algorithm=dict(num_learning_epochs=4, gradient_length=8, learning_rate=3e-3, loss_type="mse"))
+               algorithm=dict(dataset_size=64, mini_batch_size=16, mini_batches=8, learning_rate=3e-3, loss_type="mse"))
     d = ExecutorDistillation(student, _Fixed([0.5, -0.5, 0.2, 1.0]), obs, num_envs, 4, num_steps, cfg, "cpu", seed=1)
     return d, obs, student
 
@@ -221,3 +221,31 @@ def test_scripted_teacher_has_the_model_interface_distillation_calls():
     teacher.reset(torch.zeros(3))
     teacher.reset(hidden_state=None)
     assert teacher.get_hidden_state() is None and list(teacher.parameters()) == []
+
+
+def test_dagger_dataset_keeps_the_newest_states_oldest_first_and_survives_a_round_trip():
+    d, obs, _ = _distill()  # dataset_size 64
+    alg, kept = d.alg, []  # kept: brute force, every state added so far
+    for r in range(5):  # rollouts of 4 envs x 8 steps = 32 states: the ring wraps at the third
+        for t in range(8):
+            step = obs.clone()
+            step["policy"][:, 0] = 100 * r + 10 * t + torch.arange(4.0)  # a unique id per state
+            kept.extend(step["policy"][:, 0].tolist())
+            alg.act(step)
+            alg.process_env_step(step, torch.zeros(4), torch.zeros(4), {})
+        alg.update()
+        assert alg.size == min(len(kept), 64)
+        held = sorted(alg.observations["policy"][:alg.size, 0].tolist())
+        assert held == sorted(kept[-64:])  # the newest 64, the oldest overwritten first
+    saved = alg.dataset_state()
+    assert saved["observations"]["policy"][:, 0].tolist() == kept[-64:]  # oldest first
+    assert saved["labels"].shape == (64, 4) and saved["observations"]["policy"].dtype == torch.float32
+    fresh = _distill()[0].alg
+    fresh.load_dataset_state(saved)
+    assert fresh.size == 64 and fresh.dataset_state()["observations"]["policy"][:, 0].tolist() == kept[-64:]
+    fresh.aggregate(obs[:1], torch.zeros(1, 4))  # the next state replaces the oldest
+    assert fresh.dataset_state()["observations"]["policy"][:, 0].tolist()[:-1] == kept[-63:]
+    with pytest.raises(ValueError, match="gradient_length.*DAgger trains on its dataset"):
+        type(alg)(alg.student, alg.teacher, alg.storage, 64, 16, 8, gradient_length=8)
+    with pytest.raises(ValueError, match="distill.algorithm.mini_batches=0: a positive int"):
+        type(alg)(alg.student, alg.teacher, alg.storage, 64, 16, 0)

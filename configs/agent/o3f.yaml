@@ -3,8 +3,11 @@
 # the authors' released values instead. "ours" = our choice where both are silent.
 name: o3f
 method: O3F                 # the row label in eval.py's tables (baselines: PPO, VPG)
-mode: sequential            # executor | distill | planner | joint | sequential (authors' code: executor first, then the planner)
-executor_fraction: 0.5      # sequential: share of train.total_steps for the executor stage (ours; the paper gives none)
+mode: sequential            # executor | distill | planner | joint | sequential (the stages below, in order)
+total_steps: 30000000       # paper VI: 30M env steps (all envs, all stages); train.total_steps overrides it
+stages:                     # sequential: [stage, share of total_steps] in order (stages: distill, executor, planner, joint)
+  - [executor, 0.5]         # authors' code: the executor first, then the planner (the shares are ours; the paper gives none)
+  - [planner, 0.5]
 num_steps_per_env: 64       # executor steps per env per iteration (ours; rsl-rl's rollout length)
 save_interval: 50           # iterations between checkpoints (ours)
 keep_checkpoints: 5         # newest checkpoints kept in the run folder (0: all) (ours)
@@ -87,9 +90,10 @@ distill:
   teacher_share: [1.0, 0.0] # share of options the teacher drives itself: at the start, after teacher_share_iterations
   teacher_share_iterations: 150  # iterations over which that share falls linearly (on 2 CPU envs: 19,200 env steps)
   student_std: 0.05         # the student's Gaussian action std while it acts (0.01 = 1 mm a step); PPO fine-tuning starts from it
-  algorithm:                # rsl-rl Distillation's arguments
-    num_learning_epochs: 4
-    gradient_length: 8      # steps of all envs per gradient step; divides num_steps_per_env x epochs
+  algorithm:                # agents/dagger.py: rsl-rl's Distillation trained on every labelled state so far
+    dataset_size: 100000    # labelled states kept (the oldest go first): ~1.5 GB at 2 cm voxels, ~12 GB at 1 cm
+    mini_batch_size: 256
+    mini_batches: 8         # gradient steps per iteration (on 2 CPU envs: each new state is drawn ~16 times; ~0.6 s each on a core)
     learning_rate: 1.0e-3
     max_grad_norm: 1.0
     loss_type: mse

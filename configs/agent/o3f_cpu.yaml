@@ -6,6 +6,15 @@ defaults:
   - _self_
 
 name: o3f_cpu
+# The CPU recipe (docs/design.md "The CPU recipe"): PPO alone cannot learn to grasp within a CPU's
+# budget, so the executor is first distilled from the scripted teacher (DAgger), then PPO
+# fine-tunes it with the paper's executor reward, then the planner learns over it, frozen. Shares
+# of total_steps (ours), sized so that each stage gets about its measured need on 2 cores.
+total_steps: 360000
+stages:
+  - [distill, 0.13]
+  - [executor, 0.17]
+  - [planner, 0.70]
 executor:
   actor:
     encoder_cfg: &cpu_encoder

@@ -5,6 +5,7 @@
 name: vpg
 method: VPG
 mode: vpg
+total_steps: 30000000            # control steps over all envs: the paper's budget, as agent/o3f.yaml
 control_mode: pd_ee_delta_pose   # ours: the grasp primitive turns the gripper, which pd_ee_delta_pos cannot
 save_interval: 50                # decisions (batched over envs) between checkpoints
 keep_checkpoints: 5              # newest N kept (0: all)
