@@ -11,6 +11,8 @@ import copy
 import datetime
 import json
 import os
+import shlex
+import sys
 from pathlib import Path
 
 import torch
@@ -113,6 +115,9 @@ def _write_config(cfg: dict, setup: dict, mode: str) -> None:
                     train=dict(cfg["train"], backend=setup["backend"], num_envs=setup["num_envs"], device=setup["device"],
                                mode=mode))
     (run_dir / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False))
+    if Path(sys.argv[0]).name == "train.py":  # the command line of each start (a resume adds one), to reproduce it
+        with open(run_dir / "command.txt", "a") as f:
+            f.write(shlex.join(["python", "train.py", *sys.argv[1:]]) + "\n")
 
 
 def _finish(summary: dict, env_id: str, setup: dict) -> dict:

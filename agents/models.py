@@ -56,7 +56,10 @@ class VoxelEncoder(nn.Module):
         for c_out, k, p, st in zip(channels, kernels, pools, strides):
             layers += [nn.Conv3d(c_in, c_out, _triple(k), stride=_triple(st), padding=padding)]
             layers += [nn.BatchNorm3d(c_out)] if batch_norm else []
-            layers += [nn.ReLU(), nn.MaxPool3d(_triple(p))]
+            # a pool of 1 is the identity: nn.Identity keeps the layer indices (checkpoint keys) and skips
+            # MaxPool3d's pass over the whole activation (~20 % of a CPU training step)
+            unpooled = all(v == 1 for v in (_triple(p) if isinstance(p, (list, tuple)) else (p,)))
+            layers += [nn.ReLU(), nn.Identity() if unpooled else nn.MaxPool3d(_triple(p))]
             c_in = c_out
         self.conv = nn.Sequential(*layers, nn.Flatten())
         try:

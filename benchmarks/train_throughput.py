@@ -1,8 +1,12 @@
-"""Env steps/s of train.py end to end (sim, O3F layer, both policies, PPO updates) against sim-only
-stepping with random actions on the same backend and envs, per agent, one JSON. Target on the GPU:
-training runs at least 70% as fast as the sim alone.
+"""Env steps/s of train.py end to end (sim, O3F layer, policies, updates) against sim-only stepping
+with random actions on the same backend and envs, per agent and training mode, one JSON. With
+--profile, where the main process's time goes in each row (cProfile, cumulative seconds of the
+functions that make up an iteration). Target on the GPU: training at least 70% as fast as the sim.
 
-    python benchmarks/train_throughput.py [--agents o3f_cpu ppo_cpu] [--seconds 60] [--num-envs 2]
+    python benchmarks/train_throughput.py [--agents o3f_cpu:distill o3f_cpu:executor ppo_cpu] [--seconds 60]
+        [--num-envs 2] [--profile]
+
+An agent without `:mode` trains in `joint` (O3F: both policies act and learn) or its own mode (flat PPO).
 """
 
 from __future__ import annotations
@@ -38,21 +42,61 @@ def sim_only(env_id: str, backend: str, num_envs: int, seconds: float) -> float:
         env.close()
 
 
-def train_rate(env_id: str, agent: str, backend: str, num_envs: int, seconds: float) -> dict:
+# --profile: the functions whose cumulative time makes up an iteration, by what they are: (file,
+# function) candidates, the first one profiled counts (an override calls its base: no double count)
+PARTS = {
+    "sim_and_worker_ipc": [("batched_env.py", "step")],  # BatchedEnv.step: the workers' physics seen from here
+    "env_layer": [("executor_env.py", "step"), ("flat_env.py", "step")],  # O3F layer incl. sim: minus the above
+    "oet": [("oet.py", "voxelize")],
+    "act": [("o3f_runner.py", "act"), ("ppo_runner.py", "act")],  # policy inference (and the teacher's labels)
+    "options": [("o3f_runner.py", "after_step")],  # ended options, the planner's next decisions
+    "executor_update": [("ppo.py", "update")],
+    "distill_update": [("dagger.py", "update")],
+    "planner_update": [("o3f_runner.py", "_update_planner")],
+    "total": [("runner.py", "learn")],
+}
+
+
+def _profile_parts(stats) -> dict:
+    """Cumulative seconds per PARTS entry; env_layer without the sim inside it."""
+    cum = {}
+    for (path, _, name), (_, _, _, seconds, _) in stats.stats.items():
+        key = (Path(path).name, name)
+        cum[key] = cum.get(key, 0.0) + seconds
+    found = {}
+    for part, candidates in PARTS.items():
+        hit = next((cum[c] for c in candidates if c in cum), None)
+        if hit is not None:
+            found[part] = hit
+    if "env_layer" in found:
+        found["env_layer"] -= found.get("sim_and_worker_ipc", 0.0)
+    return {k: round(v, 3) for k, v in found.items()}
+
+
+def train_rate(env_id: str, agent: str, backend: str, num_envs: int, seconds: float, profile: bool = False) -> dict:
+    import cProfile
+    import pstats
+
     from o3f_maniskill.agents.launch import train
 
+    name, _, mode = agent.partition(":")
     with tempfile.TemporaryDirectory() as run, initialize_config_module(config_module="o3f_maniskill.configs",
                                                                          version_base=None):
-        overrides = [f"env={env_id}", f"agent={agent}", f"train.backend={backend}", f"train.num_envs={num_envs}",
+        overrides = [f"env={env_id}", f"agent={name}", f"train.backend={backend}", f"train.num_envs={num_envs}",
                      "train.progress=false", f"train.time_limit_s={seconds}", "train.total_steps=1000000000",
                      f"run_dir={run}"]
         if backend == "cpu":
             overrides.append("train.torch_threads=1")  # the cores belong to the sim workers
-        if agent.startswith("o3f"):
-            overrides.append("train.mode=joint")  # both policies act and learn: the costliest stage
-        summary = train(OmegaConf.to_container(compose("train", overrides=overrides), resolve=True))
-    return dict(env_steps_per_s=summary["env_steps_per_s"], env_steps=summary["env_steps"],
-                iterations=summary["iterations"], mode=summary["mode"])
+        if mode or name.startswith("o3f"):
+            overrides.append(f"train.mode={mode or 'joint'}")  # joint: both policies act and learn
+        cfg = OmegaConf.to_container(compose("train", overrides=overrides), resolve=True)
+        prof = cProfile.Profile() if profile else None
+        summary = prof.runcall(train, cfg) if prof else train(cfg)
+    row = dict(env_steps_per_s=summary["env_steps_per_s"], env_steps=summary["env_steps"],
+               iterations=summary["iterations"], mode=summary["mode"])
+    if prof:
+        row["profile_s"] = _profile_parts(pstats.Stats(prof))
+    return row
 
 
 def main():
@@ -63,13 +107,14 @@ def main():
     p.add_argument("--backend", default="gpu" if gpu else "cpu", choices=["gpu", "cpu"])
     p.add_argument("--num-envs", type=int, default=None, help="default: 1024 on the GPU, 2 CPU workers")
     p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--profile", action="store_true", help="cProfile each row: where the main process's time goes")
     p.add_argument("--out", default="benchmarks/results/train_throughput.json")
     a = p.parse_args()
     num_envs = a.num_envs or (1024 if a.backend == "gpu" else 2)
     sim = sim_only(a.env, a.backend, num_envs, a.seconds / 2)
     rows = {}
     for agent in a.agents:
-        row = train_rate(a.env, agent, a.backend, num_envs, a.seconds)
+        row = train_rate(a.env, agent, a.backend, num_envs, a.seconds, a.profile)
         row["train_over_sim"] = row["env_steps_per_s"] / sim
         rows[agent] = row
     result = dict(env_id=a.env, backend=a.backend, num_envs=num_envs, seconds=a.seconds,

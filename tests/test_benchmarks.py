@@ -53,14 +53,19 @@ def test_learning_smoke_runs_both_phases_and_writes_json_and_png(tmp_path):
     assert (out / "learning_smoke.png").stat().st_size > 1000
 
 
-def test_train_throughput_writes_train_and_sim_rates_per_agent(tmp_path):
+def test_train_throughput_writes_train_and_sim_rates_per_agent_and_mode_with_a_profile(tmp_path):
     out = tmp_path / "train.json"
-    _run("train_throughput.py", "--agents", "ppo_cpu", "o3f_cpu", "--seconds", "4", "--num-envs", "1", "--out", str(out))
+    _run("train_throughput.py", "--agents", "ppo_cpu", "o3f_cpu", "o3f_cpu:distill", "--seconds", "4", "--num-envs", "1",
+         "--profile", "--out", str(out))
     r = json.loads(out.read_text())
-    assert set(r["agents"]) == {"ppo_cpu", "o3f_cpu"} and r["sim_only_env_steps_per_s"] > 0
-    assert r["agents"]["ppo_cpu"]["mode"] == "flat" and r["agents"]["o3f_cpu"]["mode"] == "joint"
+    assert set(r["agents"]) == {"ppo_cpu", "o3f_cpu", "o3f_cpu:distill"} and r["sim_only_env_steps_per_s"] > 0
+    assert [r["agents"][a]["mode"] for a in ("ppo_cpu", "o3f_cpu", "o3f_cpu:distill")] == ["flat", "joint", "distill"]
     for row in r["agents"].values():
         assert row["iterations"] >= 1 and row["train_over_sim"] == row["env_steps_per_s"] / r["sim_only_env_steps_per_s"]
+        prof = row["profile_s"]
+        assert 0 < prof["sim_and_worker_ipc"] < prof["total"] and 0 < prof["act"] < prof["total"]
+    assert r["agents"]["o3f_cpu:distill"]["profile_s"]["distill_update"] > 0
+    assert r["agents"]["o3f_cpu"]["profile_s"]["oet"] > 0 and "distill_update" not in r["agents"]["o3f_cpu"]["profile_s"]
     assert r["targets"]["gpu_train_at_least_70pct_of_sim"] is None  # a GPU target, not judged on CPU
 
 

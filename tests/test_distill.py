@@ -81,8 +81,17 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     assert any(not torch.equal(v, after["executor"]["critic_state_dict"][k])
                for k, v in before["critic_state_dict"].items())
 
-    # the student alone on sampled options; the scripted teacher on the same ones
-    res = _eval(f"checkpoint={run}", "eval.options=3", f"eval.out_dir={tmp_path / 'student'}")
+    # the student, exported as pretrained/ ships policies, alone on sampled options; the teacher on the same ones
+    shipped = tmp_path / "pretrained" / "O3FGrasp-v0"
+    res = subprocess.run([sys.executable, str(REPO / "scripts" / "export_pretrained.py"), str(run), "--out", str(shipped)],
+                         cwd=REPO, text=True, capture_output=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-3000:]
+    source = json.loads((shipped / "source.json").read_text())
+    assert source["checkpoint"] == "model_3.pt" and source["stage"] == "distill" and len(source["git_commit"]) == 40
+    assert sorted(p.name for p in shipped.iterdir()) == ["command.txt", "config.yaml", "model_3.pt", "source.json",
+                                                        "summary.json"]
+    assert (shipped / "command.txt").read_text().count("python train.py") == 2  # the run and its resume
+    res = _eval(f"checkpoint={shipped}", "eval.options=3", f"eval.out_dir={tmp_path / 'student'}")
     assert res.returncode == 0, res.stderr[-3000:]
     _check_options(tmp_path / "student" / "options.json", 3)
     res = _eval("checkpoint=scripted", "eval.options=3", "eval.option_modes=[unblock]",

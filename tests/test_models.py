@@ -118,3 +118,15 @@ def test_strides_per_block_shrink_the_encoder_input():
     assert strided.head[0].in_features < plain.head[0].in_features
     with pytest.raises(ValueError, match="strides need one entry per block"):
         VoxelEncoder(GRID, strides=(2, 2))
+
+
+def test_a_pool_of_one_is_skipped_with_the_same_outputs_and_checkpoint_keys():
+    enc = VoxelEncoder(GRID, channels=(8, 16, 16), kernels=(3, 3, 3), pools=(1, [1, 1, 1], 2), strides=(2, 2, 1),
+                       batch_norm=False)
+    kinds = [type(m).__name__ for m in enc.conv]
+    assert kinds.count("Identity") == 2 and kinds.count("MaxPool3d") == 1
+    # the brute-force reference: every block pooled, as before the skip
+    ref = torch.nn.Sequential(*[torch.nn.MaxPool3d(1) if isinstance(m, torch.nn.Identity) else m for m in enc.conv])
+    assert [k for k in ref.state_dict()] == [k for k in enc.conv.state_dict()]  # old checkpoints still load
+    x = voxel_codes_to_float(obs(2)["oet"], "scalar")
+    assert torch.equal(enc.conv(x), ref(x))

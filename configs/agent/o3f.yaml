@@ -93,7 +93,7 @@ distill:
   algorithm:                # agents/dagger.py: rsl-rl's Distillation trained on every labelled state so far
     dataset_size: 100000    # labelled states kept (the oldest go first): ~1.5 GB at 2 cm voxels, ~12 GB at 1 cm
     mini_batch_size: 256
-    mini_batches: 8         # gradient steps per iteration (on 2 CPU envs: each new state is drawn ~16 times; ~0.6 s each on a core)
+    mini_batches: 10        # gradient steps per iteration (2 CPU envs: each new state is drawn ~20 times; ~0.45 s each on a core)
     learning_rate: 1.0e-3
     max_grad_norm: 1.0
     loss_type: mse

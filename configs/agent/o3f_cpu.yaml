@@ -17,6 +17,12 @@ stages:
   - [planner, 0.70]
 executor:
   actor:
+    # ours: a wider ELU head than the authors' [64, 64] tanh. Distilling the teacher, the authors'
+    # head fitted its arm commands to only ~0.2 RMS in z after 800 gradient steps (docs/results.md,
+    # "Distilling the executor"); the head costs little next to the Conv3d encoder.
+    hidden_dims: [256, 256, 128]
+    activation: elu
+    vector_latent_dim: 128
     encoder_cfg: &cpu_encoder
       channels: [8, 16, 16]
       kernels: [3, 3, 3]
@@ -24,6 +30,9 @@ executor:
       pools: [1, 1, 2]
       batch_norm: false     # ours: BatchNorm over 2-env rollout batches is noise
   critic:
+    hidden_dims: [256, 256, 128]
+    activation: elu
+    vector_latent_dim: 128
     encoder_cfg: *cpu_encoder
 planner:
   actor:
