@@ -163,9 +163,25 @@ class O3FRunner(PPORunner):
                 stage = name
                 break
         if self.counters["stage"] == "distill" and stage == "executor":
-            self.counters["critic_warmup_left"] = int(self.cfg["finetune"]["critic_warmup_iterations"])
+            self.begin_fine_tuning()
         self.counters["stage"] = stage  # also after resuming a checkpoint saved in another mode
+        if stage == "executor" and self.counters.get("fine_tuning"):
+            self._fine_tuning_settings()  # again after a resume: PPO's checkpoint does not hold them
         return stage in ("executor", "joint", "distill"), stage in ("planner", "joint")
+
+    def begin_fine_tuning(self) -> None:
+        """PPO takes over a trained (distilled) executor: the critic warms up first, and PPO runs with
+        `agent.finetune`'s entropy bonus and learning rate from here on."""
+        self.counters["critic_warmup_left"] = int(self.cfg["finetune"]["critic_warmup_iterations"])
+        self.counters["fine_tuning"] = True
+        self._fine_tuning_settings()
+
+    def _fine_tuning_settings(self) -> None:
+        ft, ppo = self.cfg["finetune"], self.executor
+        ppo.entropy_coef = float(ft["entropy_coef"])
+        ppo.learning_rate = float(ft["learning_rate"])
+        for group in ppo.optimizer.param_groups:
+            group["lr"] = ppo.learning_rate
 
     @property
     def distilling(self) -> bool:
@@ -327,7 +343,7 @@ class O3FRunner(PPORunner):
                         ["num_actions", "option_dim", "executor_obs", "executor_model"])
         self.load_state_dict(state, Path(path), policies=("executor",))
         if self.mode == "executor":  # PPO fine-tunes it: the critic warms up first
-            self.counters["critic_warmup_left"] = int(self.cfg["finetune"]["critic_warmup_iterations"])
+            self.begin_fine_tuning()
         return state
 
     def summary_fields(self, elapsed: float, steps: int) -> dict:

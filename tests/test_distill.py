@@ -74,7 +74,7 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     before = load_checkpoint(json.loads((run / "summary.json").read_text())["checkpoint"], "cpu")["executor"]
     after = load_checkpoint(json.loads((tuned / "summary.json").read_text())["checkpoint"], "cpu")
     # the critic's warm-up (agent.finetune.critic_warmup_iterations): one update, only the critic learned
-    assert after["counters"]["critic_warmup_left"] == 19
+    assert after["counters"]["critic_warmup_left"] == 19 and after["counters"]["fine_tuning"]
     for key, value in before["actor_state_dict"].items():
         if "normalizer" not in key:  # the observation statistics keep running
             assert torch.equal(value, after["executor"]["actor_state_dict"][key]), key

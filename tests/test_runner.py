@@ -94,6 +94,9 @@ def test_cpu_recipe_stages_distill_then_fine_tune_with_a_critic_warm_up_then_the
     # fine-tuning right after distillation: the critic warms up first, the actor it was given is held
     assert torch.equal(ex1, ex2) and torch.equal(ex2, ex3) and torch.equal(pl1, pl3)
     assert runner.counters["critic_warmup_left"] == agent["finetune"]["critic_warmup_iterations"] - 2
+    ft, ppo = agent["finetune"], runner.executor  # fine-tuning's own PPO settings, not the from-scratch ones
+    assert ppo.entropy_coef == ft["entropy_coef"] != agent["executor"]["algorithm"].get("entropy_coef", 0.01)
+    assert ppo.learning_rate == ppo.optimizer.param_groups[0]["lr"] == ft["learning_rate"]
     assert not torch.equal(pl3, pl4) and torch.equal(ex3, ex4)  # the planner learns over the frozen executor
     assert "student_option_success" in runner.history[0] and "student_option_success" not in runner.history[1]
 

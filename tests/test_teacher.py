@@ -68,9 +68,12 @@ def test_teacher_travels_above_the_others_then_comes_down_a_funnel_and_closes_at
     far = teacher(_teacher_obs([0.05, 0.0, 0.12], obj, [0.1, 0.1, H], 0.08))
     assert torch.allclose(_target(far, [0.05, 0.0, 0.12]), torch.tensor([0.0, 0.0, 0.05 + CFG["clearance"]]),
                           atol=1e-6)
-    # 1 cm off in xy at the object's height: too low for the funnel, but near: it rises while it centres
+    # 1 cm off in xy at the object's height: within `align` (open fingers clear the cube), it only centres
     beside = teacher(_teacher_obs([0.01, 0.0, H], obj, [0.1, 0.1, H], 0.08))
-    assert beside[0, 0] < 0 and beside[0, 2] > 0
+    assert beside[0, 0] < 0 and beside[0, 2] == pytest.approx(0, abs=1e-6)
+    # 2.5 cm off and that low: below the funnel, near enough to centre while it rises
+    nearby = teacher(_teacher_obs([0.025, 0.0, H], obj, [0.1, 0.1, H], 0.08))
+    assert nearby[0, 0] < 0 and nearby[0, 2] > 0
     # 5 cm off in xy and low: straight up first (no sideways sweep through the neighbours)
     low = teacher(_teacher_obs([0.05, 0.0, H], obj, [0.1, 0.1, H], 0.08))
     assert low[0, 0] == pytest.approx(0, abs=1e-6) and low[0, 2] > 0

@@ -101,6 +101,8 @@ distill:
 # train.mode=executor from train.executor_checkpoint (e.g. a distilled one): PPO fine-tuning. Ours.
 finetune:
   critic_warmup_iterations: 20  # the first updates train only the critic: a fresh critic's advantages would wreck the loaded actor
+  entropy_coef: 0.0         # no entropy bonus: it would widen the std (the student's 0.05) far past the student's errors
+  learning_rate: 1.0e-4     # a third of the paper's 3e-4: small steps away from a working policy
 
 # The scripted pick-and-place executor (agents/scripted.py): the teacher of train.mode=distill and the
 # planner's oracle executor with train.executor=scripted (not the paper's method). Distances in m, ours.
@@ -113,8 +115,8 @@ scripted_executor:
   release_xy: 0.006         # the carried object this close to a resting goal in xy ...
   release_dz: 0.012         # ... and at most this above it: open and back off
   support_gap: 0.01         # a goal this far above what is under it is in the air: hold it there
-  align: 0.003              # funnel: xy distance at which the tcp may be at the grasp point's height
-  funnel_slope: 8.0         # funnel: height allowed over the grasp point (or goal) per m of xy distance beyond align
+  align: 0.012              # funnel: within this xy distance the tcp may be at the grasp point's height (open fingers clear a 5 cm cube by 1.5 cm a side)
+  funnel_slope: 3.0         # funnel: height allowed over the grasp point (or goal) per m of xy distance beyond align
   below: 0.01               # funnel: up to this far below it, move sideways freely ...
   side_rise: 0.02           # ... and this much further below it, only rise (in between: a linear blend) ...
   side: 0.02                # ... where more than 2 x this off in xy (ramping from `side`: nearer, rising and centring go together)
