@@ -1,4 +1,5 @@
-"""Evaluate trained policies on a seeded test set: python eval.py env=O3FGrasp-v0 checkpoint=PATH.
+"""Evaluate trained policies on a seeded test set: python eval.py env=O3FGrasp-v0 [checkpoint=PATH]
+(default checkpoint=newest: the newest checkpoint of any run under runs/<env>/).
 
 Configs: configs/eval.yaml (Hydra); what it does: o3f_maniskill/evaluation.py.
 """

@@ -9,8 +9,9 @@ rollout only, with the aggregated dataset of DAgger proper).
 
 beta-DAgger on top (ours): a share of the options is driven by the teacher itself, so early on the
 student sees options completed before its own states dominate. The share falls linearly from
-`teacher_share[0]` to `teacher_share[1]` over `teacher_share_iterations` iterations (so the schedule
-means the same for 2 CPU envs and 2048 GPU envs). Who drives is drawn
+`teacher_share[0]` to `teacher_share[1]` over the first `teacher_share_until` of the distill stage's
+env steps (a share of the stage, so the schedule means the same for 2 CPU envs and 2048 GPU envs,
+and for any budget). Who drives is drawn
 per option, so each option's trajectory is one policy's, and the log says how each does
 (`Distill/student_option_success`, `Distill/teacher_option_success`); every step is labelled and
 learned from either way.
@@ -72,9 +73,9 @@ class ExecutorDistillation:
     def __init__(self, student, teacher, obs: TensorDict, num_envs: int, num_actions: int, num_steps: int,
                  cfg: dict, device, seed: int = 0, multi_gpu: dict | None = None):
         lo, hi = cfg["teacher_share"]
-        if not (0 <= hi <= 1 and 0 <= lo <= 1) or int(cfg["teacher_share_iterations"]) < 0:
+        if not (0 <= hi <= 1 and 0 <= lo <= 1) or not 0 <= float(cfg["teacher_share_until"]) <= 1:
             raise ValueError(f"distill.teacher_share={cfg['teacher_share']!r} (two shares in [0, 1]) and "
-                             f"teacher_share_iterations={cfg['teacher_share_iterations']!r} (>= 0)")
+                             f"teacher_share_until={cfg['teacher_share_until']!r} (a share of the stage, in [0, 1])")
         self.cfg, self.device = cfg, torch.device(device)
         storage = RolloutStorage("distillation", num_envs, num_steps, obs, [num_actions], str(device))
         self.alg = DAggerDistillation(student, ScriptedTeacher(teacher), storage, device=str(device),
@@ -85,15 +86,15 @@ class ExecutorDistillation:
         self.student_options: deque = deque(maxlen=200)  # option reached, student-driven options
         self.teacher_options: deque = deque(maxlen=200)
 
-    def share(self, iteration: int) -> float:
-        """The teacher's share of the options drawn in iteration `iteration` (0 = the first)."""
-        (start, end), span = self.cfg["teacher_share"], int(self.cfg["teacher_share_iterations"])
-        frac = min(iteration / span, 1.0) if span > 0 else 1.0
+    def share(self, progress: float) -> float:
+        """The teacher's share of the options drawn `progress` (0..1) into the distill stage."""
+        (start, end), until = self.cfg["teacher_share"], float(self.cfg["teacher_share_until"])
+        frac = min(progress / until, 1.0) if until > 0 else 1.0
         return start + (end - start) * frac
 
-    def draw(self, mask: torch.Tensor, iteration: int) -> None:
+    def draw(self, mask: torch.Tensor, progress: float) -> None:
         """Who drives the options beginning in the `mask` envs."""
-        drive = torch.rand(mask.shape[0], generator=self.generator, device=self.device) < self.share(iteration)
+        drive = torch.rand(mask.shape[0], generator=self.generator, device=self.device) < self.share(progress)
         self.teacher_drives = torch.where(mask, drive, self.teacher_drives)
 
     def act(self, obs: TensorDict) -> torch.Tensor:

@@ -116,8 +116,11 @@ def _write_config(cfg: dict, setup: dict, mode: str) -> None:
                                mode=mode))
     (run_dir / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(resolved)), sort_keys=False))
     if Path(sys.argv[0]).name == "train.py":  # the command line of each start (a resume adds one), to reproduce it
+        args = sys.argv[1:]
+        if not any(a.startswith("agent=") for a in args):  # agent=auto's pick depends on the machine: name it
+            args.append(f"agent={cfg['agent']['name']}")
         with open(run_dir / "command.txt", "a") as f:
-            f.write(shlex.join(["python", "train.py", *sys.argv[1:]]) + "\n")
+            f.write(shlex.join(["python", "train.py", *args]) + "\n")
 
 
 def _finish(summary: dict, env_id: str, setup: dict) -> dict:
@@ -216,9 +219,9 @@ def resolve_total_steps(train_cfg: dict, agent: dict) -> int:
     steps = train_cfg.get("total_steps")
     if steps is None:
         steps = agent.get("total_steps")
-    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
         raise ValueError(f"train.total_steps={train_cfg.get('total_steps')!r} (agent {agent['name']!r} total_steps="
-                         f"{agent.get('total_steps')!r}): a positive int of env steps")
+                         f"{agent.get('total_steps')!r}): an int >= 0 of env steps (0: save the untrained policy)")
     return steps
 
 

@@ -88,6 +88,7 @@ class O3FRunner(PPORunner):
         self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
         self.planned = PlannerOptions.for_env(self.planner.actor, venv)
         self.proposer = None  # the stage's, from the first iteration on: sampled or planned
+        self.stage_span, self._progress_at_start = (0, 1), 0.0  # the current stage's env steps (set by _stage)
         # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
         # the update at the end of the iteration empties it. Only where the planner learns: on the GPU
         # (thousands of envs, 1 cm voxels) it is large.
@@ -113,7 +114,7 @@ class O3FRunner(PPORunner):
             self.proposer = proposer
             obs = start_options(self.venv, proposer)
             if self.distilling:
-                self.distill.draw(torch.ones_like(self.distill.teacher_drives), self.counters["iteration"])
+                self.distill.draw(torch.ones_like(self.distill.teacher_drives), self.stage_progress())
             return obs
         return self.venv.get_observations()
 
@@ -131,7 +132,7 @@ class O3FRunner(PPORunner):
             self.distill.record(outcome)
         obs = give_options(self.venv, self.proposer, over, outcome.episode_over)
         if self.distilling:
-            self.distill.draw(over, self.counters["iteration"])
+            self.distill.draw(over, self.stage_progress())
         if self.proposer is self.sampled:
             extras["log"].update(self.sampled.log(over))
         elif self.recording:
@@ -156,13 +157,17 @@ class O3FRunner(PPORunner):
         """(executor learns, planner learns) now; sets the counters' stage: the first of the run's
         stages whose share of `total_steps` is not used up (the last one after that). PPO fine-tuning
         right after a distill stage starts with the critic's warm-up (`updating`)."""
-        end, stage = 0.0, self.stages[-1][0]
+        end, stage = 0.0, None
         for name, share in self.stages:
-            end += share * total_steps
+            start, end = end, end + share * total_steps
             if self.counters["env_steps"] < int(round(end)):
                 stage = name
                 break
-        if self.counters["stage"] == "distill" and stage == "executor":
+        if stage is None:  # past the budget: the last stage goes on
+            stage = self.stages[-1][0]
+        self.stage_span = (int(round(start)), int(round(end)))
+        self._progress_at_start = self.stage_progress()
+        if self.counters["stage"] == "distill" and stage in ("executor", "joint"):
             self.begin_fine_tuning()
         self.counters["stage"] = stage  # also after resuming a checkpoint saved in another mode
         if stage == "executor" and self.counters.get("fine_tuning"):
@@ -182,6 +187,11 @@ class O3FRunner(PPORunner):
         ppo.learning_rate = float(ft["learning_rate"])
         for group in ppo.optimizer.param_groups:
             group["lr"] = ppo.learning_rate
+
+    def stage_progress(self) -> float:
+        """How far (0..1) the env steps are through the current stage."""
+        start, end = self.stage_span
+        return min(max((self.counters["env_steps"] - start) / max(end - start, 1), 0.0), 1.0)
 
     @property
     def distilling(self) -> bool:
@@ -213,7 +223,7 @@ class O3FRunner(PPORunner):
         if self.distilling:
             row.update(student_option_success=_mean(self.distill.student_options),
                        teacher_option_success=_mean(self.distill.teacher_options),
-                       teacher_share=self.distill.share(c["iteration"] - 1))  # this iteration's
+                       teacher_share=self.distill.share(self._progress_at_start))  # this iteration's
         row.update({f"planner_{k}": v for k, v in (planner_losses or {}).items()})
         self.log_iteration(row, losses, collect, learn)
         if self.writer is not None:
@@ -311,21 +321,26 @@ class O3FRunner(PPORunner):
 
     def load_state_dict(self, state: dict, path: Path, policies=("executor", "planner")) -> None:
         for name in policies:
-            (self.executor if name == "executor" else self.planner).load(state[name], None, strict=True)
+            saved = state[name]
+            # a shipped policy (scripts/export_pretrained.py) has no optimiser state: a fresh one then
+            what = dict(actor=True, critic=True, optimizer="optimizer_state_dict" in saved, iteration=False)
+            (self.executor if name == "executor" else self.planner).load(saved, what, strict=True)
         if self.distill is not None and "distill" in state and "executor" in policies:
             self.distill.alg.optimizer.load_state_dict(state["distill"]["optimizer_state_dict"])
 
     def save(self, path: str | Path | None = None) -> Path:
         saved = super().save(path)
+        dataset = saved.parent / DAGGER_DATASET
         if self.distilling:  # DAgger's dataset beside it (one file, replaced each time): a resume keeps it
-            save_checkpoint(saved.parent / DAGGER_DATASET,
-                            dict(kind="dagger-dataset", dataset=self.distill.alg.dataset_state()))
+            save_checkpoint(dataset, dict(kind="dagger-dataset", dataset=self.distill.alg.dataset_state()))
+        elif self.distill is not None:
+            dataset.unlink(missing_ok=True)  # the distill stage is over: hundreds of MB nobody reads again
         return saved
 
     def load(self, path: str | Path, counters: bool = True) -> dict:
         state = super().load(path, counters)
         dataset = Path(path).parent / DAGGER_DATASET
-        if self.distilling and counters and dataset.is_file():
+        if self.distill is not None and counters and dataset.is_file():  # also if a larger budget returns to distill
             self.distill.alg.load_dataset_state(load_checkpoint(dataset, self.device)["dataset"])
         return state
 

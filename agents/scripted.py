@@ -39,7 +39,7 @@ OPEN, CLOSE = 1.0, -1.0  # pd_ee_delta_pos gripper command
 class ScriptedExecutor:
     """`actions = ScriptedExecutor(cfg)(obs)`: (B, 4) pd_ee_delta_pos actions from executor observations."""
 
-    KEYS = ("grasp_radius", "open_width", "closing", "width_slack", "width_empty",
+    KEYS = ("grasp_radius", "hold_xy", "hold_dz", "open_width", "closing", "width_slack", "width_empty",
             "release_xy", "release_dz", "support_gap", "align", "funnel_slope", "below", "side_rise", "side",
             "clearance", "hover", "task_overshoot", "gain", "max_action", "max_action_held", "action_scale")
 
@@ -70,8 +70,10 @@ class ScriptedExecutor:
         # fingers pre-shaped to the object's yaw) labels states the student cannot tell apart
         # differently, and the student hovers between them.
         near = (tcp - obj).norm(dim=1) < c["grasp_radius"]
-        # closed on it: the fingers came together from fully open, and not all the way
-        held = near & (width < c["open_width"] - c["closing"]) & (width > c["width_empty"])
+        # closed on it: the object between the fingertips (a grasp a little off its centre, say a
+        # student's, holds it too), and the fingers came together from fully open, not all the way
+        enclosed = ((tcp[:, :2] - obj[:, :2]).norm(dim=1) < c["hold_xy"]) & ((tcp[:, 2] - obj[:, 2]).abs() < c["hold_dz"])
+        held = enclosed & (width < c["open_width"] - c["closing"]) & (width > c["width_empty"])
         opened = width > 2 * half + c["width_slack"]
         in_air = is_task | (goal[:, 2] - half > support + c["support_gap"])
         at_goal = ((obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_xy"]) & (obj[:, 2] - goal[:, 2] < c["release_dz"])

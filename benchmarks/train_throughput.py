@@ -42,32 +42,39 @@ def sim_only(env_id: str, backend: str, num_envs: int, seconds: float) -> float:
         env.close()
 
 
-# --profile: the functions whose cumulative time makes up an iteration, by what they are: (file,
-# function) candidates, the first one profiled counts (an override calls its base: no double count)
+# --profile: where an iteration's time goes. Each part: (file, function) and, where the same function
+# serves several parts, the (file, function) callers whose calls count; the first candidate profiled
+# counts (an override calls its base: no double count).
 PARTS = {
-    "sim_and_worker_ipc": [("batched_env.py", "step")],  # BatchedEnv.step: the workers' physics seen from here
-    "env_layer": [("executor_env.py", "step"), ("flat_env.py", "step")],  # O3F layer incl. sim: minus the above
-    "oet": [("oet.py", "voxelize")],
-    "act": [("o3f_runner.py", "act"), ("ppo_runner.py", "act")],  # policy inference (and the teacher's labels)
-    "options": [("o3f_runner.py", "after_step")],  # ended options, the planner's next decisions
-    "executor_update": [("ppo.py", "update")],
-    "distill_update": [("dagger.py", "update")],
-    "planner_update": [("o3f_runner.py", "_update_planner")],
-    "total": [("runner.py", "learn")],
+    # BatchedEnv.step as the O3F layer calls it: the workers' physics and the pipes, seen from here
+    "sim_and_worker_ipc": [(("batched_env.py", "step"), [("executor_env.py", "step"), ("flat_env.py", "step")])],
+    "env_layer": [(("executor_env.py", "step"), None), (("flat_env.py", "step"), None)],  # minus the sim inside
+    "oet": [(("oet.py", "voxelize"), None)],
+    "act": [(("o3f_runner.py", "act"), None), (("ppo_runner.py", "act"), None)],  # policies (and the teacher)
+    "options": [(("o3f_runner.py", "after_step"), None)],  # ended options, the planner's next decisions
+    "executor_update": [(("ppo.py", "update"), [("ppo_runner.py", "rollout")])],
+    "distill_update": [(("dagger.py", "update"), None)],
+    "planner_update": [(("o3f_runner.py", "_update_planner"), None)],
+    "total": [(("runner.py", "learn"), None)],
 }
 
 
 def _profile_parts(stats) -> dict:
     """Cumulative seconds per PARTS entry; env_layer without the sim inside it."""
-    cum = {}
-    for (path, _, name), (_, _, _, seconds, _) in stats.stats.items():
-        key = (Path(path).name, name)
-        cum[key] = cum.get(key, 0.0) + seconds
+    def short(key):
+        return Path(key[0]).name, key[2]
+
     found = {}
     for part, candidates in PARTS.items():
-        hit = next((cum[c] for c in candidates if c in cum), None)
-        if hit is not None:
-            found[part] = hit
+        for func, callers in candidates:
+            hits = [(ct, by) for key, (_, _, _, ct, by) in stats.stats.items() if short(key) == func]
+            if not hits:
+                continue
+            if callers is None:
+                found[part] = sum(ct for ct, _ in hits)
+            else:
+                found[part] = sum(c[3] for _, by in hits for caller, c in by.items() if short(caller) in callers)
+            break
     if "env_layer" in found:
         found["env_layer"] -= found.get("sim_and_worker_ipc", 0.0)
     return {k: round(v, 3) for k, v in found.items()}

@@ -41,7 +41,7 @@ def _check_options(path, n):
 def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     run = tmp_path / "distill"
     proc = train("train.mode=distill", "train.total_steps=16", f"run_dir={run}",
-                 "agent.distill.teacher_share=[0.5,0.5]")
+                 "agent.distill.teacher_share=[0.5,0.5]", "agent.distill.algorithm.dataset_size=1000")
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     assert "mode distill" in out
@@ -58,7 +58,7 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     assert dataset["size"] == 16 and dataset["observations"]["oet"].dtype == torch.uint8  # 2 iterations x 8 steps
 
     proc = train("train.mode=distill", "train.total_steps=24", f"run_dir={run}", "resume=true",
-                 "agent.distill.teacher_share=[0.5,0.5]")
+                 "agent.distill.teacher_share=[0.5,0.5]", "agent.distill.algorithm.dataset_size=1000")
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     assert f"resumed from {run}" in out and json.loads((run / "summary.json").read_text())["iterations"] == 3
@@ -91,6 +91,14 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     assert sorted(p.name for p in shipped.iterdir()) == ["command.txt", "config.yaml", "model_3.pt", "source.json",
                                                         "summary.json"]
     assert (shipped / "command.txt").read_text().count("python train.py") == 2  # the run and its resume
+    exported = load_checkpoint(shipped / "model_3.pt", "cpu")
+    assert "distill" not in exported and "optimizer_state_dict" not in exported["executor"]  # no optimiser states
+    assert torch.equal(exported["executor"]["actor_state_dict"]["distribution.std_param"], std)
+    # a shipped executor also serves train.executor_checkpoint (a fresh optimiser: it has none)
+    proc = train("train.mode=planner", "train.total_steps=8", f"run_dir={tmp_path / 'over_shipped'}",
+                 f"train.executor_checkpoint={shipped}")
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
     res = _eval(f"checkpoint={shipped}", "eval.options=3", f"eval.out_dir={tmp_path / 'student'}")
     assert res.returncode == 0, res.stderr[-3000:]
     _check_options(tmp_path / "student" / "options.json", 3)

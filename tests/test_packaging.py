@@ -71,7 +71,7 @@ def test_eval_without_any_run_says_so_in_one_line(tmp_path):
     assert len(lines) == 1 and "checkpoint=newest: no run with a checkpoint under 'runs/O3FGrasp-v0'" in lines[0]
 
 
-def test_newest_checkpoint_of_any_run_of_the_env(tmp_path):
+def test_newest_checkpoint_of_any_run_of_the_env(tmp_path, monkeypatch):
     import os
 
     from o3f_maniskill.evaluation import newest_run_checkpoint, resolve_checkpoints
@@ -86,6 +86,10 @@ def test_newest_checkpoint_of_any_run_of_the_env(tmp_path):
     (tmp_path / "O3FCollect-v0" / "x" / "model_1.pt").write_bytes(b"")  # another env's run, written last
     assert newest_run_checkpoint("O3FGrasp-v0", tmp_path) == files[1]
     assert resolve_checkpoints(str(files[2])) == [files[2]]
+    monkeypatch.chdir(tmp_path.parent)  # checkpoint=newest looks under runs/ of the working folder
+    (tmp_path.parent / "runs").mkdir(exist_ok=True)
+    (tmp_path.parent / "runs" / "O3FGrasp-v0").symlink_to(tmp_path / "O3FGrasp-v0", target_is_directory=True)
+    assert [p.resolve() for p in resolve_checkpoints("newest", "O3FGrasp-v0")] == [files[1].resolve()]
 
 
 def test_unknown_env_id_lists_the_known_ones():

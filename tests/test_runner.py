@@ -32,6 +32,7 @@ def tiny_agent(mode: str, channels=(2, 2, 2)) -> dict:
         for part in ("actor", "critic"):
             lv[part].update(hidden_dims=[16], vector_latent_dim=8, encoder_cfg=dict(TINY_ENCODER, channels=list(channels)))
     cfg["planner"].update(decisions_per_update=2, buffer_rows_per_env=4)
+    cfg["distill"]["algorithm"]["dataset_size"] = 1000
     return cfg
 
 
@@ -99,6 +100,8 @@ def test_cpu_recipe_stages_distill_then_fine_tune_with_a_critic_warm_up_then_the
     assert ppo.learning_rate == ppo.optimizer.param_groups[0]["lr"] == ft["learning_rate"]
     assert not torch.equal(pl3, pl4) and torch.equal(ex3, ex4)  # the planner learns over the frozen executor
     assert "student_option_success" in runner.history[0] and "student_option_success" not in runner.history[1]
+    runner.save(tmp_path / "planner.pt")
+    assert not (tmp_path / "dagger_dataset.pt").exists()  # past the distill stage: deleted at the next save
 
 
 def test_resume_continues_counters_and_weights(env, tmp_path):

@@ -88,6 +88,12 @@ def test_teacher_travels_above_the_others_then_comes_down_a_funnel_and_closes_at
 def test_teacher_carries_the_held_object_and_releases_on_a_resting_goal_but_holds_in_the_air():
     teacher = ScriptedExecutor(CFG)
     held_w = 2 * H  # fingers closed on the cube
+    # closed on it 1.2 cm off its centre and 1.1 cm above (a student's grasp): held, carried up and away
+    off = teacher(_teacher_obs([0.012, 0.0, H + 0.011], [0.0, 0.0, H], [0.2, 0.0, H], held_w))
+    assert off[0, 3].item() == CLOSE and off[0, 2] > 0
+    # the fingers closed beside it (2.5 cm off in xy): not held, open
+    beside = teacher(_teacher_obs([0.025, 0.0, H], [0.0, 0.0, H], [0.2, 0.0, H], held_w))
+    assert beside[0, 3].item() == OPEN
     # holding it over its goal at carry height: down the funnel onto the goal, still closed
     carry = teacher(_teacher_obs([0.1, 0.1, 0.15], [0.1, 0.1, 0.14], [0.1, 0.1, H], held_w))
     assert carry[0, 2] < 0 and carry[0, 3].item() == CLOSE
@@ -171,21 +177,21 @@ class _Fixed:
         return self.action.expand(obs.batch_size[0], -1).clone()
 
 
-def _distill(share=(1.0, 0.0), steps=100, num_envs=4, num_steps=8):
+def _distill(share=(1.0, 0.0), until=0.5, num_envs=4, num_steps=8):
     from rsl_rl.models import MLPModel
 
     obs = TensorDict(policy=torch.randn(num_envs, 5), teacher=torch.zeros(num_envs, 1), batch_size=[num_envs])
     student = MLPModel(obs, {"actor": ["policy"]}, "actor", 4, hidden_dims=[32],
                        distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0})
-    cfg = dict(teacher_share=list(share), teacher_share_iterations=steps, student_std=0.05,
-               algorithm=dict(dataset_size=64, mini_batch_size=16, mini_batches=8, learning_rate=3e-3, loss_type="mse"))
+    cfg = dict(teacher_share=list(share), teacher_share_until=until, student_std=0.05,
+               algorithm=dict(dataset_size=64, mini_batch_size=16, replay_ratio=4, learning_rate=3e-3, loss_type="mse"))
     d = ExecutorDistillation(student, _Fixed([0.5, -0.5, 0.2, 1.0]), obs, num_envs, 4, num_steps, cfg, "cpu", seed=1)
     return d, obs, student
 
 
 def test_teacher_share_falls_linearly_and_options_are_drawn_per_env():
-    d, _, _ = _distill(share=(1.0, 0.2), steps=100)
-    assert d.share(0) == 1.0 and d.share(50) == pytest.approx(0.6) and d.share(1000) == pytest.approx(0.2)
+    d, _, _ = _distill(share=(1.0, 0.2), until=0.5)  # over the first half of the stage
+    assert d.share(0) == 1.0 and d.share(0.25) == pytest.approx(0.6) and d.share(0.9) == pytest.approx(0.2)
     d.draw(torch.ones(4, dtype=torch.bool), 0)
     assert d.teacher_drives.all()  # share 1: the teacher drives every new option
     d.cfg["teacher_share"] = [0.0, 0.0]
@@ -237,7 +243,9 @@ def test_dagger_dataset_keeps_the_newest_states_oldest_first_and_survives_a_roun
             alg.act(step)
             alg.process_env_step(step, torch.zeros(4), torch.zeros(4), {})
         alg.update()
-        assert alg.size == min(len(kept), 64)
+        assert alg.size == min(len(kept), 64) and alg.labels.shape[0] == min(32 * (r + 1), 64)  # grown, not preallocated
+        first = next(iter(alg.optimizer.state.values()))
+        assert int(first["step"]) == 8 * (r + 1)  # replay_ratio 4 x 32 new states / mini-batches of 16
         held = sorted(alg.observations["policy"][:alg.size, 0].tolist())
         assert held == sorted(kept[-64:])  # the newest 64, the oldest overwritten first
     saved = alg.dataset_state()
@@ -250,5 +258,7 @@ def test_dagger_dataset_keeps_the_newest_states_oldest_first_and_survives_a_roun
     assert fresh.dataset_state()["observations"]["policy"][:, 0].tolist()[:-1] == kept[-63:]
     with pytest.raises(ValueError, match="gradient_length.*DAgger trains on its dataset"):
         type(alg)(alg.student, alg.teacher, alg.storage, 64, 16, 8, gradient_length=8)
-    with pytest.raises(ValueError, match="distill.algorithm.mini_batches=0: a positive int"):
+    with pytest.raises(ValueError, match="distill.algorithm.replay_ratio=0: a positive number"):
         type(alg)(alg.student, alg.teacher, alg.storage, 64, 16, 0)
+    with pytest.raises(ValueError, match="teacher_share_until=1.5 .*in \\[0, 1\\]"):
+        _distill(until=1.5)

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = [
@@ -102,3 +103,17 @@ def test_a_second_train_py_on_the_same_run_folder_is_refused(tmp_path):
 
     with RunLock(tmp_path):
         pass
+
+
+def test_agent_auto_picks_the_cpu_recipe_without_cuda_and_takes_agent_overrides(tmp_path):
+    run = tmp_path / "auto"
+    args = [a for a in TINY if a != "agent=o3f_cpu"]  # agent=auto, the default
+    proc = subprocess.Popen([sys.executable, str(REPO / "train.py"), *args, "train.total_steps=8", f"run_dir={run}",
+                             "agent.distill.student_std=0.07"], cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=dict(os.environ, CUDA_VISIBLE_DEVICES=""))
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert "agent auto -> o3f_cpu: no CUDA device" in out and "mode sequential (distill 1 -> executor 1 -> planner 6" in out
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["agent"]["name"] == "o3f_cpu" and cfg["agent"]["distill"]["student_std"] == 0.07
+    assert (run / "command.txt").read_text().strip().endswith("agent=o3f_cpu")  # the pick, to replay it anywhere

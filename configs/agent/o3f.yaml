@@ -83,22 +83,24 @@ planner:
     <<: *planner_model
     distribution_cfg: null
 
-# train.mode=distill (agents/distill.py): the executor's actor imitates the scripted executor below with
-# rsl-rl's Distillation (DAgger: the student acts, the teacher labels every state). Ours throughout.
+# The distill stage (a sequential run's, or train.mode=distill; agents/distill.py, agents/dagger.py): the
+# executor's actor imitates the scripted executor below (DAgger on rsl-rl's Distillation: the student
+# acts, the teacher labels every state). Ours throughout.
 distill:
-  sampler_modes: [stack, dismantle, random, unblock]  # the executor-training sampler's modes, with the planner-like unblock
-  teacher_share: [1.0, 0.0] # share of options the teacher drives itself: at the start, after teacher_share_iterations
-  teacher_share_iterations: 150  # iterations over which that share falls linearly (on 2 CPU envs: 19,200 env steps)
+  sampler_modes: [stack, dismantle, random, unblock]  # the sampler's modes with the planner-like unblock; a run with a distill stage samples them in its fine-tuning too
+  teacher_share: [1.0, 0.0] # share of options the teacher drives itself: at the stage's start, from teacher_share_until on
+  teacher_share_until: 0.4  # that share falls linearly over this share of the distill stage's env steps
   student_std: 0.05         # the student's Gaussian action std while it acts (0.01 = 1 mm a step); PPO fine-tuning starts from it
   algorithm:                # agents/dagger.py: rsl-rl's Distillation trained on every labelled state so far
     dataset_size: 100000    # labelled states kept (the oldest go first): ~1.5 GB at 2 cm voxels, ~12 GB at 1 cm
     mini_batch_size: 256
-    mini_batches: 10        # gradient steps per iteration (2 CPU envs: each new state is drawn ~20 times; ~0.45 s each on a core)
+    replay_ratio: 20        # draws per new labelled state: each update takes replay_ratio x new states / mini_batch_size gradient steps (2 CPU envs: 10, ~0.45 s each on a core)
     learning_rate: 1.0e-3
     max_grad_norm: 1.0
     loss_type: mse
 
-# train.mode=executor from train.executor_checkpoint (e.g. a distilled one): PPO fine-tuning. Ours.
+# PPO fine-tuning of a trained executor: the executor stage right after a distill stage, or train.mode=executor
+# from train.executor_checkpoint. Ours.
 finetune:
   critic_warmup_iterations: 20  # the first updates train only the critic: a fresh critic's advantages would wreck the loaded actor
   entropy_coef: 0.0         # no entropy bonus: it would widen the std (the student's 0.05) far past the student's errors
@@ -108,6 +110,8 @@ finetune:
 # planner's oracle executor with train.executor=scripted (not the paper's method). Distances in m, ours.
 scripted_executor:
   grasp_radius: 0.015       # the tcp is "at" the object within this of its centre: close
+  hold_xy: 0.02             # closed fingers hold the object when its centre is this close to the tcp in xy ...
+  hold_dz: 0.015            # ... and in z (fingertips pressed on its top, 2.5 cm up, hold nothing)
   open_width: 0.08          # the Panda's fingers fully open (ManiSkill's gripper: 0.04 m a finger)
   closing: 0.005            # holding it: fingers this much closer than fully open ...
   width_empty: 0.01         # ... and further apart than this (fully closed = missed it)

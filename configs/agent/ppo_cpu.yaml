@@ -1,5 +1,6 @@
-# Flat PPO on CPU workers: agent/ppo.yaml's baseline with agent/o3f_cpu.yaml's cheap encoder, so it
-# compares with agent=o3f_cpu as agent=ppo does with agent=o3f.
+# Flat PPO on CPU workers: agent/ppo.yaml's baseline with agent/o3f_cpu.yaml's cheap encoder and wider
+# ELU head, so it compares with agent=o3f_cpu as agent=ppo does with agent=o3f; its default budget is
+# o3f_cpu's total_steps too (the stages do not apply to mode flat).
 defaults:
   - o3f_cpu
   - _self_
