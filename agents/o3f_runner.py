@@ -43,7 +43,7 @@ from o3f_maniskill.options import OPTION_DIM
 from o3f_maniskill.outcome import Outcome
 from o3f_maniskill.rewards import decision_reward
 
-DAGGER_DATASET = "dagger_dataset.pt"  # train.mode=distill: the labelled states, beside the checkpoints
+DAGGER_DATASET = "dagger_dataset.pt"  # the distill stage's labelled states, beside its checkpoints
 
 
 class O3FRunner(PPORunner):
