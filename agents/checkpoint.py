@@ -110,11 +110,23 @@ def _plain(value):
     return value
 
 
+def _numpy_globals() -> list:
+    """What pickled numpy scalars and arrays name (older checkpoints held them): their reconstructors,
+    ndarray, dtype and the dtype classes; nothing that can run other code."""
+    import numpy as np
+
+    core = getattr(np, "_core", None) or np.core
+    dtypes = [getattr(np.dtypes, n) for n in dir(np.dtypes) if n.endswith("DType")]
+    return [core.multiarray.scalar, core.multiarray._reconstruct, np.ndarray, np.dtype, *dtypes]
+
+
 def convert(path: str | Path, out: str | Path | None = None) -> Path:
-    """Rewrite a trusted older checkpoint (loaded the unsafe way, which runs its pickle) as a plain one
-    that `load_checkpoint` reads safely; `out` defaults to replacing it."""
+    """Rewrite an older checkpoint holding numpy values as a plain one that `load_checkpoint` reads;
+    `out` defaults to replacing it. Read weights-only with numpy's types allowed, so even here the
+    file's pickle cannot call other code."""
     path = Path(path)
-    state = _plain(torch.load(path, map_location="cpu", weights_only=False))
+    with torch.serialization.safe_globals(_numpy_globals()):  # weights-only, plus numpy's data types only
+        state = _plain(torch.load(path, map_location="cpu", weights_only=True))
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint {str(path)!r} is not an o3f-maniskill option-policy checkpoint")
     return save_checkpoint(out or path, state)
