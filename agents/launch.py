@@ -97,6 +97,7 @@ def _prepare(cfg: dict, env_id: str, ranks=None) -> dict:
     o3f_cfg = deep_update(load_o3f_config(preset), cfg.get("o3f") or {})
     if train_cfg.get("torch_threads"):
         torch.set_num_threads(int(train_cfg["torch_threads"]))
+    threads = update_threads(train_cfg, backend, ranks)
     if ranks is None:
         run_dir, resume_ckpt = resolve_run_dir(cfg, env_id)
     else:  # rank 0 names the folder (a timestamp), every rank resumes from the same checkpoint
@@ -105,7 +106,8 @@ def _prepare(cfg: dict, env_id: str, ranks=None) -> dict:
         run_dir, resume_ckpt = (None if p is None else Path(p) for p in found)
     torch.manual_seed(cfg["seed"] + rank)  # each rank its own action noise (the weights come from rank 0)
     return dict(backend=backend, num_envs=num_envs, device=device, preset=preset, o3f_cfg=o3f_cfg, run_dir=run_dir,
-                resume_ckpt=resume_ckpt, env_seed=cfg["seed"] + rank * num_envs, main=rank == 0)
+                resume_ckpt=resume_ckpt, env_seed=cfg["seed"] + rank * num_envs, main=rank == 0,
+                update_threads=threads)
 
 
 def _write_config(cfg: dict, setup: dict, mode: str) -> None:
@@ -208,7 +210,8 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
         if setup["main"]:
             _write_config(cfg, setup, mode)
         summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)) and
-                               setup["main"], time_limit_s=train_cfg.get("time_limit_s"))
+                               setup["main"], time_limit_s=train_cfg.get("time_limit_s"),
+                               update_threads=setup["update_threads"])
     finally:
         env.close()
     return _finish(summary, env_id, setup)
@@ -223,6 +226,22 @@ def resolve_total_steps(train_cfg: dict, agent: dict) -> int:
         raise ValueError(f"train.total_steps={train_cfg.get('total_steps')!r} (agent {agent['name']!r} total_steps="
                          f"{agent.get('total_steps')!r}): an int >= 0 of env steps (0: save the untrained policy)")
     return steps
+
+
+def update_threads(train_cfg: dict, backend: str, ranks=None) -> int | None:
+    """torch threads for the policy updates: train.update_threads, or null: on CPU sim workers (which
+    wait while the main process updates) every core, shared among torchrun's ranks; on the GPU
+    backend torch's setting is left alone (None)."""
+    n = train_cfg.get("update_threads")
+    if n is None:
+        if backend != "cpu":
+            return None
+        world = ranks.world_size if ranks is not None else 1
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return max(1, cores // world)  # the cores this process may use (a cluster job's share, not the host's)
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"train.update_threads={n!r}: a positive int of torch threads, or null (every core on CPU)")
+    return n
 
 
 def _check_seed(seed, num_envs: int) -> None:
@@ -253,7 +272,8 @@ def train_vpg(cfg: dict) -> dict:
                 print(f"[o3f] resumed from {setup['resume_ckpt']} at {runner.counters['env_steps']} env steps")
             _write_config(cfg, setup, "vpg")
             summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)),
-                                   time_limit_s=train_cfg.get("time_limit_s"))
+                                   time_limit_s=train_cfg.get("time_limit_s"),
+                                   update_threads=setup["update_threads"])
         finally:
             env.close()
     return _finish(summary, env_id, setup)

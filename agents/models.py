@@ -3,7 +3,8 @@
 Each 5-D observation group (B, 1, X, Y, Z) of voxel codes is turned into floats here (scalar
 codes / 6 as the authors' code, or one-hot channels), encoded by a Conv3d stack, and concatenated
 with the 1-D groups (normalised and, as the authors did, passed through their own linear layer)
-before rsl-rl's MLP head. Default sizes: the authors' networks (docs/sources.md "Networks").
+before rsl-rl's MLP head. Default sizes: the authors' networks (docs/sources.md "Networks");
+`latent_dropout` (ours, default 0) drops voxel-latent features in training.
 """
 
 from __future__ import annotations
@@ -27,6 +28,13 @@ def voxel_codes_to_float(voxels: torch.Tensor, encoding: str, num_codes: int = N
     if encoding == "scalar":
         return voxels.float() / (num_codes - 1)  # the authors' linspace(0, 1, 7)
     return nn.functional.one_hot(voxels[:, 0].long(), num_codes).permute(0, 4, 1, 2, 3).float()
+
+
+def check_dropout(p, name: str) -> float:
+    """A drop probability in [0, 1), or a ValueError naming `name`."""
+    if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0 <= p < 1:
+        raise ValueError(f"{name}={p!r}: the drop probability of the voxel latents, in [0, 1)")
+    return float(p)
 
 
 def _triple(v):
@@ -81,7 +89,9 @@ class VoxelMLPModel(MLPModel):
 
     def __init__(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str, output_dim: int,
                  hidden_dims=(64, 64), activation: str = "tanh", obs_normalization: bool = False,
-                 distribution_cfg: dict | None = None, encoder_cfg: dict | None = None, vector_latent_dim: int = 64):
+                 distribution_cfg: dict | None = None, encoder_cfg: dict | None = None, vector_latent_dim: int = 64,
+                 latent_dropout: float = 0.0):
+        check_dropout(latent_dropout, "latent_dropout")
         self._get_obs_dim(obs, obs_groups, obs_set)  # sets the 5-D group attributes first
         encoder_cfg = dict(encoder_cfg or {})
         encoders = {g: VoxelEncoder(shape, **encoder_cfg) for g, shape in zip(self.obs_groups_3d, self.grid_shapes)}
@@ -91,6 +101,10 @@ class VoxelMLPModel(MLPModel):
                          distribution_cfg)
         self.encoders = nn.ModuleDict(encoders)
         self.vector_encoder = nn.Sequential(nn.Linear(self.obs_dim, vector_latent_dim), nn.ReLU())
+        # in training only (rollouts, evaluation and exports run in eval mode); the runner sets `p`
+        # per stage (agent.distill.latent_dropout). No parameters: the checkpoint keys and the model
+        # signature stay the same.
+        self.latent_dropout = nn.Dropout(float(latent_dropout))
 
     def _get_obs_dim(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str):
         groups_1d, dim_1d, self.obs_groups_3d, self.grid_shapes = [], 0, [], []
@@ -117,7 +131,7 @@ class VoxelMLPModel(MLPModel):
 
     def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
         vector = self.vector_encoder(super().get_latent(obs))
-        voxels = [self.encoders[g](obs[g]) for g in self.obs_groups_3d]
+        voxels = [self.latent_dropout(self.encoders[g](obs[g])) for g in self.obs_groups_3d]
         return torch.cat([vector, *voxels], dim=-1)
 
     def as_jit(self) -> nn.Module:

@@ -34,6 +34,7 @@ from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import (CheckpointError, check_signature, load_checkpoint, newest_checkpoint,
                                              save_checkpoint)
 from o3f_maniskill.agents.distill import ExecutorDistillation, set_action_std
+from o3f_maniskill.agents.models import check_dropout
 from o3f_maniskill.agents.modes import resolve_stages
 from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signature, obs_shapes
 from o3f_maniskill.agents.proposers import PlannerOptions, SampledOptions, give_options, start_options
@@ -74,9 +75,10 @@ class O3FRunner(PPORunner):
         # iteration then begins the stage's own (the planner's, or the sampler's afresh)
         exec_obs = start_options(venv, self.sampled)
         self.executor = self.build_executor(exec_obs)
-        self.distill = None
+        self.distill, self._distill_dropout = None, 0.0
         if teaches:
             d_cfg = cfg["distill"]
+            self._distill_dropout = check_dropout(d_cfg.get("latent_dropout", 0.0), "agent.distill.latent_dropout")
             set_action_std(self.executor.actor, float(d_cfg["student_std"]))
             self.distill = ExecutorDistillation(self.executor.actor, scripted_executor, exec_obs, venv.num_envs,
                                                 venv.num_actions, self.num_steps, d_cfg, device,
@@ -188,6 +190,14 @@ class O3FRunner(PPORunner):
         for group in ppo.optimizer.param_groups:
             group["lr"] = ppo.learning_rate
 
+    def _executor_dropout(self) -> None:
+        """The executor actor's voxel-latent dropout: `agent.distill.latent_dropout` while it imitates
+        the teacher (a student of few scenes leans less on any one), none in every other stage: PPO's
+        ratios need the policy it updates to be the one that acted (rollouts run in eval mode)."""
+        drop = getattr(self.executor.actor, "latent_dropout", None)
+        if isinstance(drop, torch.nn.Dropout):
+            drop.p = self._distill_dropout if self.distilling else 0.0
+
     def stage_progress(self) -> float:
         """How far (0..1) the env steps are through the current stage."""
         start, end = self.stage_span
@@ -200,6 +210,7 @@ class O3FRunner(PPORunner):
 
     def iteration(self, total_steps: int) -> dict:
         learn_executor, learn_planner = self._stage(total_steps)
+        self._executor_dropout()
         self.planned.stochastic = learn_planner  # before the switch: its first decisions count too
         self.recording = learn_planner
         proposer = self.sampled if self.counters["stage"] in ("executor", "distill") else self.planned
@@ -302,7 +313,8 @@ class O3FRunner(PPORunner):
         st.distribution_params = tuple(p[None] for p in batch["params"])
         st.step = 1
         self.planner.train_mode()
-        losses = self.planner.update()
+        with self.updates():
+            losses = self.planner.update()
         self.planner.eval_mode()
         if self.ranks is not None:
             distributed.average_buffers([self.planner.actor, self.planner.critic])

@@ -47,6 +47,7 @@ class Runner(SavesOnStop, abc.ABC):
         self.history: list[dict] = []
         self.writer = None  # TensorBoard, once learn() opened the run folder
         self._stop_signal: str | None = None
+        self.update_threads: int | None = None  # learn() sets it: see updates()
 
     # ------------------------------------------------------------------ what an agent gives
     @abc.abstractmethod
@@ -106,9 +107,12 @@ class Runner(SavesOnStop, abc.ABC):
         return path
 
     # ------------------------------------------------------------------ the loop
-    def learn(self, total_steps: int, progress: bool = True, time_limit_s: float | None = None) -> dict:
-        """Train until `total_steps` env steps (all envs), `time_limit_s` seconds or a signal (which saves)."""
+    def learn(self, total_steps: int, progress: bool = True, time_limit_s: float | None = None,
+              update_threads: int | None = None) -> dict:
+        """Train until `total_steps` env steps (all envs), `time_limit_s` seconds or a signal (which saves).
+        `update_threads`: torch's intra-op threads inside the policy updates (`updates()`), None: unchanged."""
         c = self.counters
+        self.update_threads = update_threads
         self.plan = dict(total_steps=total_steps, start_iteration=c["iteration"], start_steps=c["env_steps"])
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -153,6 +157,19 @@ class Runner(SavesOnStop, abc.ABC):
             self.episodes.extend(outcome.success[outcome.episode_over].float().tolist())
         if outcome.option_over.any():
             self.options.extend(outcome.option_reached[outcome.option_over].float().tolist())
+
+    @contextlib.contextmanager
+    def updates(self):
+        """torch runs the policy updates on `update_threads` threads, then goes back to what it had.
+        CPU sim workers wait while the main process updates, so an update may use every core that
+        acting leaves to them (train.torch_threads=1): 1.45x faster on 2 cores (docs/design.md)."""
+        before = torch.get_num_threads()
+        if self.update_threads:
+            torch.set_num_threads(int(self.update_threads))
+        try:
+            yield
+        finally:
+            torch.set_num_threads(before)
 
     @contextlib.contextmanager
     def quiet(self):

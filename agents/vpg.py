@@ -320,11 +320,12 @@ class VPGRunner(Runner):
         self.count(extras["outcome"])
         t1, losses = time.time(), []
         if ln.replay.size >= int(ln.dqn["learning_starts"]):
-            for _ in range(int(ln.dqn["updates_per_decision"])):
-                losses.append(ln.update())
-                c["updates"] += 1
-                if ln.target is not None and c["updates"] % int(ln.dqn["target_update"]) == 0:
-                    ln.sync_target()
+            with self.updates():
+                for _ in range(int(ln.dqn["updates_per_decision"])):
+                    losses.append(ln.update())
+                    c["updates"] += 1
+                    if ln.target is not None and c["updates"] % int(ln.dqn["target_update"]) == 0:
+                        ln.sync_target()
         return self._log(extras, reward, losses, eps, collect, time.time() - t1)
 
     def postfix(self, row: dict) -> dict:

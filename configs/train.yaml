@@ -20,6 +20,7 @@ train:
   executor_checkpoint: null # a trained executor (a model_<i>.pt or its run folder, e.g. from O3FGrasp-v0): the planner trains over it (mode planner), or PPO fine-tunes it (mode executor)
   executor: learned         # learned | scripted (a pick-and-place oracle, planner mode only: agents/scripted.py)
   torch_threads: null       # null: torch's default; CPU runs leave cores to the sim workers with 1
+  update_threads: null      # torch threads inside policy updates; null: every core on CPU workers (idle then), unchanged on GPU
   distributed: false        # true under torchrun: one sim per rank, rsl-rl's PPO averages gradients (agents/distributed.py)
   time_limit_s: null        # stop (and save) after this many seconds of training, e.g. a cluster job's limit
   max_worker_restarts: 3    # physx_cpu: survive this many dead sim workers (each ends every running episode as truncated)

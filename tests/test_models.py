@@ -69,6 +69,27 @@ def test_bad_inputs_are_named():
         VoxelEncoder(GRID, encoding="bits")
     with pytest.raises(ValueError, match="too small"):
         VoxelEncoder((2, 2, 2), padding=0)
+    with pytest.raises(ValueError, match="latent_dropout=1.0"):
+        VoxelMLPModel(obs(), GROUPS, "actor", 4, latent_dropout=1.0)
+
+
+def test_latent_dropout_drops_voxel_features_in_training_only_and_keeps_the_checkpoint_keys():
+    plain = VoxelMLPModel(obs(), GROUPS, "actor", 4)
+    torch.manual_seed(0)
+    dropped = VoxelMLPModel(obs(), GROUPS, "actor", 4, latent_dropout=0.5)
+    assert list(dropped.state_dict()) == list(plain.state_dict())  # loads the same checkpoints
+    dropped.load_state_dict(plain.state_dict())
+    x = obs(64)
+    latent = plain.encoders["oet"](x["oet"])  # (B, 64) after a ReLU: the features dropout acts on
+    dropped.train()
+    got = dropped.get_latent(x)[:, -latent.shape[1]:]
+    kept = got != 0
+    assert torch.allclose(got[kept], 2 * latent[kept])  # inverted dropout: survivors scaled by 1 / (1 - p)
+    live = latent != 0
+    assert 0.35 < (kept & live).sum() / live.sum() < 0.65  # about half of the live features survive
+    assert torch.equal(dropped.get_latent(x)[:, :-latent.shape[1]], plain.get_latent(x)[:, :-latent.shape[1]])
+    plain.eval(), dropped.eval()
+    assert torch.equal(dropped(x), plain(x))  # rollouts, evaluation and exports: no dropout
 
 
 def test_jit_and_onnx_exports_include_the_encoder(tmp_path):

@@ -83,8 +83,10 @@ def test_cpu_recipe_stages_distill_then_fine_tune_with_a_critic_warm_up_then_the
                        scripted_executor=ScriptedExecutor(agent["scripted_executor"]))
     total = 4 * STEPS * env.num_envs
     snapshots = [(params(runner.executor), params(runner.planner))]
+    dropouts = []
     for i in range(4):
         runner.history.append(runner.iteration(total))
+        dropouts.append(runner.executor.actor.latent_dropout.p)
         snapshots.append((params(runner.executor), params(runner.planner)))
         if i == 0:  # the DAgger dataset rides along with checkpoints while distilling
             runner.save(tmp_path / "distilled.pt")
@@ -98,10 +100,29 @@ def test_cpu_recipe_stages_distill_then_fine_tune_with_a_critic_warm_up_then_the
     ft, ppo = agent["finetune"], runner.executor  # fine-tuning's own PPO settings, not the from-scratch ones
     assert ppo.entropy_coef == ft["entropy_coef"] != agent["executor"]["algorithm"].get("entropy_coef", 0.01)
     assert ppo.learning_rate == ppo.optimizer.param_groups[0]["lr"] == ft["learning_rate"]
+    # the student's dropout was the distill stage's only: PPO updates the policy that acted
+    assert dropouts[0] == agent["distill"]["latent_dropout"] > 0 and dropouts[1:] == [0.0, 0.0, 0.0]
     assert not torch.equal(pl3, pl4) and torch.equal(ex3, ex4)  # the planner learns over the frozen executor
     assert "student_option_success" in runner.history[0] and "student_option_success" not in runner.history[1]
     runner.save(tmp_path / "planner.pt")
     assert not (tmp_path / "dagger_dataset.pt").exists()  # past the distill stage: deleted at the next save
+
+
+def test_updates_run_on_update_threads_and_acting_keeps_its_own(env, tmp_path, monkeypatch):
+    runner = make_runner(env, "joint", tmp_path)
+    seen, acting = {}, set()
+    for name in ("executor", "planner"):
+        alg = getattr(runner, name)
+        monkeypatch.setattr(alg, "update", lambda f=alg.update, n=name: (seen.setdefault(n, torch.get_num_threads()), f())[1])
+    monkeypatch.setattr(runner, "act", lambda obs, learn, f=runner.act: (acting.add(torch.get_num_threads()), f(obs, learn))[1])
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        runner.learn(total_steps=STEPS * 2 * 2, progress=False, update_threads=3)
+        after = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
+    assert seen == dict(executor=3, planner=3) and acting == {1} and after == 1
 
 
 def test_resume_continues_counters_and_weights(env, tmp_path):

@@ -70,6 +70,7 @@ def test_a_stopped_run_saves_and_resume_continues(tmp_path, how):
     ("resume=/nonexistent/run", "resume='/nonexistent/run'"),
     ("agent.save_interval=0", "save_interval=0"),
     ("train.executor=oracle", "train.executor='oracle'"),
+    ("train.update_threads=0", "train.update_threads=0"),
 ])
 def test_bad_input_gets_one_clear_line(override, needle):
     proc = train(override, "train.total_steps=8")

@@ -91,10 +91,11 @@ distill:
   teacher_share: [1.0, 0.0] # share of options the teacher drives itself: at the stage's start, from teacher_share_until on
   teacher_share_until: 0.4  # that share falls linearly over this share of the distill stage's env steps
   student_std: 0.05         # the student's Gaussian action std while it acts (0.01 = 1 mm a step); PPO fine-tuning starts from it
+  latent_dropout: 0.5       # the student's voxel-latent dropout in its updates (none under PPO, whose ratios need the updated policy to be the one that acted): distilled from few scenes, the OET path learns them; 0.5 cut the held-out imitation error by 14-26 % (docs/results.md, "Distilling the executor")
   algorithm:                # agents/dagger.py: rsl-rl's Distillation trained on every labelled state so far
     dataset_size: 100000    # labelled states kept (the oldest go first): ~1.5 GB at 2 cm voxels, ~12 GB at 1 cm
     mini_batch_size: 256
-    replay_ratio: 20        # draws per new labelled state: each update takes replay_ratio x new states / mini_batch_size gradient steps (2 CPU envs: 10, ~0.45 s each on a core)
+    replay_ratio: 10        # draws per new labelled state: each update takes replay_ratio x new states / mini_batch_size gradient steps (2 CPU envs: 5, ~0.3 s each on 2 cores); 20 cost 65 % of a distill iteration
     learning_rate: 1.0e-3
     max_grad_norm: 1.0
     loss_type: mse
