@@ -211,6 +211,27 @@ def test_video_is_a_valid_mp4_with_the_option_marker_drawn(checkpoints, tmp_path
 
 
 # ---------------------------------------------------------------------- plots
+def test_the_shipped_policy_evaluates_with_its_learned_executor_and_records_a_video(tmp_path):
+    from o3f_maniskill.agents.checkpoint import load_checkpoint
+
+    shipped = REPO / "pretrained" / "O3FGrasp-v0"
+    (ckpt,) = shipped.glob("model_*.pt")
+    assert ckpt.stat().st_size < 5e6  # a few MB in the repo
+    state = load_checkpoint(ckpt)
+    assert not any("optimizer_state_dict" in state[p] for p in ("executor", "planner"))
+    saved = json.loads((shipped / "source.json").read_text())
+    assert saved["checkpoint"] == ckpt.name and len(saved["git_commit"]) == 40 and (shipped / "command.txt").is_file()
+    cfg = compose_cfg("eval", [*TINY_EVAL, f"checkpoint={shipped}", "eval.suites=[easy]", "eval.episodes=2",
+                               "eval.video=true", "eval.video_episodes=1", "eval.video_suites=[easy]",
+                               "eval.video_size=[160,128]", "eval.oet_pictures=false", f"eval.out_dir={tmp_path}"])
+    res = evaluate(cfg)["results"]
+    (method,) = res["methods"]
+    assert method == "O3F"  # the learned executor: a scripted one would be labelled so
+    assert res["methods"]["O3F"]["checkpoints"][0]["suites"]["easy"]["episodes"] == 2
+    (video,) = res["videos"]
+    assert iio.imread(tmp_path / "videos" / video["file"]).shape[1:] == (128, 160, 3)
+
+
 def test_plot_turns_tensorboard_logs_into_curves_with_a_band(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 

@@ -9,12 +9,14 @@ name: o3f_cpu
 # The CPU recipe (docs/design.md "The CPU recipe"): PPO alone cannot learn to grasp within a CPU's
 # budget, so the executor is first distilled from the scripted teacher (DAgger), then PPO
 # fine-tunes it with the paper's executor reward, then the planner learns over it, frozen. Shares
-# of total_steps (ours), sized so that each stage gets about its measured need on 2 cores.
-total_steps: 360000
+# of total_steps (ours) from speeds measured on 2 cores (docs/results.md "The CPU recipe"): distill
+# ~31 env steps/s (100k steps, ~54 min: the student levelled off at ~80 % of its own options by
+# ~76k), PPO fine-tuning ~30/s (20k, ~11 min), the planner ~45/s (150k, ~56 min): ~2 h in all.
+total_steps: 270000
 stages:
-  - [distill, 0.13]
-  - [executor, 0.17]
-  - [planner, 0.70]
+  - [distill, 0.37]
+  - [executor, 0.074]
+  - [planner, 0.556]
 executor:
   actor:
     # ours: a wider ELU head than the authors' [64, 64] tanh. Distilling the teacher, the authors'
@@ -35,6 +37,17 @@ executor:
     vector_latent_dim: 128
     encoder_cfg: *cpu_encoder
 planner:
+  # the planner's PPO as the authors' released code (docs/sources.md "PPO settings"), with fewer
+  # epochs for 2 cores and rsl-rl's adaptive schedule standing in for SB3's KL early stop (ours):
+  # the settings of the planner measured over the distilled executor (docs/results.md)
+  decisions_per_update: 32  # ours: the authors' 64 halved, twice the updates per CPU hour
+  algorithm:
+    entropy_coef: 0.0
+    value_loss_coef: 0.5
+    max_grad_norm: 0.5
+    num_learning_epochs: 4
+    schedule: adaptive
+    desired_kl: 0.01
   actor:
     encoder_cfg: *cpu_encoder
   critic:
