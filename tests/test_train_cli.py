@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from o3f_maniskill.config import load_agent_config
+
 REPO = Path(__file__).resolve().parents[1]
 TINY = [
     "agent=o3f_cpu", "train.num_envs=1", "train.backend=cpu", "train.progress=false", "agent.num_steps_per_env=8",
@@ -114,7 +116,8 @@ def test_agent_auto_picks_the_cpu_recipe_without_cuda_and_takes_agent_overrides(
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=dict(os.environ, CUDA_VISIBLE_DEVICES=""))
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
-    assert "agent auto -> o3f_cpu: no CUDA device" in out and "mode sequential (distill 1 -> executor 1 -> planner 6" in out
+    shares = " -> ".join(f"{name} {round(share * 8)}" for name, share in load_agent_config("o3f_cpu")["stages"])
+    assert "agent auto -> o3f_cpu: no CUDA device" in out and f"mode sequential ({shares} env steps)" in out
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["agent"]["name"] == "o3f_cpu" and cfg["agent"]["distill"]["student_std"] == 0.07
     assert (run / "command.txt").read_text().strip().endswith("agent=o3f_cpu")  # the pick, to replay it anywhere

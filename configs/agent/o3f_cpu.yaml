@@ -9,14 +9,17 @@ name: o3f_cpu
 # The CPU recipe (docs/design.md "The CPU recipe"): PPO alone cannot learn to grasp within a CPU's
 # budget, so the executor is first distilled from the scripted teacher (DAgger), then PPO
 # fine-tunes it with the paper's executor reward, then the planner learns over it, frozen. Shares
-# of total_steps (ours) from speeds measured on 2 cores (docs/results.md "The CPU recipe"): distill
-# ~31 env steps/s (100k steps, ~54 min: the student levelled off at ~80 % of its own options by
-# ~76k), PPO fine-tuning ~30/s (20k, ~11 min), the planner ~45/s (150k, ~56 min): ~2 h in all.
+# of total_steps (ours) from speeds measured on 2 cores (docs/results.md "Distilling the executor",
+# pretrained/README.md): distill 25-28 env steps/s (100k steps, ~60-66 min; dagger-e's student
+# levelled off at ~80 % of its own options by ~76k), PPO 26/s (20k, ~13 min), the planner 46/s
+# (150k, ~54 min, measured on easy scenes): ~2 h 10 min in all. Not yet run end to end.
 total_steps: 270000
 stages:
   - [distill, 0.37]
   - [executor, 0.074]
   - [planner, 0.556]
+distill:
+  teacher_share_until: 0.16 # the teacher drives a share of the options over the first ~16k steps, as for dagger-e
 executor:
   actor:
     # ours: a wider ELU head than the authors' [64, 64] tanh. Distilling the teacher, the authors'
@@ -39,7 +42,8 @@ executor:
 planner:
   # the planner's PPO as the authors' released code (docs/sources.md "PPO settings"), with fewer
   # epochs for 2 cores and rsl-rl's adaptive schedule standing in for SB3's KL early stop (ours):
-  # the settings of the planner measured over the distilled executor (docs/results.md)
+  # the settings of pretrained/O3FGrasp-v0's planner (which also trained on easy scenes only, with
+  # the 0.05 m deployment tolerance)
   decisions_per_update: 32  # ours: the authors' 64 halved, twice the updates per CPU hour
   algorithm:
     entropy_coef: 0.0
