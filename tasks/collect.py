@@ -34,8 +34,10 @@ class O3FCollectEnv(ClutterTableEnv):
     - their yaw; the robot's initial joint noise as ManiSkill's tabletop tasks.
 
     **Success Conditions:**
-    - every active cube's centre lies inside the area (in xy), at rest (`rest_speed`) and not held
-      by the gripper, with no failure.
+    - every active cube's centre lies inside the area (in xy) and at rest (`rest_speed`), with no
+      failure; held by the gripper or not, as the authors' code (`success_needs_release: true` also
+      asks that none is held: an option ends with its object at rest at the goal, often still in the
+      fingers, so under that rule the last cube counts only once another option makes the gripper let go).
 
     **Failure Conditions** (info keys `fail_dropped`, `fail_table_collision`):
     - any cube's centre leaves the table top or sinks `drop_below` under it;
@@ -51,6 +53,9 @@ class O3FCollectEnv(ClutterTableEnv):
         if not (isinstance(lo, int) and isinstance(hi, int) and 1 <= lo <= hi <= self.cfg["max_objects"]):
             raise ValueError(f"O3FCollect-v0: object_count={self.cfg['object_count']!r}; allowed: [min, max] ints with "
                              f"1 <= min <= max <= max_objects ({self.cfg['max_objects']})")
+        if not isinstance(self.cfg["success_needs_release"], bool):
+            raise ValueError(f"O3FCollect-v0: success_needs_release={self.cfg['success_needs_release']!r}; "
+                             "allowed: true or false")
         size = self.cfg["area_size"]
         if len(size) != 2 or not all(0 < s <= t for s, t in zip(size, self.cfg["table_size"])):
             raise ValueError(f"O3FCollect-v0: area_size={size!r}; allowed: two positive lengths within table_size")
@@ -110,8 +115,9 @@ class O3FCollectEnv(ClutterTableEnv):
         centers, _ = self.object_poses()
         inside = self.objects_inside(centers)
         still = self.object_velocities().norm(dim=-1) <= self.cfg["rest_speed"]
-        held = self.object_grasps()
-        collected = inside & still & ~held
+        collected = inside & still
+        if self.cfg["success_needs_release"]:
+            collected = collected & ~self.object_grasps()
         info = self._failure_checks(centers)
         all_in = (collected | ~self.object_active).all(dim=1) & self.object_active.any(dim=1)
         info.update(success=all_in & ~info["fail"], inside_count=inside.sum(dim=1), level=self.level.clone())

@@ -101,6 +101,43 @@ def test_success_only_when_every_active_cube_rests_inside(env):
     assert info["inside_count"].item() == 2 and info["success"].item() and term.item()
 
 
+def _grip_inside(env, seed):
+    """One cube teleported into the area and grasped there: the gripper closes on it and stays."""
+    u = env.unwrapped
+    env.reset(seed=seed, options=dict(count=1))
+    (ax, ay), _ = area(u)
+    _put(env, 0, (ax, ay))
+    settle(env, 3)
+    h = CFG["cube_half_size"]
+    move_tcp(env, [ax, ay, h + 0.08], gripper=1.0, steps=60)
+    move_tcp(env, [ax, ay, h], gripper=1.0, steps=60)
+    for _ in range(15):  # close the fingers where it is
+        a = torch.zeros(env.action_space.shape)
+        a[..., -1] = -1.0
+        _, _, _, _, info = env.step(a)
+    assert bool(u.object_grasps()[0, 0]), "the gripper should hold the cube"
+    return info
+
+
+def test_a_held_cube_inside_counts_as_the_authors_code_unless_success_needs_release(env):
+    info = _grip_inside(env, seed=3)
+    assert info["inside_count"].item() == 1 and info["success"].item()  # held, at rest, inside: collected
+    strict = make_collect(success_needs_release=True)
+    try:
+        info = _grip_inside(strict, seed=3)
+        assert info["inside_count"].item() == 1 and not info["success"].item()  # still in the fingers
+        u = strict.unwrapped
+        tcp = u.agent.tcp.pose.p[0].tolist()
+        info = move_tcp(strict, [tcp[0], tcp[1], tcp[2] + 0.08], gripper=1.0, steps=40)  # let go, back off
+        settle(strict, 5)
+        _, _, term, _, info = strict.step(hold_action(strict))
+        assert info["success"].item() and term.item()
+    finally:
+        strict.close()
+    with pytest.raises(ValueError, match="success_needs_release='yes'"):
+        make_collect(success_needs_release="yes")
+
+
 def test_fail_dropped_and_fail_table_collision(env):
     u = env.unwrapped
     env.reset(seed=2, options=dict(count=1))
