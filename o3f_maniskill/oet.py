@@ -6,11 +6,15 @@ or wholly outside the grid are clipped.
 
 How: every box gets a tight region: the voxel columns under its world-frame bounds, and in each
 column exactly the run of voxels where the column's vertical line is inside the box (the box is
-convex: three slabs, solved for z, in float64). All runs of all boxes of all envs are laid out in
-one flat ragged list (no padding to the largest box) and one scatter with an `amax` reduction
-writes them. No Python loop over envs or boxes. The algorithm is written once against a dozen
-array operations and runs on torch (CUDA) or numpy (CPU, where eager torch's per-operation
-overhead dominates at the sizes of one step); both give the same voxels.
+convex: three slabs, solved for z, in float64). The slab bounds are affine in the column index,
+so per box row they are two numbers and a slope, and each column adds only its offset along the
+row (no per-column gather of box data, no integer division). All runs of all boxes of all envs
+are laid out in one flat ragged list (no padding to the largest box); boxes sorted by code make
+that list grouped by code, so plain writes of each code's voxels in ascending order leave the
+highest code where boxes overlap (no scatter-max). No Python loop over envs or boxes. The
+algorithm is written once against a few dozen array operations and runs on torch (CUDA) or numpy
+(CPU, where eager torch's per-operation overhead dominates at the sizes of one step); both give
+the same voxels.
 """
 
 from __future__ import annotations
@@ -113,90 +117,106 @@ def _voxelize(xp, centers, quats, half_sizes, codes, grid: OETGrid):
     if b == 0 or n == 0:
         return out
     boxes = _boxes(xp, centers, quats, half_sizes, codes, grid)
-    if int(boxes["columns"].sum()) <= MAX_COLUMNS_PER_CHUNK:
-        _scatter(xp, out, boxes, n)
+    per_env = xp.cumsum(boxes["env_columns"])
+    if int(per_env[-1]) <= MAX_COLUMNS_PER_CHUNK:
+        _fill(xp, out, boxes, 0, b)
         return out
     # Split over envs only when one pass would hold too many columns (memory bound).
-    per_env = xp.cumsum(boxes["columns"].reshape(b, n).sum(-1))
     start = 0
     while start < b:
         base = int(per_env[start - 1]) if start > 0 else 0
         stop = max(int(xp.searchsorted(per_env, base + MAX_COLUMNS_PER_CHUNK)), start + 1)
-        chunk = dict(floats=boxes["floats"][:, start * n:stop * n], ints=boxes["ints"][:, start * n:stop * n],
-                     columns=boxes["columns"][start * n:stop * n])
-        _scatter(xp, out[start:stop], chunk, n)
+        _fill(xp, out, boxes, start, min(stop, b))
         start = stop
     return out
 
 
 def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> dict:
-    """Per box (flattened over envs), in voxel units, what the column pass needs; float64, so the
-    slab bounds agree with the definition to ~1e-15 m rather than float32's ~1e-7 m.
+    """Per box, in voxel index units, what the row and column passes need; float64, so the slab
+    bounds agree with the definition to ~1e-15 m rather than float32's ~1e-7 m.
 
     For box axis a_k (world) and the voxel column (i, j), the box-frame coordinate along the
-    column's vertical line is  s_k + (z - c_z) a_kz  with  s_k = s0_k + i gx_k + j gy_k. The line is
-    inside slab k where |s_k + (z - c_z) a_kz| <= h_k, i.e. for voxel index k in
-    [m_k - r_k, m_k + r_k] + offset with m_k = s_k * neg_inv_az_v and r_k = |h_k / (a_kz v)|.
+    column's vertical line at height index kz is  s_k + (z - c_z) a_kz,  s_k = s0_k + i gx_k + j gy_k,
+    z = lower_z + (kz + 0.5) v. The line is inside slab k where |s_k + (z - c_z) a_kz| <= h_k, i.e.
+
+        kz in [m_k - r_k, m_k + r_k],  m_k = off - s_k / (a_kz v),  r_k = |h_k / (a_kz v)|,
+        off = (c_z - lower_z) / v - 0.5.
+
+    m_k is affine in the column: with i = i0 + di, j = j0 + dj (i0, j0 the box's first column),
+    m_k = m0_k + di bi_k + dj bj_k. So a box row (fixed di) needs m0 + di bi (3 numbers, +- r)
+    and bj, and each column of it only dj: no per-column gather of box data.
+    Boxes that touch no voxel, or have code 0, are dropped; the rest are sorted by code.
     """
+    b, n = codes.shape
     centers, half = xp.f64(centers).reshape(-1, 3), xp.f64(half_sizes).reshape(-1, 3) + BOUNDARY_TOLERANCE
     rot = _rotation_matrices(xp, xp.f64(quats).reshape(-1, 4))  # rot[:, r, k]: world axis r of box axis k
     extent = (xp.abs(rot) @ half[..., None])[..., 0]  # world AABB half extents
-    lo_w, hi_w = centers - extent, centers + extent
     lower = xp.const(grid.lower, like=centers)
     v = grid.voxel_size
     # voxel indices whose centres lower + (i + 0.5) v lie in the bounds
     dims = xp.const(grid.shape, like=centers)
-    first = xp.minimum(xp.maximum(xp.ceil((lo_w - lower) / v - 0.5), 0.0), dims)
-    last = xp.maximum(xp.minimum(xp.floor((hi_w - lower) / v - 0.5), dims - 1), -1.0)
+    first = xp.minimum(xp.maximum(xp.ceil((centers - extent - lower) / v - 0.5), 0.0), dims)
+    last = xp.maximum(xp.minimum(xp.floor((centers + extent - lower) / v - 0.5), dims - 1), -1.0)
     count = xp.i64(xp.maximum(last - first + 1, 0.0))
     codes = xp.i64(codes).reshape(-1)
     nonempty = (count[:, 0] > 0) & (count[:, 1] > 0) & (count[:, 2] > 0) & (codes != 0)
-    columns = xp.where(nonempty, count[:, 0] * count[:, 1], 0)
-    d0 = lower[:2] + 0.5 * v - centers[:, :2]  # column (0, 0) relative to the centre
-    s0 = d0[:, 0:1] * rot[:, 0, :] + d0[:, 1:2] * rot[:, 1, :]
+    env_columns = xp.where(nonempty, count[:, 0] * count[:, 1], 0).reshape(b, n).sum(-1)
+    keep = xp.nonzero(nonempty)
+    keep = xp.take(keep, xp.argsort(xp.take(codes, keep)))  # ascending codes: the voxels come grouped by code
+    centers, rot, half, first, count = (xp.take(t, keep) for t in (centers, rot, half, first, count))
     az = rot[:, 2, :]
     # A box axis level with the table makes a slab the vertical line is wholly in or out of:
     # a tiny az turns that into an interval of +-1e12 voxels (in) or one far off the grid (out).
     az = xp.where(xp.abs(az) < 1e-9, 1e-12, az)
-    inv = 1.0 / (az * v)
-    offset = (centers[:, 2:3] - grid.lower[2]) / v - 0.5
-    # one row per quantity (struct of arrays): the column pass then works on contiguous rows
-    floats = xp.rows(xp.cat([s0, v * rot[:, 0, :], v * rot[:, 1, :], -inv, xp.abs(half * inv), offset]))
-    ints = xp.rows(xp.cat([xp.i64(first[:, :2]), count[:, :1], codes[:, None]]))
-    return dict(floats=floats, ints=ints, columns=columns)
+    neg_inv = -1.0 / (az * v)
+    d0 = lower[:2] + (first[:, :2] + 0.5) * v - centers[:, :2]  # the first column relative to the centre
+    s0 = d0[:, 0:1] * rot[:, 0, :] + d0[:, 1:2] * rot[:, 1, :]
+    m0 = s0 * neg_inv + ((centers[:, 2:3] - grid.lower[2]) / v - 0.5)
+    return dict(env=keep // n, code=xp.take(codes, keep), first=xp.i64(first[:, :2]), count=count[:, :2],
+                m0=m0, r=xp.abs(half * neg_inv), bi=v * rot[:, 0, :] * neg_inv, bj=v * rot[:, 1, :] * neg_inv,
+                env_columns=env_columns)
+
+
+def _fill(xp, out, boxes: dict, start: int, stop: int):
+    """Write the boxes of envs [start, stop) into out."""
+    X, Y, Z = out.shape[1:]
+    sel = xp.nonzero((boxes["env"] >= start) & (boxes["env"] < stop)) if (start, stop) != (0, out.shape[0]) else None
+    box = boxes if sel is None else {k: xp.take(v, sel) for k, v in boxes.items() if k != "env_columns"}
+    if box["code"].shape[0] == 0:
+        return
+    # 1. rows: every (box, di), its slab bounds at dj = 0 and their slope along j
+    row_box, di = _ragged_arange(xp, box["count"][:, 0])
+    m = xp.take(box["m0"], row_box) + xp.f64(di)[:, None] * xp.take(box["bi"], row_box)
+    r = xp.take(box["r"], row_box)
+    rows = xp.rows(xp.cat([m - r, m + r, xp.take(box["bj"], row_box)]))  # (9, R)
+    count_y = xp.take(box["count"][:, 1], row_box)
+    first = xp.take(box["first"], row_box)
+    row_base = ((xp.take(box["env"], row_box) * X + first[:, 0] + di) * Y + first[:, 1]) * Z
+    # 2. columns: the z-run where the vertical line is inside all three slabs (one interval: convex)
+    cols = xp.repeat(rows, count_y, axis=1)
+    dj = xp.arange(cols.shape[1], like=cols) - xp.repeat(xp.cumsum(count_y) - count_y, count_y, axis=0)
+    djf = xp.f64(dj)
+    t0, t1, t2 = djf * cols[6], djf * cols[7], djf * cols[8]
+    lo = xp.maximum(xp.maximum(cols[0] + t0, cols[1] + t1), cols[2] + t2)
+    hi = xp.minimum(xp.minimum(cols[3] + t0, cols[4] + t1), cols[5] + t2)
+    k0 = xp.i64(xp.clip(xp.ceil(lo), 0, Z))
+    run = xp.maximum(xp.i64(xp.clip(xp.floor(hi), -1, Z - 1)) - k0 + 1, 0)
+    # 3. voxels: the runs laid out flat; the highest code wins, so each code's voxels are written
+    # after the lower codes' (one value a group: repeats inside a group are harmless)
+    col_start = xp.repeat(row_base, count_y, axis=0) + dj * Z + k0 - (xp.cumsum(run) - run)
+    index = xp.repeat(col_start, run, axis=0) + xp.arange(int(run.sum()), like=run)
+    col_code = xp.repeat(xp.take(box["code"], row_box), count_y, axis=0)
+    ends = xp.cumsum(xp.bincount(col_code, run, NUM_CODES)).tolist()
+    flat = out.reshape(-1)
+    for code in range(1, NUM_CODES):
+        if ends[code] > ends[code - 1]:
+            flat[index[int(ends[code - 1]):int(ends[code])]] = code
 
 
 def _ragged_arange(xp, lengths):
     """For lengths (K,): (owner (M,), position within owner (M,)) with M = lengths.sum()."""
-    owner = xp.repeat(lengths)
-    start = xp.cumsum(lengths) - lengths
-    return owner, xp.arange_like(owner) - xp.take(start, owner)
-
-
-def _scatter(xp, out, boxes: dict, n: int):
-    X, Y, Z = out.shape[1:]
-    # 1. every voxel column (i, j) under every box's AABB
-    col_box, pos = _ragged_arange(xp, boxes["columns"])
-    if col_box.shape[0] == 0:
-        return
-    f = xp.take_cols(boxes["floats"], col_box)  # (16, C)
-    ints = xp.take_cols(boxes["ints"], col_box)  # (4, C)
-    count_x, code = ints[2], ints[3]
-    di = pos % count_x
-    i, j = ints[0] + di, ints[1] + (pos - di) // count_x
-    s = f[0:3] + xp.f64(i) * f[3:6] + xp.f64(j) * f[6:9]  # (3, C)
-    # 2. the z-run of the column inside all three slabs: the box is convex, so one interval
-    m, r, off = s * f[9:12], f[12:15], f[15]
-    lo, hi = m - r, m + r
-    k0 = xp.i64(xp.clip(xp.ceil(xp.maximum(xp.maximum(lo[0], lo[1]), lo[2]) + off), 0, Z))
-    k1 = xp.i64(xp.clip(xp.floor(xp.minimum(xp.minimum(hi[0], hi[1]), hi[2]) + off), -1, Z - 1))
-    run = xp.maximum(k1 - k0 + 1, 0)
-    # 3. write the runs: one scatter, the highest code wins
-    vox_col, dk = _ragged_arange(xp, run)
-    if vox_col.shape[0] == 0:
-        return
-    base = (((col_box // n) * X + i) * Y + j) * Z + k0
-    xp.scatter_max(out.reshape(-1), xp.take(base, vox_col) + dk, xp.take(xp.u8(code), vox_col))
+    owner = xp.repeat(xp.arange(lengths.shape[0], like=lengths), lengths, axis=0)
+    return owner, xp.arange(owner.shape[0], like=owner) - xp.repeat(xp.cumsum(lengths) - lengths, lengths, axis=0)
 
 
 def _rotation_matrices(xp, quats):
@@ -234,7 +254,6 @@ class _TorchOps:
 
     f64 = staticmethod(lambda t: t.double())
     i64 = staticmethod(lambda t: t.long())
-    u8 = staticmethod(lambda t: t.to(torch.uint8))
     abs, ceil, floor = staticmethod(torch.abs), staticmethod(torch.ceil), staticmethod(torch.floor)
     cumsum = staticmethod(lambda t: torch.cumsum(t, 0))
     maximum = staticmethod(lambda a, b: torch.clamp(a, min=b) if not isinstance(b, torch.Tensor) else torch.maximum(a, b))
@@ -243,8 +262,11 @@ class _TorchOps:
     where = staticmethod(lambda c, a, b: torch.where(c, a, b))
     cat = staticmethod(lambda ts: torch.cat(ts, dim=-1))
     take = staticmethod(lambda t, idx: t.index_select(0, idx))
-    take_cols = staticmethod(lambda t, idx: t.index_select(1, idx))
     rows = staticmethod(lambda t: t.T.contiguous())
+    nonzero = staticmethod(lambda mask: torch.nonzero(mask).flatten())
+    argsort = staticmethod(lambda t: torch.argsort(t, stable=True))
+    repeat = staticmethod(lambda t, counts, axis: torch.repeat_interleave(t, counts, dim=axis))
+    bincount = staticmethod(lambda t, weights, n: torch.bincount(t, weights=weights.double(), minlength=n))
     searchsorted = staticmethod(lambda s, v: torch.searchsorted(s, torch.tensor(v, device=s.device), right=True))
 
     @staticmethod
@@ -256,17 +278,8 @@ class _TorchOps:
         return torch.tensor(values, dtype=torch.float64, device=like.device)
 
     @staticmethod
-    def repeat(lengths):
-        total = int(lengths.sum())
-        return torch.repeat_interleave(torch.arange(len(lengths), device=lengths.device), lengths, output_size=total)
-
-    @staticmethod
-    def arange_like(t):
-        return torch.arange(t.shape[0], device=t.device)
-
-    @staticmethod
-    def scatter_max(flat_out, index, values):
-        flat_out.scatter_reduce_(0, index, values, reduce="amax")
+    def arange(n, like):
+        return torch.arange(n, device=like.device)
 
 
 class _NumpyOps:
@@ -274,13 +287,15 @@ class _NumpyOps:
 
     f64 = staticmethod(lambda a: a.astype(np.float64))
     i64 = staticmethod(lambda a: a.astype(np.int64))
-    u8 = staticmethod(lambda a: a.astype(np.uint8))
     abs, ceil, floor, cumsum = staticmethod(np.abs), staticmethod(np.ceil), staticmethod(np.floor), staticmethod(np.cumsum)
     maximum, minimum, clip, where = (staticmethod(f) for f in (np.maximum, np.minimum, np.clip, np.where))
     cat = staticmethod(lambda arrays: np.concatenate(arrays, axis=-1))
     take = staticmethod(lambda a, idx: np.take(a, idx, axis=0))
-    take_cols = staticmethod(lambda a, idx: np.take(a, idx, axis=1))
     rows = staticmethod(lambda a: np.ascontiguousarray(a.T))
+    nonzero = staticmethod(np.flatnonzero)
+    argsort = staticmethod(lambda a: np.argsort(a, kind="stable"))
+    repeat = staticmethod(lambda a, counts, axis: np.repeat(a, counts, axis=axis))
+    bincount = staticmethod(lambda a, weights, n: np.bincount(a, weights=weights, minlength=n))
     searchsorted = staticmethod(lambda s, v: np.searchsorted(s, v, side="right"))
 
     @staticmethod
@@ -292,16 +307,8 @@ class _NumpyOps:
         return np.asarray(values, dtype=np.float64)
 
     @staticmethod
-    def repeat(lengths):
-        return np.repeat(np.arange(len(lengths)), lengths)
-
-    @staticmethod
-    def arange_like(a):
-        return np.arange(a.shape[0])
-
-    @staticmethod
-    def scatter_max(flat_out, index, values):
-        np.maximum.at(flat_out, index, values)
+    def arange(n, like):
+        return np.arange(n)
 
 
 _TORCH, _NUMPY = _TorchOps(), _NumpyOps()

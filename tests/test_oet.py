@@ -156,3 +156,22 @@ def test_rotation_matrices_match_maniskill():
     assert torch.allclose(_rotation_matrices(_TORCH, q), want, atol=1e-12)
     assert torch.allclose(_rotation_matrices(_TORCH, 3.0 * q), want, atol=1e-12)  # any norm
     assert torch.allclose(torch.from_numpy(_rotation_matrices(_NUMPY, q.numpy())), want, atol=1e-12)
+
+
+def test_recorded_scene_grids_are_reproduced_bit_for_bit():
+    """tests/data/oet_recorded.npz: the voxeliser's inputs and outputs on real scenes of all three
+    tasks at 1 and 2 cm (2 envs each, after 25 random steps), recorded with the column-gather
+    voxeliser this one replaced (o3f_maniskill 2026-12-16): any change to the algorithm must give
+    the same grids."""
+    import numpy as np
+    from pathlib import Path
+
+    data = np.load(Path(__file__).parent / "data" / "oet_recorded.npz", allow_pickle=False)
+    cases = sorted({key.split("_")[0] for key in data.files})
+    assert len(cases) == 6
+    for case in cases:
+        get = lambda name: torch.from_numpy(data[f"{case}_{name}"])  # noqa: E731
+        grid = OETGrid(tuple(data[f"{case}_lower"]), tuple(data[f"{case}_upper"]), float(data[f"{case}_voxel"]))
+        got = voxelize(get("centers"), get("quats"), get("half_sizes"), get("codes"), grid)
+        want = get("grid")
+        assert want.sum() > 0 and torch.equal(got, want), f"case {case}: {(got != want).sum().item()} voxels differ"
