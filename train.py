@@ -23,7 +23,7 @@ def pick_agent(cfg: DictConfig) -> DictConfig:
     backend = resolve_backend({k: cfg.train[k] for k in ("backend", "num_envs", "device")})[0]
     name, why = (("o3f", "CUDA is available: the paper's recipe (PPO from scratch, both levels)") if backend == "gpu"
                  else ("o3f_cpu", "no CUDA device (or train.backend=cpu): the CPU recipe, the executor distilled "
-                       "from the scripted teacher, then PPO fine-tuning, then the planner"))
+                       "from the scripted teacher, then the planner over it"))
     print(f"[o3f] agent auto -> {name}: {why}; pick one with agent=<name>")
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("agent=")]
     return compose(config_name="train", overrides=[*overrides, f"agent={name}"])

@@ -232,6 +232,24 @@ def test_the_shipped_policy_evaluates_with_its_learned_executor_and_records_a_vi
     assert iio.imread(tmp_path / "videos" / video["file"]).shape[1:] == (128, 160, 3)
 
 
+def test_the_shipped_collect_planner_drives_the_grasping_executor_unchanged(tmp_path):
+    """pretrained/O3FCollect-v0: a planner trained over the frozen O3FGrasp-v0 executor (paper V:
+    one universal executor), so its executor weights are the grasping policy's own."""
+    from o3f_maniskill.agents.checkpoint import load_checkpoint
+
+    (grasp,) = (REPO / "pretrained" / "O3FGrasp-v0").glob("model_*.pt")
+    shipped = REPO / "pretrained" / "O3FCollect-v0"
+    (ckpt,) = shipped.glob("model_*.pt")
+    assert ckpt.stat().st_size < 5e6
+    mine, theirs = load_checkpoint(ckpt)["executor"]["actor_state_dict"], load_checkpoint(grasp)["executor"]["actor_state_dict"]
+    assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)
+    cfg = compose_cfg("eval", ["env=O3FCollect-v0", *TINY_EVAL, f"checkpoint={shipped}", "eval.episodes=2",
+                               "eval.oet_pictures=false", f"eval.out_dir={tmp_path}"])
+    res = evaluate(cfg)["results"]
+    assert list(res["methods"]) == ["O3F"]
+    assert res["methods"]["O3F"]["checkpoints"][0]["suites"]["collect"]["episodes"] == 2
+
+
 def test_plot_turns_tensorboard_logs_into_curves_with_a_band(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 

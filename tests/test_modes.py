@@ -58,7 +58,7 @@ def test_sequential_runs_the_agents_stages_and_refuses_malformed_ones():
     for name in ("o3f", "o3f_cpu", "o3f_authors"):  # the shipped recipes are well formed
         stages = resolve_stages(load_agent_config(name), "sequential")
         assert stages[-1][0] == "planner" and isinstance(load_agent_config(name)["total_steps"], int)
-    assert [n for n, _ in resolve_stages(load_agent_config("o3f_cpu"), "sequential")] == ["distill", "executor", "planner"]
+    assert [n for n, _ in resolve_stages(load_agent_config("o3f_cpu"), "sequential")] == ["distill", "planner"]
     for bad in ([["distill", 0.5], ["planner", 0.4]],  # shares must sum to 1
                 [["planner", 0.5], ["planner", 0.5]],  # each stage once
                 [["dance", 1.0]], [["planner", 0]], [["planner"]], "planner", []):

@@ -7,17 +7,17 @@ defaults:
 
 name: o3f_cpu
 # The CPU recipe (docs/design.md "The CPU recipe"): PPO alone cannot learn to grasp within a CPU's
-# budget, so the executor is first distilled from the scripted teacher (DAgger), then PPO
-# fine-tunes it with the paper's executor reward, then the planner learns over it, frozen. Shares
-# of total_steps (ours) from speeds measured on 2 cores (docs/results.md "Distilling the executor",
-# pretrained/README.md): distill 25-28 env steps/s (100k steps, ~60-66 min; dagger-e's student
-# levelled off at ~80 % of its own options by ~76k), PPO 26/s (20k, ~13 min), the planner 46/s
-# (150k, ~54 min, measured on easy scenes): ~2 h 10 min in all. Not yet run end to end.
-total_steps: 270000
+# budget, so the executor is first distilled from the scripted teacher (DAgger), then the planner
+# learns over it, frozen. Shares of total_steps (ours) from speeds measured on 2 cores
+# (docs/results.md "Distilling the executor", pretrained/README.md): distill 25-28 env steps/s
+# (100k steps, ~60-66 min; dagger-e's student levelled off at ~80 % of its own options by ~76k),
+# the planner 46/s (150k, ~54 min, measured on easy scenes): ~2 h in all. Not yet run end to end.
+# No PPO fine-tuning stage (["executor", share] after distill): 20k steps of it on 2 envs took the
+# distilled student from 0.83 to 0.19 of its own options (docs/results.md "PPO fine-tuning").
+total_steps: 250000
 stages:
-  - [distill, 0.37]
-  - [executor, 0.074]
-  - [planner, 0.556]
+  - [distill, 0.4]
+  - [planner, 0.6]
 distill:
   teacher_share_until: 0.16 # the teacher drives a share of the options over the first ~16k steps, as for dagger-e
 executor:

@@ -1,0 +1,360 @@
+env:
+  env_id: O3FCollect-v0
+  task:
+    robot_uids: panda
+    control_mode: pd_ee_delta_pos
+    robot_init_qpos_noise: 0.02
+    task_reward: change
+    max_options: 16
+    option_steps: 100
+    table_center:
+    - -0.1
+    - 0.0
+    table_size:
+    - 0.5
+    - 0.7
+    cube_half_size: 0.025
+    object_count:
+    - 1
+    - 6
+    max_objects: 6
+    area_center:
+    - 0.0
+    - 0.0
+    area_size:
+    - 0.27
+    - 0.27
+    start_outside_area: true
+    rest_speed: 0.05
+    success_needs_release: false
+    free_min_clearance: 0.01
+    free_yaw: false
+    placement_trials: 64
+    drop_below: 0.01
+    table_collision_force: 20.0
+    table_collision_exclude:
+    - panda_link0
+    report_object_grasps: false
+    park_xy:
+    - -1.05
+    - -0.48
+    park_pitch: 0.12
+  test_suites:
+    collect:
+      level: 1-6 objects
+      reset: {}
+  table_columns:
+  - collect
+  paper_results:
+    O3F:
+      collect:
+      - 90.0
+      - null
+    PPO:
+      collect:
+      - 3.33
+      - null
+agent:
+  name: o3f_cpu
+  method: O3F
+  mode: planner
+  total_steps: 270000
+  stages:
+  - - distill
+    - 0.37
+  - - executor
+    - 0.074
+  - - planner
+    - 0.556
+  num_steps_per_env: 64
+  save_interval: 50
+  keep_checkpoints: 5
+  logger: tensorboard
+  executor:
+    obs_groups:
+      actor:
+      - oet
+      - joints
+      - option
+      - gripper
+      critic:
+      - oet
+      - joints
+      - option
+      - gripper
+    algorithm:
+      class_name: PPO
+      learning_rate: 0.0003
+      schedule: fixed
+      max_mini_batch_size: 4096
+    actor:
+      class_name: o3f_maniskill.agents.models:VoxelMLPModel
+      hidden_dims:
+      - 256
+      - 256
+      - 128
+      activation: elu
+      obs_normalization: true
+      vector_latent_dim: 128
+      encoder_cfg:
+        encoding: scalar
+        channels:
+        - 8
+        - 16
+        - 16
+        kernels:
+        - 3
+        - 3
+        - 3
+        pools:
+        - 1
+        - 1
+        - 2
+        strides:
+        - 2
+        - 2
+        - 1
+        padding: 1
+        batch_norm: false
+        latent_dim: 64
+      distribution_cfg:
+        class_name: GaussianDistribution
+        init_std: 0.5
+    critic:
+      class_name: o3f_maniskill.agents.models:VoxelMLPModel
+      hidden_dims:
+      - 256
+      - 256
+      - 128
+      activation: elu
+      obs_normalization: true
+      vector_latent_dim: 128
+      encoder_cfg:
+        encoding: scalar
+        channels:
+        - 8
+        - 16
+        - 16
+        kernels:
+        - 3
+        - 3
+        - 3
+        pools:
+        - 1
+        - 1
+        - 2
+        strides:
+        - 2
+        - 2
+        - 1
+        padding: 1
+        batch_norm: false
+        latent_dim: 64
+      distribution_cfg: null
+  planner:
+    decisions_per_update: 32
+    buffer_rows_per_env: 64
+    obs_groups:
+      actor:
+      - oet
+      - joints
+      - task
+      critic:
+      - oet
+      - joints
+      - task
+    algorithm:
+      class_name: PPO
+      learning_rate: 0.0003
+      schedule: adaptive
+      gamma: 0.99
+      lam: 0.95
+      entropy_coef: 0.0
+      value_loss_coef: 0.5
+      max_grad_norm: 0.5
+      num_learning_epochs: 4
+      desired_kl: 0.01
+    actor:
+      class_name: o3f_maniskill.agents.models:VoxelMLPModel
+      hidden_dims:
+      - 64
+      - 64
+      activation: tanh
+      obs_normalization: true
+      vector_latent_dim: 64
+      encoder_cfg:
+        encoding: scalar
+        channels:
+        - 8
+        - 16
+        - 16
+        kernels:
+        - 3
+        - 3
+        - 3
+        pools:
+        - 1
+        - 1
+        - 2
+        strides:
+        - 2
+        - 2
+        - 1
+        padding: 1
+        batch_norm: false
+        latent_dim: 64
+      distribution_cfg:
+        class_name: BetaDistribution
+        action_range:
+        - 0.0
+        - 1.0
+    critic:
+      class_name: o3f_maniskill.agents.models:VoxelMLPModel
+      hidden_dims:
+      - 64
+      - 64
+      activation: tanh
+      obs_normalization: true
+      vector_latent_dim: 64
+      encoder_cfg:
+        encoding: scalar
+        channels:
+        - 8
+        - 16
+        - 16
+        kernels:
+        - 3
+        - 3
+        - 3
+        pools:
+        - 1
+        - 1
+        - 2
+        strides:
+        - 2
+        - 2
+        - 1
+        padding: 1
+        batch_norm: false
+        latent_dim: 64
+      distribution_cfg: null
+  distill:
+    sampler_modes:
+    - stack
+    - dismantle
+    - random
+    - unblock
+    teacher_share:
+    - 1.0
+    - 0.0
+    teacher_share_until: 0.16
+    student_std: 0.05
+    latent_dropout: 0.5
+    algorithm:
+      dataset_size: 100000
+      mini_batch_size: 256
+      replay_ratio: 10
+      learning_rate: 0.001
+      max_grad_norm: 1.0
+      loss_type: mse
+  finetune:
+    critic_warmup_iterations: 20
+    entropy_coef: 0.0
+    learning_rate: 0.0001
+  scripted_executor:
+    grasp_radius: 0.015
+    hold_xy: 0.02
+    hold_dz: 0.015
+    open_width: 0.08
+    closing: 0.005
+    width_empty: 0.01
+    width_slack: 0.01
+    release_xy: 0.006
+    release_dz: 0.012
+    support_gap: 0.01
+    align: 0.012
+    funnel_slope: 3.0
+    below: 0.01
+    side_rise: 0.02
+    side: 0.02
+    clearance: 0.04
+    hover: 0.06
+    task_overshoot: 0.03
+    gain: 1.0
+    max_action: 0.6
+    max_action_held: 0.35
+    action_scale: 0.1
+seed: 0
+resume: false
+run_dir: runs/O3FCollect-v0/planner-c2
+train:
+  total_steps: 1000000
+  num_envs: 2
+  backend: cpu
+  device: cpu
+  mode: planner
+  executor_checkpoint: runs/O3FGrasp-v0/dagger-e/model_1072.pt
+  executor: learned
+  torch_threads: 1
+  update_threads: null
+  distributed: false
+  time_limit_s: 3000
+  max_worker_restarts: 3
+  progress: false
+o3f_preset: cpu
+o3f:
+  oet:
+    voxel_size: 0.02
+    height: 0.34
+    include_robot: true
+    include_table: false
+  states:
+    joint_velocities: false
+    velocity_scale: 0.5
+    gripper_state: true
+  options:
+    tolerance_train: 0.05
+    tolerance_deploy: 0.05
+    rest_speed: 0.05
+    displaced_train: 0.05
+    displaced_deploy: 0.1
+    workspace_margin: 0.0
+  rewards:
+    executor:
+      variant: paper
+      success: 1.0
+      time: 0.001
+      handnear: 0.1
+      objnear: 0.1
+    executor_authors:
+      progress: 100.0
+      first_grasp: 10.0
+      success: 100.0
+      violation: -20.0
+      clip: 10.0
+    planner:
+      success: 1.0
+      time: 0.1
+      task: 0.1
+  sampler:
+    modes:
+    - stack
+    - dismantle
+    - random
+    options_per_episode: 3
+    in_air_probability: 0.5
+    in_air_max_height: 0.3
+    placement_trials: 32
+    nearby_distance:
+    - 0.08
+    - 0.15
+    nearby_angle:
+    - -3.1416
+    - 3.1416
+    spot_clearance: 0.02
+    finger_clearance:
+    - 0.015
+    - 0.03
+expected_steps_per_s:
+  cpu_per_worker: 30
+  gpu: null
