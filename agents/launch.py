@@ -287,7 +287,7 @@ def _worker_restarts(train_cfg: dict) -> int:
 
 
 def _stages_text(agent: dict, mode: str, total_steps: int) -> str:
-    """' (distill 99,900 -> executor 19,980 -> planner 150,120 env steps)' for a sequential run."""
+    """' (distill 100,000 -> planner 150,000 env steps)' for a sequential run."""
     if mode != "sequential":
         return f" ({total_steps:,} env steps)"
     return " (" + " -> ".join(f"{name} {round(share * total_steps):,}" for name, share in resolve_stages(agent, mode)) + \

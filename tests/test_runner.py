@@ -75,7 +75,7 @@ def test_each_mode_trains_two_iterations_and_writes_logs_and_checkpoints(env, tm
     assert len(json.loads((tmp_path / "history.json").read_text())) == 2
 
 
-def test_cpu_recipe_stages_distill_then_fine_tune_with_a_critic_warm_up_then_the_planner(env, tmp_path):
+def test_sequential_stages_distill_then_fine_tune_with_a_critic_warm_up_then_the_planner(env, tmp_path):
     venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
     agent = tiny_agent("sequential")
     agent.update(stages=[["distill", 0.25], ["executor", 0.5], ["planner", 0.25]])  # 1, 2, 1 iterations

@@ -27,7 +27,7 @@ task:
   area_size: [0.27, 0.27]
   start_outside_area: true          # objects start with their footprint clear of the area (ours: else some are collected for free)
   rest_speed: 0.05                  # m/s: a collected object is at rest (ours; as options.rest_speed)
-  success_needs_release: false      # authors' code: every object's xy inside is success, held or not; true (ours): none may be held
+  success_needs_release: false      # authors' code: every object's xy inside is success, held or not (at rest: ours); true (ours): none may be held either
 
   # Placement (ours, as O3FGrasp-v0's free cubes): anywhere on the table top, clear of each other.
   free_min_clearance: 0.01
