@@ -108,6 +108,25 @@ def test_sequential_stages_distill_then_fine_tune_with_a_critic_warm_up_then_the
     assert not (tmp_path / "dagger_dataset.pt").exists()  # past the distill stage: deleted at the next save
 
 
+def test_the_cpu_recipe_as_shipped_distills_then_trains_the_planner_over_the_frozen_student(env, tmp_path):
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    agent = tiny_agent("sequential")
+    agent["stages"] = load_agent_config("o3f_cpu")["stages"]  # the recipe's own stages and shares
+    runner = O3FRunner(venv, agent, log_dir=tmp_path, env_id="O3FGrasp-v0",
+                       scripted_executor=ScriptedExecutor(agent["scripted_executor"]))
+    total = 5 * STEPS * env.num_envs
+    want = [name for name, share in agent["stages"] for _ in range(round(share * 5))]
+    snapshots = [(params(runner.executor), params(runner.planner))]
+    for _ in range(5):
+        runner.history.append(runner.iteration(total))
+        snapshots.append((params(runner.executor), params(runner.planner)))
+    assert [h["stage"] for h in runner.history] == want == ["distill", "distill", "planner", "planner", "planner"]
+    (ex0, pl0), (ex2, pl2), (ex5, pl5) = snapshots[0], snapshots[2], snapshots[5]
+    assert not torch.equal(ex0, ex2) and torch.equal(pl0, pl2)  # distilling: only the student learns
+    assert torch.equal(ex2, ex5) and not torch.equal(pl2, pl5)  # then the planner, over it frozen
+    assert runner.executor.actor.latent_dropout.p == 0.0  # the planner's executor acts without dropout
+
+
 def test_updates_run_on_update_threads_and_acting_keeps_its_own(env, tmp_path, monkeypatch):
     runner = make_runner(env, "joint", tmp_path)
     seen, acting = {}, set()
