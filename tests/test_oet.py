@@ -158,7 +158,8 @@ def test_rotation_matrices_match_maniskill():
     assert torch.allclose(torch.from_numpy(_rotation_matrices(_NUMPY, q.numpy())), want, atol=1e-12)
 
 
-def test_recorded_scene_grids_are_reproduced_bit_for_bit():
+@pytest.mark.parametrize("chunk_columns", [None, 50])  # 50: the chunked path, an env at a time or less
+def test_recorded_scene_grids_are_reproduced_bit_for_bit(monkeypatch, chunk_columns):
     """tests/data/oet_recorded.npz: the voxeliser's inputs and outputs on real scenes of all three
     tasks at 1 and 2 cm (2 envs each, after 25 random steps), recorded with the column-gather
     voxeliser this one replaced (o3f_maniskill 2026-12-16): any change to the algorithm must give
@@ -166,6 +167,10 @@ def test_recorded_scene_grids_are_reproduced_bit_for_bit():
     import numpy as np
     from pathlib import Path
 
+    import o3f_maniskill.oet as oet
+
+    if chunk_columns is not None:
+        monkeypatch.setattr(oet, "MAX_COLUMNS_PER_CHUNK", chunk_columns)
     data = np.load(Path(__file__).parent / "data" / "oet_recorded.npz", allow_pickle=False)
     cases = sorted({key.split("_")[0] for key in data.files})
     assert len(cases) == 6
