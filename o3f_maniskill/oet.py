@@ -116,22 +116,23 @@ def _voxelize(xp, centers, quats, half_sizes, codes, grid: OETGrid):
     out = xp.zeros((b, *grid.shape), like=centers)
     if b == 0 or n == 0:
         return out
-    boxes = _boxes(xp, centers, quats, half_sizes, codes, grid)
-    per_env = xp.cumsum(boxes["env_columns"])
+    boxes, env_columns = _boxes(xp, centers, quats, half_sizes, codes, grid)
+    per_env = xp.cumsum(env_columns)
     if int(per_env[-1]) <= MAX_COLUMNS_PER_CHUNK:
-        _fill(xp, out, boxes, 0, b)
+        _fill(xp, out, boxes)
         return out
     # Split over envs only when one pass would hold too many columns (memory bound).
     start = 0
     while start < b:
         base = int(per_env[start - 1]) if start > 0 else 0
         stop = max(int(xp.searchsorted(per_env, base + MAX_COLUMNS_PER_CHUNK)), start + 1)
-        _fill(xp, out, boxes, start, min(stop, b))
+        chunk = xp.nonzero((boxes["env"] >= start) & (boxes["env"] < stop))
+        _fill(xp, out, {k: xp.take(v, chunk) for k, v in boxes.items()})
         start = stop
     return out
 
 
-def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> dict:
+def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> tuple[dict, object]:
     """Per box, in voxel index units, what the row and column passes need; float64, so the slab
     bounds agree with the definition to ~1e-15 m rather than float32's ~1e-7 m.
 
@@ -146,6 +147,7 @@ def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> dict:
     m_k = m0_k + di bi_k + dj bj_k. So a box row (fixed di) needs m0 + di bi (3 numbers, +- r)
     and bj, and each column of it only dj: no per-column gather of box data.
     Boxes that touch no voxel, or have code 0, are dropped; the rest are sorted by code.
+    -> (per kept box: its env, code, first column, column counts and slab terms; columns per env).
     """
     b, n = codes.shape
     centers, half = xp.f64(centers).reshape(-1, 3), xp.f64(half_sizes).reshape(-1, 3) + BOUNDARY_TOLERANCE
@@ -173,15 +175,13 @@ def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> dict:
     s0 = d0[:, 0:1] * rot[:, 0, :] + d0[:, 1:2] * rot[:, 1, :]
     m0 = s0 * neg_inv + ((centers[:, 2:3] - grid.lower[2]) / v - 0.5)
     return dict(env=keep // n, code=xp.take(codes, keep), first=xp.i64(first[:, :2]), count=count[:, :2],
-                m0=m0, r=xp.abs(half * neg_inv), bi=v * rot[:, 0, :] * neg_inv, bj=v * rot[:, 1, :] * neg_inv,
-                env_columns=env_columns)
+                m0=m0, r=xp.abs(half * neg_inv), bi=v * rot[:, 0, :] * neg_inv,
+                bj=v * rot[:, 1, :] * neg_inv), env_columns
 
 
-def _fill(xp, out, boxes: dict, start: int, stop: int):
-    """Write the boxes of envs [start, stop) into out."""
+def _fill(xp, out, box: dict):
+    """Write the boxes (as _boxes gives them, or a subset) into out."""
     X, Y, Z = out.shape[1:]
-    sel = xp.nonzero((boxes["env"] >= start) & (boxes["env"] < stop)) if (start, stop) != (0, out.shape[0]) else None
-    box = boxes if sel is None else {k: xp.take(v, sel) for k, v in boxes.items() if k != "env_columns"}
     if box["code"].shape[0] == 0:
         return
     # 1. rows: every (box, di), its slab bounds at dj = 0 and their slope along j
@@ -194,7 +194,7 @@ def _fill(xp, out, boxes: dict, start: int, stop: int):
     row_base = ((xp.take(box["env"], row_box) * X + first[:, 0] + di) * Y + first[:, 1]) * Z
     # 2. columns: the z-run where the vertical line is inside all three slabs (one interval: convex)
     cols = xp.repeat(rows, count_y, axis=1)
-    dj = xp.arange(cols.shape[1], like=cols) - xp.repeat(xp.cumsum(count_y) - count_y, count_y, axis=0)
+    dj = _positions(xp, count_y, cols.shape[1])
     djf = xp.f64(dj)
     t0, t1, t2 = djf * cols[6], djf * cols[7], djf * cols[8]
     lo = xp.maximum(xp.maximum(cols[0] + t0, cols[1] + t1), cols[2] + t2)
@@ -213,10 +213,15 @@ def _fill(xp, out, boxes: dict, start: int, stop: int):
             flat[index[int(ends[code - 1]):int(ends[code])]] = code
 
 
+def _positions(xp, lengths, total: int):
+    """For lengths (K,) summing to `total`: each of those elements' position within its owner."""
+    return xp.arange(total, like=lengths) - xp.repeat(xp.cumsum(lengths) - lengths, lengths, axis=0)
+
+
 def _ragged_arange(xp, lengths):
     """For lengths (K,): (owner (M,), position within owner (M,)) with M = lengths.sum()."""
     owner = xp.repeat(xp.arange(lengths.shape[0], like=lengths), lengths, axis=0)
-    return owner, xp.arange(owner.shape[0], like=owner) - xp.repeat(xp.cumsum(lengths) - lengths, lengths, axis=0)
+    return owner, _positions(xp, lengths, owner.shape[0])
 
 
 def _rotation_matrices(xp, quats):
