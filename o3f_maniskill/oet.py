@@ -116,18 +116,21 @@ def _voxelize(xp, centers, quats, half_sizes, codes, grid: OETGrid):
     out = xp.zeros((b, *grid.shape), like=centers)
     if b == 0 or n == 0:
         return out
-    boxes, env_columns = _boxes(xp, centers, quats, half_sizes, codes, grid)
-    per_env = xp.cumsum(env_columns)
-    if int(per_env[-1]) <= MAX_COLUMNS_PER_CHUNK:
-        _fill(xp, out, boxes)
+    boxes, env_rows, env_columns = _boxes(xp, centers, quats, half_sizes, codes, grid)
+    # The sizes every ragged step needs, known up front: on CUDA one host sync instead of one a step.
+    num_rows, num_columns = xp.ints(env_rows.sum(), env_columns.sum())
+    if num_columns <= MAX_COLUMNS_PER_CHUNK:
+        _fill(xp, out, boxes, num_rows, num_columns)
         return out
     # Split over envs only when one pass would hold too many columns (memory bound).
+    rows_to, columns_to = np.cumsum(env_rows.tolist()), np.cumsum(env_columns.tolist())  # per env, on the host
     start = 0
     while start < b:
-        base = int(per_env[start - 1]) if start > 0 else 0
-        stop = max(int(xp.searchsorted(per_env, base + MAX_COLUMNS_PER_CHUNK)), start + 1)
+        base_rows, base = (rows_to[start - 1], columns_to[start - 1]) if start > 0 else (0, 0)
+        stop = max(int(np.searchsorted(columns_to, base + MAX_COLUMNS_PER_CHUNK, side="right")), start + 1)
         chunk = xp.nonzero((boxes["env"] >= start) & (boxes["env"] < stop))
-        _fill(xp, out, {k: xp.take(v, chunk) for k, v in boxes.items()})
+        _fill(xp, out, {k: xp.take(v, chunk) for k, v in boxes.items()}, int(rows_to[stop - 1] - base_rows),
+              int(columns_to[stop - 1] - base))
         start = stop
     return out
 
@@ -146,8 +149,9 @@ def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> tuple[dict, 
     m_k is affine in the column: with i = i0 + di, j = j0 + dj (i0, j0 the box's first column),
     m_k = m0_k + di bi_k + dj bj_k. So a box row (fixed di) needs m0 + di bi (3 numbers, +- r)
     and bj, and each column of it only dj: no per-column gather of box data.
-    Boxes that touch no voxel, or have code 0, are dropped; the rest are sorted by code.
-    -> (per kept box: its env, code, first column, column counts and slab terms; columns per env).
+    Boxes that touch no voxel, or have code 0, get no columns (kept, so that no step waits for a
+    count); all are sorted by code.
+    -> (per box: its env, code, first column, column counts and slab terms; rows and columns per env).
     """
     b, n = codes.shape
     centers, half = xp.f64(centers).reshape(-1, 3), xp.f64(half_sizes).reshape(-1, 3) + BOUNDARY_TOLERANCE
@@ -162,9 +166,10 @@ def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> tuple[dict, 
     count = xp.i64(xp.maximum(last - first + 1, 0.0))
     codes = xp.i64(codes).reshape(-1)
     nonempty = (count[:, 0] > 0) & (count[:, 1] > 0) & (count[:, 2] > 0) & (codes != 0)
-    env_columns = xp.where(nonempty, count[:, 0] * count[:, 1], 0).reshape(b, n).sum(-1)
-    keep = xp.nonzero(nonempty)
-    keep = xp.take(keep, xp.argsort(xp.take(codes, keep)))  # ascending codes: the voxels come grouped by code
+    count = xp.where(nonempty[:, None], count, 0)
+    env_rows = count[:, 0].reshape(b, n).sum(-1)
+    env_columns = (count[:, 0] * count[:, 1]).reshape(b, n).sum(-1)
+    keep = xp.argsort(codes)  # ascending codes: the voxels come grouped by code
     centers, rot, half, first, count = (xp.take(t, keep) for t in (centers, rot, half, first, count))
     az = rot[:, 2, :]
     # A box axis level with the table makes a slab the vertical line is wholly in or out of:
@@ -176,16 +181,16 @@ def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> tuple[dict, 
     m0 = s0 * neg_inv + ((centers[:, 2:3] - grid.lower[2]) / v - 0.5)
     return dict(env=keep // n, code=xp.take(codes, keep), first=xp.i64(first[:, :2]), count=count[:, :2],
                 m0=m0, r=xp.abs(half * neg_inv), bi=v * rot[:, 0, :] * neg_inv,
-                bj=v * rot[:, 1, :] * neg_inv), env_columns
+                bj=v * rot[:, 1, :] * neg_inv), env_rows, env_columns
 
 
-def _fill(xp, out, box: dict):
-    """Write the boxes (as _boxes gives them, or a subset) into out."""
+def _fill(xp, out, box: dict, num_rows: int, num_columns: int):
+    """Write the boxes (as _boxes gives them, or a subset: its box rows and columns) into out."""
     X, Y, Z = out.shape[1:]
-    if box["code"].shape[0] == 0:
+    if num_columns == 0:
         return
     # 1. rows: every (box, di), its slab bounds at dj = 0 and their slope along j
-    row_box, di = _ragged_arange(xp, box["count"][:, 0])
+    row_box, di = _ragged_arange(xp, box["count"][:, 0], num_rows)
     m = xp.take(box["m0"], row_box) + xp.f64(di)[:, None] * xp.take(box["bi"], row_box)
     r = xp.take(box["r"], row_box)
     rows = xp.rows(xp.cat([m - r, m + r, xp.take(box["bj"], row_box)]))  # (9, R)
@@ -193,8 +198,8 @@ def _fill(xp, out, box: dict):
     first = xp.take(box["first"], row_box)
     row_base = ((xp.take(box["env"], row_box) * X + first[:, 0] + di) * Y + first[:, 1]) * Z
     # 2. columns: the z-run where the vertical line is inside all three slabs (one interval: convex)
-    cols = xp.repeat(rows, count_y, axis=1)
-    dj = _positions(xp, count_y, cols.shape[1])
+    cols = xp.repeat(rows, count_y, 1, num_columns)
+    dj = _positions(xp, count_y, num_columns)
     djf = xp.f64(dj)
     t0, t1, t2 = djf * cols[6], djf * cols[7], djf * cols[8]
     lo = xp.maximum(xp.maximum(cols[0] + t0, cols[1] + t1), cols[2] + t2)
@@ -203,25 +208,25 @@ def _fill(xp, out, box: dict):
     run = xp.maximum(xp.i64(xp.clip(xp.floor(hi), -1, Z - 1)) - k0 + 1, 0)
     # 3. voxels: the runs laid out flat; the highest code wins, so each code's voxels are written
     # after the lower codes' (one value a group: repeats inside a group are harmless)
-    col_start = xp.repeat(row_base, count_y, axis=0) + dj * Z + k0 - (xp.cumsum(run) - run)
-    index = xp.repeat(col_start, run, axis=0) + xp.arange(int(run.sum()), like=run)
-    col_code = xp.repeat(xp.take(box["code"], row_box), count_y, axis=0)
-    ends = xp.cumsum(xp.bincount(col_code, run, NUM_CODES)).tolist()
+    col_code = xp.repeat(xp.take(box["code"], row_box), count_y, 0, num_columns)
+    ends = xp.cumsum(xp.code_counts(col_code, run)).tolist()  # each code's last voxel + 1 (the host's one wait)
+    col_start = xp.repeat(row_base, count_y, 0, num_columns) + dj * Z + k0 - (xp.cumsum(run) - run)
+    index = xp.repeat(col_start, run, 0, ends[-1]) + xp.arange(ends[-1], like=run)
     flat = out.reshape(-1)
     for code in range(1, NUM_CODES):
         if ends[code] > ends[code - 1]:
-            flat[index[int(ends[code - 1]):int(ends[code])]] = code
+            flat[index[ends[code - 1]:ends[code]]] = code
 
 
 def _positions(xp, lengths, total: int):
     """For lengths (K,) summing to `total`: each of those elements' position within its owner."""
-    return xp.arange(total, like=lengths) - xp.repeat(xp.cumsum(lengths) - lengths, lengths, axis=0)
+    return xp.arange(total, like=lengths) - xp.repeat(xp.cumsum(lengths) - lengths, lengths, 0, total)
 
 
-def _ragged_arange(xp, lengths):
-    """For lengths (K,): (owner (M,), position within owner (M,)) with M = lengths.sum()."""
-    owner = xp.repeat(xp.arange(lengths.shape[0], like=lengths), lengths, axis=0)
-    return owner, _positions(xp, lengths, owner.shape[0])
+def _ragged_arange(xp, lengths, total: int):
+    """For lengths (K,) summing to `total`: (owner (total,), position within owner (total,))."""
+    owner = xp.repeat(xp.arange(lengths.shape[0], like=lengths), lengths, 0, total)
+    return owner, _positions(xp, lengths, total)
 
 
 def _rotation_matrices(xp, quats):
@@ -270,9 +275,11 @@ class _TorchOps:
     rows = staticmethod(lambda t: t.T.contiguous())
     nonzero = staticmethod(lambda mask: torch.nonzero(mask).flatten())
     argsort = staticmethod(lambda t: torch.argsort(t, stable=True))
-    repeat = staticmethod(lambda t, counts, axis: torch.repeat_interleave(t, counts, dim=axis))
-    bincount = staticmethod(lambda t, weights, n: torch.bincount(t, weights=weights.double(), minlength=n))
-    searchsorted = staticmethod(lambda s, v: torch.searchsorted(s, torch.tensor(v, device=s.device), right=True))
+    # the output size given: CUDA need not wait for the counts' sum
+    repeat = staticmethod(lambda t, counts, axis, total: torch.repeat_interleave(t, counts, dim=axis, output_size=total))
+    # a scatter-add over the codes (bincount would wait for the codes' max)
+    code_counts = staticmethod(lambda codes, n: torch.zeros(NUM_CODES, dtype=n.dtype, device=n.device).index_add_(0, codes, n))
+    ints = staticmethod(lambda *ts: [int(x) for x in torch.stack(ts).tolist()])  # one transfer to the host
 
     @staticmethod
     def zeros(shape, like):
@@ -299,9 +306,9 @@ class _NumpyOps:
     rows = staticmethod(lambda a: np.ascontiguousarray(a.T))
     nonzero = staticmethod(np.flatnonzero)
     argsort = staticmethod(lambda a: np.argsort(a, kind="stable"))
-    repeat = staticmethod(lambda a, counts, axis: np.repeat(a, counts, axis=axis))
-    bincount = staticmethod(lambda a, weights, n: np.bincount(a, weights=weights, minlength=n))
-    searchsorted = staticmethod(lambda s, v: np.searchsorted(s, v, side="right"))
+    repeat = staticmethod(lambda a, counts, axis, total: np.repeat(a, counts, axis=axis))
+    code_counts = staticmethod(lambda codes, n: np.bincount(codes, weights=n, minlength=NUM_CODES).astype(np.int64))
+    ints = staticmethod(lambda *arrays: [int(a) for a in arrays])
 
     @staticmethod
     def zeros(shape, like):
