@@ -1,7 +1,10 @@
 """OET voxelisation throughput: grids/s and bytes per grid at B = 1, 64, 1024, 4096 for 1 cm and 2 cm
 voxels, against a reference that does what the authors' code did (a Python loop over boxes
 writing axis-aligned index-range slices into a numpy array, rotation ignored), measured side by
-side in one run; and the OET's share of an O3FGrasp-v0 env step. JSON out.
+side in one run; and the OET's share of an O3FGrasp-v0 env step. Each row also gives the bytes
+of grids written per second as a share of this machine's memcpy bandwidth, measured in the same
+run (a 64 MiB copy on the same device, before and after the rows: the distance to the physical
+limit), and on CUDA the host syncs one call makes (torch's sync debug mode). JSON out.
 
     python benchmarks/oet_throughput.py [--device cpu|cuda] [--batches 1 64 1024 4096]
 """
@@ -11,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -85,13 +89,41 @@ def side_by_side(fns: dict, rounds=5, seconds=0.2, sync=lambda: None) -> dict:
     return {k: float(np.median(v)) for k, v in samples.items()}
 
 
+def memcpy_bytes_per_s(device: str, rounds: int, mib: int = 64) -> float:
+    """Bytes copied per second by one large copy on `device` (beyond any cache: the memory's speed)."""
+    src = torch.ones(mib << 20, dtype=torch.uint8, device=device)
+    dst = torch.empty_like(src)
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    copies = side_by_side({"copy": lambda: dst.copy_(src)}, rounds=rounds, seconds=0.2, sync=sync)["copy"]
+    return copies * src.numel()
+
+
+def host_syncs(fn) -> int:
+    """How many times one call of `fn` makes the host wait for the GPU (torch's sync debug warnings)."""
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("warn")
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fn()
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    return sum("synchroniz" in str(w.message) for w in caught)
+
+
 def _targets(results: list, device: str) -> dict:
     """The issue's targets, checked on this run's figures (None where this run cannot tell)."""
     row = {(r["voxel_size"], r["batch"]): r for r in results}
-    cpu64 = row.get((0.02, 64), {}).get("speedup") if device == "cpu" else None
+    cpu = device == "cpu"
+    speedup = {key: r.get("speedup") for key, r in row.items()} if cpu else {}
+    cpu64 = speedup.get((0.02, 64))
+    memcpy = row.get((0.01, 1024), {}).get("share_of_memcpy") if cpu else None
     cuda1024 = row.get((0.01, 1024), {}).get("speedup") if device == "cuda" else None
     shares = {f"{v}": row[(v, 1)]["oet_share_of_env_step"] for v in (0.01, 0.02) if (v, 1) in row}
-    return dict(cpu_b64_2cm_speedup_at_least_4=None if cpu64 is None else cpu64 >= 4,
+    return dict(cpu_1cm_speedup_at_least_1={f"B={b}": None if speedup.get((0.01, b)) is None else
+                                            speedup[(0.01, b)] >= 1 for b in (1, 64, 1024)},
+                cpu_b64_2cm_speedup_at_least_10=None if cpu64 is None else cpu64 >= 10,
+                cpu_b1024_1cm_at_least_10pct_of_memcpy=None if memcpy is None else memcpy >= 0.10,
                 cuda_b1024_speedup_over_cpu_reference_at_least_50=None if cuda1024 is None else cuda1024 >= 50,
                 oet_share_of_step_at_most_5pct={k: v <= 0.05 for k, v in shares.items()})
 
@@ -109,6 +141,7 @@ def main() -> None:
     boxes = scene_boxes(env)
     action = torch.zeros(env.action_space.shape)
     sync = torch.cuda.synchronize if args.device == "cuda" else (lambda: None)
+    memcpy_before = memcpy_bytes_per_s(args.device, args.rounds)
     results = []
     for voxel in (0.01, 0.02):
         grid = OETGrid.above_table((-0.10, 0.0), (0.50, 0.70), 0.34, voxel)
@@ -129,11 +162,20 @@ def main() -> None:
                 row.update(reference_cpu_grids_per_s=ref * b, speedup=ours / ref)
             if b == 1:
                 row.update(env_step_s=1 / rates["env_step"], oet_share_of_env_step=rates["env_step"] / ours)
+            if args.device == "cuda":
+                row["host_syncs_per_call"] = host_syncs(fns["ours"])
             results.append(row)
-            print(json.dumps(row))
+    # the copy's speed at both ends of the run (the machine's load may drift), their mean the yardstick
+    memcpy_after = memcpy_bytes_per_s(args.device, args.rounds)
+    memcpy = (memcpy_before + memcpy_after) / 2
+    for row in results:
+        row["bytes_per_s"] = row["grids_per_s"] * row["bytes_per_grid"]
+        row["share_of_memcpy"] = row["bytes_per_s"] / memcpy
+        print(json.dumps(row))
     out = dict(benchmark="oet_throughput", device=args.device, torch=torch.__version__,
-               cuda=torch.cuda.get_device_name() if args.device == "cuda" else None, results=results,
-               targets=_targets(results, args.device))
+               cuda=torch.cuda.get_device_name() if args.device == "cuda" else None,
+               memcpy_bytes_per_s=memcpy, memcpy_bytes_per_s_before_after=[memcpy_before, memcpy_after],
+               results=results, targets=_targets(results, args.device))
     print(json.dumps(out["targets"]))
     env.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -33,7 +33,13 @@ def test_oet_throughput_writes_rows_for_both_voxel_sizes(tmp_path):
     assert set(rows) == {(0.01, 1), (0.01, 2), (0.02, 1), (0.02, 2)}
     assert rows[(0.02, 1)]["bytes_per_grid"] == 25 * 35 * 17 and rows[(0.01, 2)]["bytes_per_grid"] == 50 * 70 * 34
     assert 0 < rows[(0.02, 1)]["oet_share_of_env_step"] and "speedup" in rows[(0.02, 2)]
-    assert set(r["targets"]) >= {"cpu_b64_2cm_speedup_at_least_4", "oet_share_of_step_at_most_5pct"}
+    assert r["memcpy_bytes_per_s"] > 0 and "host_syncs_per_call" not in rows[(0.02, 2)]  # a CUDA figure
+    for row in rows.values():  # the grids' bytes per second against this run's memcpy
+        assert row["bytes_per_s"] == row["grids_per_s"] * row["bytes_per_grid"]
+        assert row["share_of_memcpy"] == row["bytes_per_s"] / r["memcpy_bytes_per_s"]
+    assert set(r["targets"]) >= {"cpu_b64_2cm_speedup_at_least_10", "cpu_b1024_1cm_at_least_10pct_of_memcpy",
+                                 "oet_share_of_step_at_most_5pct"}
+    assert r["targets"]["cpu_1cm_speedup_at_least_1"]["B=64"] is None  # not measured at B = 1, 2
 
 
 def test_learning_smoke_runs_both_phases_and_writes_json_and_png(tmp_path):
