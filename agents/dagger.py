@@ -78,7 +78,19 @@ class DAggerDistillation(Distillation):
         self.num_updates += 1
         rollout = self.storage.observations.flatten(0, 1)
         self.aggregate(rollout, self.storage.privileged_actions.flatten(0, 1))
-        total, steps = 0.0, max(1, round(self.replay_ratio * rollout.shape[0] / self.mini_batch_size))
+        loss = self.fit(self.steps_for(rollout.shape[0]))
+        self.student.update_normalization(rollout)
+        self.storage.clear()
+        return {"behavior": loss}
+
+    def steps_for(self, new_states: int) -> int:
+        """Gradient steps after `new_states` fresh labelled states: replay_ratio draws per state (at least one step)."""
+        return max(1, round(self.replay_ratio * new_states / self.mini_batch_size))
+
+    def fit(self, steps: int) -> float | None:
+        """`steps` gradient steps of the student's mean action onto the labels, on uniform mini-batches
+        of the dataset; the mean loss (None for no steps)."""
+        total = 0.0
         for _ in range(steps):
             idx = torch.randint(self.size, (self.mini_batch_size,), generator=self.generator, device=self.labels.device)
             with torch.amp.autocast(device_type=torch.device(self.device).type, enabled=self.use_mixed_precision,
@@ -92,9 +104,7 @@ class DAggerDistillation(Distillation):
                 nn.utils.clip_grad_norm_(self.student.parameters(), self.max_grad_norm)
             self.optimizer.step()
             total += loss.item()
-        self.student.update_normalization(rollout)
-        self.storage.clear()
-        return {"behavior": total / steps}
+        return total / steps if steps else None
 
     # the dataset rides along with the checkpoints (a file of its own: agents/o3f_runner.py)
     def dataset_state(self) -> dict:

@@ -15,6 +15,13 @@ and for any budget). Who drives is drawn
 per option, so each option's trajectory is one policy's, and the log says how each does
 (`Distill/student_option_success`, `Distill/teacher_option_success`); every step is labelled and
 learned from either way.
+
+PPO fine-tuning's behaviour term (ours; agents/o3f_runner.py): once PPO takes the distilled student
+over, the teacher goes on labelling the states PPO's rollouts visit, and after each PPO update the
+student takes `behavior_weight` x the distill stage's gradient steps (replay_ratio draws per new
+state) of the same imitation loss on the dataset. PPO alone forgot the student (0.83 -> 0.19 of its
+own options in 20k steps, docs/results.md "PPO fine-tuning"). The weight is a number of steps, not
+a loss factor: this optimiser is Adam, which normalises a constant factor away.
 """
 
 from __future__ import annotations
@@ -85,12 +92,11 @@ class ExecutorDistillation:
         self.teacher_drives = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self.student_options: deque = deque(maxlen=200)  # option reached, student-driven options
         self.teacher_options: deque = deque(maxlen=200)
+        self._unrehearsed, self._carry = 0, 0.0  # PPO fine-tuning's behaviour term: new states, steps owed
 
     def share(self, progress: float) -> float:
         """The teacher's share of the options drawn `progress` (0..1) into the distill stage."""
-        (start, end), until = self.cfg["teacher_share"], float(self.cfg["teacher_share_until"])
-        frac = min(progress / until, 1.0) if until > 0 else 1.0
-        return start + (end - start) * frac
+        return linear_decay(self.cfg["teacher_share"], float(self.cfg["teacher_share_until"]), progress)
 
     def draw(self, mask: torch.Tensor, progress: float) -> None:
         """Who drives the options beginning in the `mask` envs."""
@@ -104,6 +110,22 @@ class ExecutorDistillation:
         label = self.alg.transition.privileged_actions
         return torch.where(self.teacher_drives[:, None], label, student)
 
+    def label(self, obs: TensorDict) -> None:
+        """The teacher labels flat (N, ...) states (PPO's rollout); they join the dataset."""
+        with torch.no_grad():
+            self.alg.aggregate(obs, self.alg.teacher(obs))
+        self._unrehearsed += obs.shape[0]
+
+    def rehearse(self, weight: float) -> float | None:
+        """PPO fine-tuning's behaviour term after a PPO update (see the module docstring): `weight` x
+        the gradient steps the distill stage takes for the states labelled since the last call. The
+        fraction of a step carries over, so every rank takes the same steps. The mean loss, or None."""
+        self._carry += weight * self.alg.replay_ratio * self._unrehearsed / self.alg.mini_batch_size
+        self._unrehearsed = 0
+        steps = int(self._carry)
+        self._carry -= steps
+        return self.alg.fit(steps) if steps else None
+
     def record(self, outcome: Outcome) -> None:
         """The ended options' results, by who drove them."""
         over = outcome.option_over
@@ -111,3 +133,23 @@ class ExecutorDistillation:
             ended = over & drives
             if ended.any():
                 log.extend(outcome.option_reached[ended].float().tolist())
+
+
+def linear_decay(values, until: float, progress: float) -> float:
+    """values[0] at progress 0, falling (or rising) linearly to values[1] at `until`, held after it."""
+    start, end = values
+    frac = min(progress / until, 1.0) if until > 0 else 1.0
+    return start + (end - start) * frac
+
+
+def check_behavior(finetune: dict) -> dict:
+    """`agent.finetune`'s behaviour term settings, checked: behavior_weight (two weights >= 0, at the
+    stage's start and from behavior_until on) and behavior_until (a share of the stage, in (0, 1])."""
+    weight, until = finetune.get("behavior_weight", [0.0, 0.0]), finetune.get("behavior_until", 1.0)
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
+    if not (isinstance(weight, (list, tuple)) and len(weight) == 2 and all(number(w) and w >= 0 for w in weight)):
+        raise ValueError(f"agent.finetune.behavior_weight={weight!r}: two weights >= 0 (the stage's start, and from "
+                         "behavior_until on), e.g. [1.0, 0.0]; [0, 0] fine-tunes with PPO alone")
+    if not (number(until) and 0 < until <= 1):
+        raise ValueError(f"agent.finetune.behavior_until={until!r}: a share of the fine-tuning stage, in (0, 1]")
+    return dict(behavior_weight=[float(w) for w in weight], behavior_until=float(until))

@@ -20,6 +20,7 @@ import yaml
 
 from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
+from o3f_maniskill.agents.distill import check_behavior
 from o3f_maniskill.agents.flat_runner import FlatRunner
 from o3f_maniskill.agents.modes import resolve_mode, resolve_stages
 from o3f_maniskill.agents.o3f_runner import O3FRunner
@@ -191,10 +192,13 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
             runner = FlatRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, ranks=ranks)
         else:
             venv = ExecutorVecEnv(env, o3f_cfg, seed=seed)
-            # the scripted executor acts (train.executor=scripted) or teaches (train.mode=distill)
+            # the scripted executor acts (train.executor=scripted), teaches (train.mode=distill), or
+            # labels PPO fine-tuning's states for its behaviour term (mode executor from a checkpoint)
             teaches = "distill" in [name for name, _ in resolve_stages(agent, mode)]
+            guides = (mode == "executor" and bool(train_cfg["executor_checkpoint"]) and
+                      max(check_behavior(agent["finetune"])["behavior_weight"]) > 0)
             scripted = (ScriptedExecutor(agent["scripted_executor"]).check(venv)
-                        if executor_kind == "scripted" or teaches else None)
+                        if executor_kind == "scripted" or teaches or guides else None)
             runner = O3FRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, scripted_executor=scripted,
                                ranks=ranks, seed=seed)
         resume_ckpt = setup["resume_ckpt"]
@@ -205,7 +209,8 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
         elif train_cfg["executor_checkpoint"]:
             runner.load_executor(train_cfg["executor_checkpoint"])
             if setup["main"]:
-                role = {"executor": "PPO fine-tunes it, the critic warming up first", "joint": "it learns on"}
+                role = {"executor": "PPO fine-tunes it, the critic warming up first" +
+                        (", with the teacher's behaviour term" if scripted is not None else ""), "joint": "it learns on"}
                 print(f"[o3f] executor from {train_cfg['executor_checkpoint']} ({role.get(mode, 'frozen')})")
         if setup["main"]:
             _write_config(cfg, setup, mode)

@@ -33,7 +33,7 @@ from rsl_rl.storage import RolloutStorage
 from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import (CheckpointError, check_signature, load_checkpoint, newest_checkpoint,
                                              save_checkpoint)
-from o3f_maniskill.agents.distill import ExecutorDistillation, set_action_std
+from o3f_maniskill.agents.distill import ExecutorDistillation, check_behavior, linear_decay, set_action_std
 from o3f_maniskill.agents.models import check_dropout
 from o3f_maniskill.agents.modes import resolve_stages
 from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signature, obs_shapes
@@ -58,7 +58,10 @@ class O3FRunner(PPORunner):
         super().__init__(venv, cfg, log_dir, device, ranks)
         self.stages = resolve_stages(cfg, self.mode)
         teaches = "distill" in [name for name, _ in self.stages]
-        if scripted_executor is not None and self.mode != "planner" and not teaches:
+        self.behavior = check_behavior(cfg["finetune"])
+        # mode executor from a loaded executor: the teacher of fine-tuning's behaviour term
+        guides = scripted_executor is not None and self.mode == "executor"
+        if scripted_executor is not None and self.mode != "planner" and not (teaches or guides):
             raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {self.mode!r}")
         if teaches and scripted_executor is None:
             raise ValueError("a distill stage needs the scripted teacher (agents/scripted.py) to distil from")
@@ -75,11 +78,12 @@ class O3FRunner(PPORunner):
         # iteration then begins the stage's own (the planner's, or the sampler's afresh)
         exec_obs = start_options(venv, self.sampled)
         self.executor = self.build_executor(exec_obs)
-        self.distill, self._distill_dropout = None, 0.0
-        if teaches:
+        self.distill, self._distill_dropout, self.behavior_loss = None, 0.0, None
+        if teaches or guides:
             d_cfg = cfg["distill"]
             self._distill_dropout = check_dropout(d_cfg.get("latent_dropout", 0.0), "agent.distill.latent_dropout")
-            set_action_std(self.executor.actor, float(d_cfg["student_std"]))
+            if teaches:
+                set_action_std(self.executor.actor, float(d_cfg["student_std"]))
             self.distill = ExecutorDistillation(self.executor.actor, scripted_executor, exec_obs, venv.num_envs,
                                                 venv.num_actions, self.num_steps, d_cfg, device,
                                                 seed=venv.seed if seed is None else seed, multi_gpu=self.multi_gpu)
@@ -221,6 +225,8 @@ class O3FRunner(PPORunner):
         self.planner.eval_mode()
         t0 = time.time()
         steps, losses, collect = self.rollout(learn_executor)
+        if self.behavior_loss is not None:  # fine-tuning's behaviour term, after PPO's update (updating())
+            losses["behavior"], self.behavior_loss = self.behavior_loss, None
         planner_losses = self._update_planner() if learn_planner and self._planner_update_due() else None
         learn = time.time() - t0 - collect
         self.count_steps(steps)
@@ -235,6 +241,8 @@ class O3FRunner(PPORunner):
             row.update(student_option_success=_mean(self.distill.student_options),
                        teacher_option_success=_mean(self.distill.teacher_options),
                        teacher_share=self.distill.share(self._progress_at_start))  # this iteration's
+        elif self.behavior_weight() > 0:
+            row.update(behavior_weight=self.behavior_weight())
         row.update({f"planner_{k}": v for k, v in (planner_losses or {}).items()})
         self.log_iteration(row, losses, collect, learn)
         if self.writer is not None:
@@ -243,22 +251,37 @@ class O3FRunner(PPORunner):
             for k in ("student_option_success", "teacher_option_success", "teacher_share"):
                 if row.get(k) is not None:
                     self.writer.add_scalar(f"Distill/{k}", row[k], c["env_steps"])
+            if "behavior_weight" in row:
+                self.writer.add_scalar("Finetune/behavior_weight", row["behavior_weight"], c["env_steps"])
         return row
+
+    def behavior_weight(self) -> float:
+        """PPO fine-tuning's behaviour term now (agents/distill.py): `finetune.behavior_weight` decaying
+        over the stage; 0 where PPO does not fine-tune a distilled executor or no teacher is there."""
+        if self.distill is None or not self.counters.get("fine_tuning") or self.counters["stage"] not in ("executor", "joint"):
+            return 0.0
+        return linear_decay(self.behavior["behavior_weight"], self.behavior["behavior_until"], self._progress_at_start)
 
     @contextlib.contextmanager
     def updating(self):
         """PPO fine-tuning a loaded executor: for its first `finetune.critic_warmup_iterations`
         updates only the critic learns (the actor's parameters frozen), so that an untrained
-        critic's advantages cannot wreck the policy it was loaded with."""
+        critic's advantages cannot wreck the policy it was loaded with. After each later update the
+        behaviour term's imitation steps follow (the teacher labels every rollout from the start)."""
         warm = self.counters.get("critic_warmup_left", 0) > 0  # absent: no loaded executor to protect
         actor = self.executor.actor
         wanted = [p.requires_grad for p in actor.parameters()]
+        weight = self.behavior_weight()
+        if weight > 0:
+            self.distill.label(self.executor.storage.observations.flatten(0, 1))
         if warm:
             for p in actor.parameters():
                 p.requires_grad_(False)
             actor.eval()  # BatchNorm statistics and the observation normaliser stay as loaded too
         try:
             yield
+            if weight > 0 and not warm:
+                self.behavior_loss = self.distill.rehearse(weight)
         finally:
             for p, w in zip(actor.parameters(), wanted):
                 p.requires_grad_(w)
@@ -343,10 +366,10 @@ class O3FRunner(PPORunner):
     def save(self, path: str | Path | None = None) -> Path:
         saved = super().save(path)
         dataset = saved.parent / DAGGER_DATASET
-        if self.distilling:  # DAgger's dataset beside it (one file, replaced each time): a resume keeps it
+        if self.distilling or self.behavior_weight() > 0:  # DAgger's dataset beside it (one file, replaced each time): a resume keeps it
             save_checkpoint(dataset, dict(kind="dagger-dataset", dataset=self.distill.alg.dataset_state()))
         elif self.distill is not None:
-            dataset.unlink(missing_ok=True)  # the distill stage is over: hundreds of MB nobody reads again
+            dataset.unlink(missing_ok=True)  # no more imitation: hundreds of MB nobody reads again
         return saved
 
     def load(self, path: str | Path, counters: bool = True) -> dict:

@@ -134,7 +134,7 @@ class PPORunner(Runner):
         losses = {}
         if learn and complete:
             ex.train_mode()
-            with self.updating(), self.updates():
+            with self.updates(), self.updating():  # the update threads for the updating() hook's work too
                 losses = ex.update()
             if self.ranks is not None:
                 distributed.average_buffers([self.executor.actor, self.executor.critic])

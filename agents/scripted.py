@@ -54,9 +54,10 @@ class ScriptedExecutor:
         """Refuse envs it cannot drive: it writes a Panda's 4-D pd_ee_delta_pos actions."""
         robot = venv.env.task_cfg.get("robot_uids")
         if robot != "panda" or venv.num_actions != 4:
-            raise ValueError(f"the scripted executor (the planner's oracle, train.mode=distill's teacher) drives a Panda "
-                             f"with pd_ee_delta_pos (4-D actions); {venv.env.env_id} has {robot!r} with "
-                             f"{venv.num_actions}-D actions")
+            raise ValueError(f"the scripted executor (the planner's oracle, train.mode=distill's teacher, PPO fine-tuning's "
+                             f"behaviour term) drives a Panda with pd_ee_delta_pos (4-D actions); {venv.env.env_id} has "
+                             f"{robot!r} with {venv.num_actions}-D actions (fine-tune without it: "
+                             "agent.finetune.behavior_weight=[0,0])")
         return self
 
     def __call__(self, obs: TensorDict) -> torch.Tensor:

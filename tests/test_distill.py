@@ -70,7 +70,7 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     proc = train("train.mode=executor", "train.total_steps=8", f"run_dir={tuned}", f"train.executor_checkpoint={run}")
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
-    assert f"executor from {run}" in out
+    assert f"executor from {run} (PPO fine-tunes it, the critic warming up first, with the teacher's behaviour term)" in out
     before = load_checkpoint(json.loads((run / "summary.json").read_text())["checkpoint"], "cpu")["executor"]
     after = load_checkpoint(json.loads((tuned / "summary.json").read_text())["checkpoint"], "cpu")
     # the critic's warm-up (agent.finetune.critic_warmup_iterations): one update, only the critic learned

@@ -108,6 +108,36 @@ def test_sequential_stages_distill_then_fine_tune_with_a_critic_warm_up_then_the
     assert not (tmp_path / "dagger_dataset.pt").exists()  # past the distill stage: deleted at the next save
 
 
+def test_fine_tuning_a_loaded_executor_adds_the_teachers_decaying_behaviour_term_after_the_warm_up(env, tmp_path):
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    agent = tiny_agent("executor")
+    agent["finetune"].update(critic_warmup_iterations=1, behavior_weight=[1.0, 0.0], behavior_until=0.5)
+    agent["distill"]["algorithm"].update(mini_batch_size=16, replay_ratio=4)  # 4 steps per 16 new states
+    teacher = ScriptedExecutor(agent["scripted_executor"])
+    runner = O3FRunner(venv, agent, log_dir=tmp_path, env_id="O3FGrasp-v0", scripted_executor=teacher)
+    runner.begin_fine_tuning()  # as load_executor does for train.mode=executor
+    fits = []
+    fit = runner.distill.alg.fit
+    runner.distill.alg.fit = lambda n: (fits.append(n), fit(n))[1]
+    total, per_rollout = 4 * STEPS * env.num_envs, STEPS * env.num_envs
+    rows, snapshots, stored = [], [params(runner.executor)], []
+    for i in range(4):
+        rows.append(runner.iteration(total))
+        snapshots.append(params(runner.executor))
+        stored.append(runner.executor.storage.observations.flatten(0, 1)["teacher"].clone())
+        runner.save(tmp_path / f"it{i}.pt")
+        assert (tmp_path / "dagger_dataset.pt").exists() == (i < 2)  # kept while the term is on
+    # it 1: the critic's warm-up, the actor held, its states labelled; it 2 (weight 1 - 0.25 / 0.5 = 0.5):
+    # 0.5 x 4 x (16 + 16) / 16 = 4 steps; from it 3 on (progress 0.5) the weight is 0: PPO alone
+    assert torch.equal(snapshots[0], snapshots[1]) and fits == [4]
+    assert [r.get("behavior_weight") for r in rows] == [1.0, 0.5, None, None]
+    assert [("executor_behavior" in r) for r in rows] == [False, True, False, False]
+    alg = runner.distill.alg
+    assert alg.size == 2 * per_rollout and torch.equal(alg.observations[:per_rollout]["teacher"], stored[0])
+    assert torch.equal(alg.labels[per_rollout:2 * per_rollout], teacher(alg.observations[per_rollout:2 * per_rollout]))
+    assert runner.executor.actor.latent_dropout.p == 0.0  # PPO's ratios: no dropout in fine-tuning
+
+
 def test_the_cpu_recipe_as_shipped_distills_then_trains_the_planner_over_the_frozen_student(env, tmp_path):
     venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
     agent = tiny_agent("sequential")

@@ -7,7 +7,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from o3f_maniskill.agents.distill import ExecutorDistillation, ScriptedTeacher, set_action_std
+from o3f_maniskill.agents.distill import (ExecutorDistillation, ScriptedTeacher, check_behavior, linear_decay,
+                                         set_action_std)
 from o3f_maniskill.agents.scripted import CLOSE, OPEN, ScriptedExecutor
 from o3f_maniskill.config import load_agent_config, load_o3f_config
 from o3f_maniskill.options import Option, OptionSpace
@@ -221,6 +222,41 @@ def test_distillation_acts_as_drawn_and_regresses_the_student_onto_the_teacher()
     assert losses[-1] < 0.02 * losses[0]
     mean = student(obs)
     assert torch.allclose(mean, label.expand(4, -1), atol=0.1)
+
+
+def test_the_behaviour_term_labels_ppo_states_and_takes_weighted_steps_carrying_fractions():
+    d, obs, student = _distill()  # replay_ratio 4, mini-batch 16: 4 steps per 16 new states at full weight
+    steps = []
+    fit = d.alg.fit
+    d.alg.fit = lambda n: (steps.append(n), fit(n))[1]
+    label = torch.tensor([0.5, -0.5, 0.2, 1.0])
+    states = obs.expand(2, 4).reshape(8).clone()  # a PPO rollout's 8 states, flat
+    assert d.rehearse(1.0) is None and steps == []  # nothing labelled yet: no steps, no loss
+    d.label(states)
+    assert d.alg.size == 8 and torch.equal(d.alg.labels[:8], label.expand(8, -1))  # the teacher's labels
+    assert torch.equal(d.alg.observations[:8]["policy"], states["policy"])
+    # weight 0.3: 0.3 x 4 x 8 / 16 = 0.6 steps -> 0 now, 0.6 carried; then 0.6 + 0.6 = 1.2 -> 1 (0.2 carried)
+    assert d.rehearse(0.3) is None and steps == []
+    d.label(states)
+    first = d.rehearse(0.3)
+    assert steps == [1] and first is not None
+    losses = []
+    for _ in range(40):
+        d.label(states)
+        losses.append(d.rehearse(1.0))  # 2 steps each
+    assert steps[1:] == [2] * 40 and losses[-1] < 0.05 * first
+    assert torch.allclose(student(obs), label.expand(4, -1), atol=0.1)
+
+
+def test_behaviour_term_settings_are_checked_and_decay_linearly():
+    assert linear_decay([1.0, 0.0], 0.5, 0.25) == pytest.approx(0.5) and linear_decay([1.0, 0.0], 0.5, 0.9) == 0.0
+    assert check_behavior({}) == dict(behavior_weight=[0.0, 0.0], behavior_until=1.0)  # absent: PPO alone
+    with pytest.raises(ValueError, match=r"behavior_weight=\[1.0\]: two weights >= 0"):
+        check_behavior(dict(behavior_weight=[1.0]))
+    with pytest.raises(ValueError, match=r"behavior_weight=\[-1, 0\]"):
+        check_behavior(dict(behavior_weight=[-1, 0]))
+    with pytest.raises(ValueError, match=r"behavior_until=0: a share of the fine-tuning stage, in \(0, 1\]"):
+        check_behavior(dict(behavior_weight=[1, 0], behavior_until=0))
 
 
 def test_scripted_teacher_has_the_model_interface_distillation_calls():
