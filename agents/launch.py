@@ -153,16 +153,15 @@ def train(cfg: dict) -> dict:
     backend, num_envs, device, o3f_cfg = setup["backend"], setup["num_envs"], setup["device"], setup["o3f_cfg"]
     run_dir = setup["run_dir"]
 
-    expected = cfg.get("expected_steps_per_s", {})
-    rate = (expected.get("gpu") if backend == "gpu" else
-            (expected.get("cpu_per_worker") or 0) * num_envs or None)
+    stages = resolve_stages(agent, mode)
+    expected = expected_text(cfg.get("expected_steps_per_s", {}), backend, num_envs, stages, train_cfg["total_steps"])
     sim = "physx_cuda, one process" if backend == "gpu" else f"physx_cpu, {num_envs} worker processes"
     if ranks is not None:
         sim += f" per rank, {ranks.world_size} ranks"
     if setup["main"]:
         print(f"[o3f] {env_id}: backend {backend} ({sim}), {num_envs} envs, policy on {device}, "
               f"O3F preset {setup['preset']!r} ({o3f_cfg['oet']['voxel_size'] * 100:g} cm voxels), agent "
-              f"{agent['name']!r}, mode {mode}{_stages_text(agent, mode, train_cfg['total_steps'])}; expected ~{rate if rate else 'unmeasured'} env steps/s; run folder {run_dir}")
+              f"{agent['name']!r}, mode {mode}{_stages_text(agent, mode, train_cfg['total_steps'])}; {expected}; run folder {run_dir}")
     if backend == "cpu" and agent["executor"]["actor"]["encoder_cfg"].get("channels", [32])[0] >= 32 and setup["main"]:
         print("[o3f] hint: the authors' Conv3d encoder is slow to train on CPU; agent=o3f_cpu is ~20x cheaper")
 
@@ -289,6 +288,21 @@ def _worker_restarts(train_cfg: dict) -> int:
     if not isinstance(n, int) or n < 0:
         raise ValueError(f"train.max_worker_restarts={n!r}: an int >= 0")
     return n
+
+
+def expected_text(expected: dict, backend: str, num_envs: int, stages: list, total_steps: int) -> str:
+    """'expected ~26 env steps/s distilling, ~46 for the planner: ~2.0 h' from train.yaml's
+    `expected_steps_per_s` (per mode, or one figure for all; null: not measured)."""
+    def rate(name):
+        v = expected.get("gpu") if backend == "gpu" else expected.get("cpu_per_worker")
+        v = v.get(name) if isinstance(v, dict) else v
+        return None if v is None else v * (1 if backend == "gpu" else num_envs)
+
+    rates = [(name, share, rate(name)) for name, share in stages]
+    if any(r is None for _, _, r in rates):
+        return "expected env steps/s: unmeasured"
+    hours = sum(share * total_steps / r for _, share, r in rates) / 3600
+    return "expected " + ", ".join(f"~{r:.0f} env steps/s ({name})" for name, _, r in rates) + f": ~{hours:.1f} h"
 
 
 def _stages_text(agent: dict, mode: str, total_steps: int) -> str:

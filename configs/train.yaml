@@ -31,9 +31,17 @@ train:
 o3f_preset: auto
 o3f: {}
 
-# Expected env steps/s, printed at start-up (measured on the machines named; null: not measured yet).
+# Expected env steps/s per mode or stage, printed at start-up with the time they add up to (measured on
+# the machines named; null: not measured yet). O3FGrasp-v0, agent=o3f_cpu, OET, policy and updates
+# included, on 2 workers of the 2-core dev machine (docs/benchmarks.md, docs/results.md).
 expected_steps_per_s:
-  cpu_per_worker: 30        # O3FGrasp-v0, agent=o3f_cpu, incl. OET, policy and PPO updates: 53-62 env steps/s on 2 workers (2-core dev machine)
+  cpu_per_worker:
+    executor: 29            # PPO: 53-62 env steps/s on 2 workers
+    distill: 12.5           # DAgger's replay steps after every rollout: 25-28 on 2
+    planner: 23             # over the frozen executor: 46 on 2
+    joint: 31               # 62 on 2 (benchmarks/train_throughput.py)
+    flat: 31                # agent=ppo_cpu: 63 on 2
+    vpg: null
   gpu: null
 
 # Hydra writes nothing of its own: run folders come with training.

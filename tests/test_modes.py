@@ -65,3 +65,17 @@ def test_sequential_runs_the_agents_stages_and_refuses_malformed_ones():
         with pytest.raises(ValueError, match="agent.stages.*a list of \\[stage, share\\] pairs, each stage one of "
                                              "distill, executor, planner, joint"):
             resolve_mode(train("sequential"), dict(O3F, stages=bad))
+
+
+def test_the_start_up_line_adds_up_each_stages_expected_rate_into_hours():
+    from o3f_maniskill.agents.launch import expected_text
+
+    per_worker = dict(cpu_per_worker=dict(distill=12.5, planner=25, executor=None), gpu=None)
+    stages = resolve_stages(dict(O3F, stages=[["distill", 0.4], ["planner", 0.6]]), "sequential")
+    # 100,000 steps at 25/s (4000 s) + 150,000 at 50/s (3000 s) on 2 workers = 7000 s
+    assert expected_text(per_worker, "cpu", 2, stages, 250_000) == \
+        "expected ~25 env steps/s (distill), ~50 env steps/s (planner): ~1.9 h"
+    assert expected_text(per_worker, "cpu", 2, [("executor", 1.0)], 1000).endswith("unmeasured")  # null
+    assert expected_text(per_worker, "gpu", 1024, stages, 1000).endswith("unmeasured")
+    assert expected_text(dict(gpu=5000), "gpu", 1024, [("executor", 1.0)], 36_000_000) == \
+        "expected ~5000 env steps/s (executor): ~2.0 h"  # one figure for every mode, not scaled by envs
