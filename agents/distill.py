@@ -110,16 +110,20 @@ class ExecutorDistillation:
         label = self.alg.transition.privileged_actions
         return torch.where(self.teacher_drives[:, None], label, student)
 
-    def label(self, obs: TensorDict) -> None:
-        """The teacher labels flat (N, ...) states (PPO's rollout); they join the dataset."""
+    def label(self, obs: TensorDict, owed: bool = True) -> None:
+        """The teacher labels flat (N, ...) states (PPO's rollout); they join the dataset. `owed`:
+        they earn the next rehearse() its steps (not during the critic's warm-up, whose states would
+        otherwise come due all at once after it)."""
         with torch.no_grad():
             self.alg.aggregate(obs, self.alg.teacher(obs))
-        self._unrehearsed += obs.shape[0]
+        if owed:
+            self._unrehearsed += obs.shape[0]
 
     def rehearse(self, weight: float) -> float | None:
         """PPO fine-tuning's behaviour term after a PPO update (see the module docstring): `weight` x
-        the gradient steps the distill stage takes for the states labelled since the last call. The
-        fraction of a step carries over, so every rank takes the same steps. The mean loss, or None."""
+        the gradient steps the distill stage takes for the states labelled (owed) since the last call.
+        The fraction of a step carries over to the next call (not into checkpoints: less than a step).
+        The mean loss, or None."""
         self._carry += weight * self.alg.replay_ratio * self._unrehearsed / self.alg.mini_batch_size
         self._unrehearsed = 0
         steps = int(self._carry)

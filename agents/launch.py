@@ -19,7 +19,7 @@ import torch
 import yaml
 
 from o3f_maniskill.agents import distributed
-from o3f_maniskill.agents.checkpoint import CheckpointError, newest_checkpoint
+from o3f_maniskill.agents.checkpoint import CheckpointError, load_checkpoint, newest_checkpoint
 from o3f_maniskill.agents.distill import check_behavior
 from o3f_maniskill.agents.flat_runner import FlatRunner
 from o3f_maniskill.agents.modes import resolve_mode, resolve_stages
@@ -154,7 +154,8 @@ def train(cfg: dict) -> dict:
     run_dir = setup["run_dir"]
 
     stages = resolve_stages(agent, mode)
-    expected = expected_text(cfg.get("expected_steps_per_s", {}), backend, num_envs, stages, train_cfg["total_steps"])
+    expected = expected_text(cfg.get("expected_steps_per_s", {}), backend, num_envs, stages, train_cfg["total_steps"],
+                             ranks.world_size if ranks is not None else 1)
     sim = "physx_cuda, one process" if backend == "gpu" else f"physx_cpu, {num_envs} worker processes"
     if ranks is not None:
         sim += f" per rank, {ranks.world_size} ranks"
@@ -194,8 +195,8 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
             # the scripted executor acts (train.executor=scripted), teaches (train.mode=distill), or
             # labels PPO fine-tuning's states for its behaviour term (mode executor from a checkpoint)
             teaches = "distill" in [name for name, _ in resolve_stages(agent, mode)]
-            guides = (mode == "executor" and bool(train_cfg["executor_checkpoint"]) and
-                      max(check_behavior(agent["finetune"])["behavior_weight"]) > 0)
+            guides = (mode == "executor" and max(check_behavior(agent["finetune"])["behavior_weight"]) > 0 and
+                      _fine_tunes(train_cfg, setup["resume_ckpt"]))
             scripted = (ScriptedExecutor(agent["scripted_executor"]).check(venv)
                         if executor_kind == "scripted" or teaches or guides else None)
             runner = O3FRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, scripted_executor=scripted,
@@ -219,6 +220,14 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
     finally:
         env.close()
     return _finish(summary, env_id, setup)
+
+
+def _fine_tunes(train_cfg: dict, resume_ckpt) -> bool:
+    """Mode executor fine-tunes a loaded executor: one given now, or, on resume, the run's (its counters
+    say so, whether or not the resume repeats train.executor_checkpoint)."""
+    if resume_ckpt is not None:
+        return bool(load_checkpoint(resume_ckpt, "cpu").get("counters", {}).get("fine_tuning"))
+    return bool(train_cfg["executor_checkpoint"])
 
 
 def resolve_total_steps(train_cfg: dict, agent: dict) -> int:
@@ -290,13 +299,16 @@ def _worker_restarts(train_cfg: dict) -> int:
     return n
 
 
-def expected_text(expected: dict, backend: str, num_envs: int, stages: list, total_steps: int) -> str:
-    """'expected ~26 env steps/s distilling, ~46 for the planner: ~2.0 h' from train.yaml's
-    `expected_steps_per_s` (per mode, or one figure for all; null: not measured)."""
+def expected_text(expected: dict, backend: str, num_envs: int, stages: list, total_steps: int, world: int = 1) -> str:
+    """'expected ~25 env steps/s (distill), ~46 env steps/s (planner): ~2.0 h' from train.yaml's
+    `expected_steps_per_s` (per mode, or one figure for all; null or 0: not measured): per CPU
+    worker (`num_envs` a rank) or per GPU process, times the `world` ranks."""
     def rate(name):
         v = expected.get("gpu") if backend == "gpu" else expected.get("cpu_per_worker")
         v = v.get(name) if isinstance(v, dict) else v
-        return None if v is None else v * (1 if backend == "gpu" else num_envs)
+        if not v or v <= 0:
+            return None
+        return v * world * (num_envs if backend != "gpu" else 1)
 
     rates = [(name, share, rate(name)) for name, share in stages]
     if any(r is None for _, _, r in rates):

@@ -49,18 +49,20 @@ DAGGER_DATASET = "dagger_dataset.pt"  # the distill stage's labelled states, bes
 
 class O3FRunner(PPORunner):
     """Trains the option policy; see the module docstring. `scripted_executor`: an oracle executor
-    acting on the executor observations (planner mode), or the teacher (distill mode)."""
+    acting on the executor observations (planner mode), or the teacher (a distill stage, and PPO
+    fine-tuning's behaviour term)."""
 
     def __init__(self, venv, cfg: dict, log_dir: str | Path | None = None, device="cpu", env_id: str = "",
                  scripted_executor=None, ranks=None, seed: int | None = None):
         """`scripted_executor`: acts instead of the learned executor (mode planner), or is the teacher
-        the executor is distilled from (mode distill)."""
+        the executor is distilled from (a distill stage) and whose labels PPO fine-tuning's behaviour
+        term imitates (mode executor from a loaded executor)."""
         super().__init__(venv, cfg, log_dir, device, ranks)
         self.stages = resolve_stages(cfg, self.mode)
         teaches = "distill" in [name for name, _ in self.stages]
         self.behavior = check_behavior(cfg["finetune"])
         # mode executor from a loaded executor: the teacher of fine-tuning's behaviour term
-        guides = scripted_executor is not None and self.mode == "executor"
+        guides = scripted_executor is not None and self.mode == "executor" and max(self.behavior["behavior_weight"]) > 0
         if scripted_executor is not None and self.mode != "planner" and not (teaches or guides):
             raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {self.mode!r}")
         if teaches and scripted_executor is None:
@@ -84,8 +86,10 @@ class O3FRunner(PPORunner):
             self._distill_dropout = check_dropout(d_cfg.get("latent_dropout", 0.0), "agent.distill.latent_dropout")
             if teaches:
                 set_action_std(self.executor.actor, float(d_cfg["student_std"]))
+            # Distillation's own rollout storage holds what the student acts on while it distils; the
+            # behaviour term alone reads PPO's (one step then, unused)
             self.distill = ExecutorDistillation(self.executor.actor, scripted_executor, exec_obs, venv.num_envs,
-                                                venv.num_actions, self.num_steps, d_cfg, device,
+                                                venv.num_actions, self.num_steps if teaches else 1, d_cfg, device,
                                                 seed=venv.seed if seed is None else seed, multi_gpu=self.multi_gpu)
             if self.mode == "distill":
                 self.executor.storage = None  # PPO's rollout storage goes unused: Distillation has its own
@@ -257,7 +261,8 @@ class O3FRunner(PPORunner):
 
     def behavior_weight(self) -> float:
         """PPO fine-tuning's behaviour term now (agents/distill.py): `finetune.behavior_weight` decaying
-        over the stage; 0 where PPO does not fine-tune a distilled executor or no teacher is there."""
+        over the stage; 0 where PPO does not fine-tune a loaded (or just distilled) executor, or no
+        teacher is there."""
         if self.distill is None or not self.counters.get("fine_tuning") or self.counters["stage"] not in ("executor", "joint"):
             return 0.0
         return linear_decay(self.behavior["behavior_weight"], self.behavior["behavior_until"], self._progress_at_start)
@@ -267,13 +272,14 @@ class O3FRunner(PPORunner):
         """PPO fine-tuning a loaded executor: for its first `finetune.critic_warmup_iterations`
         updates only the critic learns (the actor's parameters frozen), so that an untrained
         critic's advantages cannot wreck the policy it was loaded with. After each later update the
-        behaviour term's imitation steps follow (the teacher labels every rollout from the start)."""
+        behaviour term's imitation steps follow (the teacher labels the warm-up's rollouts too, but
+        they earn no steps: the actor is held then)."""
         warm = self.counters.get("critic_warmup_left", 0) > 0  # absent: no loaded executor to protect
         actor = self.executor.actor
         wanted = [p.requires_grad for p in actor.parameters()]
         weight = self.behavior_weight()
         if weight > 0:
-            self.distill.label(self.executor.storage.observations.flatten(0, 1))
+            self.distill.label(self.executor.storage.observations.flatten(0, 1), owed=not warm)
         if warm:
             for p in actor.parameters():
                 p.requires_grad_(False)

@@ -89,12 +89,12 @@ def side_by_side(fns: dict, rounds=5, seconds=0.2, sync=lambda: None) -> dict:
     return {k: float(np.median(v)) for k, v in samples.items()}
 
 
-def memcpy_bytes_per_s(device: str, rounds: int, mib: int = 64) -> float:
+def memcpy_bytes_per_s(device: str, rounds: int, seconds: float, mib: int = 64) -> float:
     """Bytes copied per second by one large copy on `device` (beyond any cache: the memory's speed)."""
     src = torch.ones(mib << 20, dtype=torch.uint8, device=device)
     dst = torch.empty_like(src)
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
-    copies = side_by_side({"copy": lambda: dst.copy_(src)}, rounds=rounds, seconds=0.2, sync=sync)["copy"]
+    copies = side_by_side({"copy": lambda: dst.copy_(src)}, rounds=rounds, seconds=seconds, sync=sync)["copy"]
     return copies * src.numel()
 
 
@@ -141,7 +141,7 @@ def main() -> None:
     boxes = scene_boxes(env)
     action = torch.zeros(env.action_space.shape)
     sync = torch.cuda.synchronize if args.device == "cuda" else (lambda: None)
-    memcpy_before = memcpy_bytes_per_s(args.device, args.rounds)
+    memcpy_before = memcpy_bytes_per_s(args.device, args.rounds, args.seconds)
     results = []
     for voxel in (0.01, 0.02):
         grid = OETGrid.above_table((-0.10, 0.0), (0.50, 0.70), 0.34, voxel)
@@ -164,14 +164,16 @@ def main() -> None:
                 row.update(env_step_s=1 / rates["env_step"], oet_share_of_env_step=rates["env_step"] / ours)
             if args.device == "cuda":
                 row["host_syncs_per_call"] = host_syncs(fns["ours"])
+            row["bytes_per_s"] = row["grids_per_s"] * row["bytes_per_grid"]
             results.append(row)
+            print(json.dumps(row))
     # the copy's speed at both ends of the run (the machine's load may drift), their mean the yardstick
-    memcpy_after = memcpy_bytes_per_s(args.device, args.rounds)
+    memcpy_after = memcpy_bytes_per_s(args.device, args.rounds, args.seconds)
     memcpy = (memcpy_before + memcpy_after) / 2
     for row in results:
-        row["bytes_per_s"] = row["grids_per_s"] * row["bytes_per_grid"]
         row["share_of_memcpy"] = row["bytes_per_s"] / memcpy
-        print(json.dumps(row))
+    print(json.dumps(dict(memcpy_bytes_per_s=memcpy, share_of_memcpy={f"{r['voxel_size']}/{r['batch']}": r["share_of_memcpy"]
+                                                                      for r in results})))
     out = dict(benchmark="oet_throughput", device=args.device, torch=torch.__version__,
                cuda=torch.cuda.get_device_name() if args.device == "cuda" else None,
                memcpy_bytes_per_s=memcpy, memcpy_bytes_per_s_before_after=[memcpy_before, memcpy_after],

@@ -19,6 +19,7 @@ the same voxels.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from enum import IntEnum
@@ -94,8 +95,12 @@ def _check_inputs(centers, quats, half_sizes, codes):
             raise ValueError(f"voxelize: {name} must be ({b}, {n}, {last}) to match centers, got {tuple(t.shape)}")
     if tuple(codes.shape) != (b, n):
         raise ValueError(f"voxelize: codes must be ({b}, {n}), got {tuple(codes.shape)}")
-    if codes.numel() and (int(codes.max()) >= NUM_CODES or int(codes.min()) < 0):
-        raise ValueError(f"voxelize: codes must be in 0..{NUM_CODES - 1}, got {int(codes.min())}..{int(codes.max())}")
+
+
+def _check_codes(low: int, high: int) -> None:
+    """The codes' range, read with the sizes (_voxelize): no host read of its own on CUDA."""
+    if high >= NUM_CODES or low < 0:
+        raise ValueError(f"voxelize: codes must be in 0..{NUM_CODES - 1}, got {low}..{high}")
 
 
 def voxelize(centers: torch.Tensor, quats: torch.Tensor, half_sizes: torch.Tensor, codes: torch.Tensor,
@@ -117,8 +122,10 @@ def _voxelize(xp, centers, quats, half_sizes, codes, grid: OETGrid):
     if b == 0 or n == 0:
         return out
     boxes, env_rows, env_columns = _boxes(xp, centers, quats, half_sizes, codes, grid)
-    # The sizes every ragged step needs, known up front: on CUDA one host sync instead of one a step.
-    num_rows, num_columns = xp.ints(env_rows.sum(), env_columns.sum())
+    # The sizes every ragged step needs, known up front (with the codes' range, checked before any
+    # write): on CUDA one host read instead of one a step.
+    num_rows, num_columns, low, high = xp.ints(env_rows.sum(), env_columns.sum(), codes.min(), codes.max())
+    _check_codes(low, high)
     if num_columns <= MAX_COLUMNS_PER_CHUNK:
         _fill(xp, out, boxes, num_rows, num_columns)
         return out
@@ -135,7 +142,7 @@ def _voxelize(xp, centers, quats, half_sizes, codes, grid: OETGrid):
     return out
 
 
-def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> tuple[dict, object]:
+def _boxes(xp, centers, quats, half_sizes, codes, grid: OETGrid) -> tuple[dict, object, object]:
     """Per box, in voxel index units, what the row and column passes need; float64, so the slab
     bounds agree with the definition to ~1e-15 m rather than float32's ~1e-7 m.
 
@@ -279,7 +286,7 @@ class _TorchOps:
     repeat = staticmethod(lambda t, counts, axis, total: torch.repeat_interleave(t, counts, dim=axis, output_size=total))
     # a scatter-add over the codes (bincount would wait for the codes' max)
     code_counts = staticmethod(lambda codes, n: torch.zeros(NUM_CODES, dtype=n.dtype, device=n.device).index_add_(0, codes, n))
-    ints = staticmethod(lambda *ts: [int(x) for x in torch.stack(ts).tolist()])  # one transfer to the host
+    ints = staticmethod(lambda *ts: torch.stack([t.long() for t in ts]).tolist())  # one transfer to the host
 
     @staticmethod
     def zeros(shape, like):
@@ -287,7 +294,7 @@ class _TorchOps:
 
     @staticmethod
     def const(values, like):
-        return torch.tensor(values, dtype=torch.float64, device=like.device)
+        return _torch_const(_frozen(values), like.device)
 
     @staticmethod
     def arange(n, like):
@@ -316,11 +323,31 @@ class _NumpyOps:
 
     @staticmethod
     def const(values, like):
-        return np.asarray(values, dtype=np.float64)
+        return _numpy_const(_frozen(values))
 
     @staticmethod
     def arange(n, like):
         return np.arange(n)
+
+
+def _frozen(values):
+    """Nested lists as nested tuples: a cache key."""
+    return tuple(_frozen(v) for v in values) if isinstance(values, (list, tuple)) else values
+
+
+@functools.lru_cache(maxsize=64)
+def _torch_const(values: tuple, device: torch.device) -> torch.Tensor:
+    """The grid's and the rotation map's constants, copied to a device once (on CUDA each copy of
+    host values would make the host wait); read only."""
+    with torch.inference_mode(False):  # a normal tensor, usable inside inference mode and outside it
+        return torch.tensor(values, dtype=torch.float64, device=device)
+
+
+@functools.lru_cache(maxsize=64)
+def _numpy_const(values: tuple) -> np.ndarray:
+    a = np.asarray(values, dtype=np.float64)
+    a.flags.writeable = False
+    return a
 
 
 _TORCH, _NUMPY = _TorchOps(), _NumpyOps()

@@ -80,6 +80,13 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
             assert torch.equal(value, after["executor"]["actor_state_dict"][key]), key
     assert any(not torch.equal(v, after["executor"]["critic_state_dict"][k])
                for k, v in before["critic_state_dict"].items())
+    # the behaviour term's teacher labelled that rollout; a resume that does not repeat
+    # train.executor_checkpoint still fine-tunes with it (the checkpoint's counters say so)
+    assert load_checkpoint(tuned / "dagger_dataset.pt", "cpu")["dataset"]["size"] == 8
+    proc = train("train.mode=executor", "train.total_steps=16", f"run_dir={tuned}", "resume=true")
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert load_checkpoint(tuned / "dagger_dataset.pt", "cpu")["dataset"]["size"] == 16
 
     # the student, exported as pretrained/ ships policies, alone on sampled options; the teacher on the same ones
     shipped = tmp_path / "pretrained" / "O3FGrasp-v0"

@@ -79,3 +79,6 @@ def test_the_start_up_line_adds_up_each_stages_expected_rate_into_hours():
     assert expected_text(per_worker, "gpu", 1024, stages, 1000).endswith("unmeasured")
     assert expected_text(dict(gpu=5000), "gpu", 1024, [("executor", 1.0)], 36_000_000) == \
         "expected ~5000 env steps/s (executor): ~2.0 h"  # one figure for every mode, not scaled by envs
+    assert expected_text(dict(gpu=5000), "gpu", 1024, [("executor", 1.0)], 36_000_000, world=2).startswith(
+        "expected ~10000 env steps/s")  # torchrun's ranks
+    assert expected_text(dict(cpu_per_worker=dict(distill=0)), "cpu", 2, [("distill", 1.0)], 10).endswith("unmeasured")

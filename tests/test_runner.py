@@ -127,9 +127,10 @@ def test_fine_tuning_a_loaded_executor_adds_the_teachers_decaying_behaviour_term
         stored.append(runner.executor.storage.observations.flatten(0, 1)["teacher"].clone())
         runner.save(tmp_path / f"it{i}.pt")
         assert (tmp_path / "dagger_dataset.pt").exists() == (i < 2)  # kept while the term is on
-    # it 1: the critic's warm-up, the actor held, its states labelled; it 2 (weight 1 - 0.25 / 0.5 = 0.5):
-    # 0.5 x 4 x (16 + 16) / 16 = 4 steps; from it 3 on (progress 0.5) the weight is 0: PPO alone
-    assert torch.equal(snapshots[0], snapshots[1]) and fits == [4]
+    # it 1: the critic's warm-up, the actor held, its states labelled but earning no steps (else they
+    # would all come due after it); it 2 (weight 1 - 0.25 / 0.5 = 0.5): 0.5 x 4 x 16 / 16 = 2 steps;
+    # from it 3 on (progress 0.5) the weight is 0: PPO alone
+    assert torch.equal(snapshots[0], snapshots[1]) and fits == [2]
     assert [r.get("behavior_weight") for r in rows] == [1.0, 0.5, None, None]
     assert [("executor_behavior" in r) for r in rows] == [False, True, False, False]
     alg = runner.distill.alg

@@ -108,9 +108,9 @@ finetune:
   learning_rate: 1.0e-4     # a third of the paper's 3e-4: small steps away from a working policy
   # the behaviour term (agents/distill.py): after each PPO update, the teacher's imitation loss on the
   # states PPO visits (the teacher labels them), weight x the distill stage's gradient steps per new
-  # state. PPO alone took the distilled student from 0.83 to 0.19 of its own options in 20k steps
-  # (docs/results.md "PPO fine-tuning"). Needs the scripted teacher (a Panda); [0, 0]: PPO alone
-  behavior_weight: [1.0, 0.0] # at the stage's start, and from behavior_until on (linear between)
+  # state. Needs the scripted teacher (a Panda). [0, 0]: PPO alone, as here (the paper has no teacher);
+  # agent=o3f_cpu turns it on
+  behavior_weight: [0.0, 0.0] # at the stage's start, and from behavior_until on (linear between)
   behavior_until: 1.0         # share of the fine-tuning stage's env steps
 
 # The scripted pick-and-place executor (agents/scripted.py): the teacher of train.mode=distill and the

@@ -20,6 +20,10 @@ stages:
   - [planner, 0.6]
 distill:
   teacher_share_until: 0.16 # the teacher drives a share of the options over the first ~16k steps, as for dagger-e
+finetune:
+  # PPO fine-tuning's behaviour term (o3f.yaml), on: PPO alone took the distilled student from 0.83 to
+  # 0.19 of its own options in 20k steps (docs/results.md "PPO fine-tuning")
+  behavior_weight: [1.0, 0.0]
 executor:
   actor:
     # ours: a wider ELU head than the authors' [64, 64] tanh. Distilling the teacher, the authors'
