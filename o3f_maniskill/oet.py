@@ -245,7 +245,7 @@ def _rotation_matrices(xp, quats):
     return (outer @ m / norm2[:, None]).reshape(-1, 3, 3)
 
 
-def _quat_to_matrix_map() -> list:
+def _quat_to_matrix_map() -> tuple:
     """(16, 9): the rotation matrix of a unit quaternion q (wxyz) is a linear map of q q^T."""
     m = [[0.0] * 9 for _ in range(16)]
     w, x, y, z = range(4)
@@ -260,7 +260,7 @@ def _quat_to_matrix_map() -> list:
     for (r, c), terms in entries.items():
         for a, b, coef in terms:
             m[a * 4 + b][r * 3 + c] = float(coef)
-    return m
+    return tuple(tuple(row) for row in m)  # a tuple: the device constants' cache key
 
 
 _QUAT_TO_MATRIX = _quat_to_matrix_map()
@@ -294,7 +294,7 @@ class _TorchOps:
 
     @staticmethod
     def const(values, like):
-        return _torch_const(_frozen(values), like.device)
+        return _torch_const(values, like.device)
 
     @staticmethod
     def arange(n, like):
@@ -323,22 +323,17 @@ class _NumpyOps:
 
     @staticmethod
     def const(values, like):
-        return _numpy_const(_frozen(values))
+        return _numpy_const(values)
 
     @staticmethod
     def arange(n, like):
         return np.arange(n)
 
 
-def _frozen(values):
-    """Nested lists as nested tuples: a cache key."""
-    return tuple(_frozen(v) for v in values) if isinstance(values, (list, tuple)) else values
-
-
 @functools.lru_cache(maxsize=64)
 def _torch_const(values: tuple, device: torch.device) -> torch.Tensor:
-    """The grid's and the rotation map's constants, copied to a device once (on CUDA each copy of
-    host values would make the host wait); read only."""
+    """The grid's and the rotation map's constants (tuples, the cache key), copied to a device once
+    (on CUDA each copy of host values would make the host wait); read only."""
     with torch.inference_mode(False):  # a normal tensor, usable inside inference mode and outside it
         return torch.tensor(values, dtype=torch.float64, device=device)
 
