@@ -13,7 +13,9 @@ name: o3f_cpu
 # (100k steps, ~60-66 min; dagger-e's student levelled off at ~80 % of its own options by ~76k),
 # the planner 46/s (150k, ~54 min, measured on easy scenes): ~2 h in all. Not yet run end to end.
 # No PPO fine-tuning stage (["executor", share] after distill): 20k steps of it on 2 envs took the
-# distilled student from 0.83 to 0.19 of its own options (docs/results.md "PPO fine-tuning").
+# distilled student from 0.83 to 0.19 of its own options; with the behaviour term below it stayed at
+# ~0.8 in training, but its mean action fell from 85 to 65 % of held-out options (docs/results.md
+# "PPO fine-tuning").
 total_steps: 250000
 stages:
   - [distill, 0.4]
@@ -22,7 +24,8 @@ distill:
   teacher_share_until: 0.16 # the teacher drives a share of the options over the first ~16k steps, as for dagger-e
 finetune:
   # PPO fine-tuning's behaviour term (o3f.yaml), on: PPO alone took the distilled student from 0.83 to
-  # 0.19 of its own options in 20k steps (docs/results.md "PPO fine-tuning")
+  # 0.19 of its own options in 20k steps, with it the student stayed at 0.77-0.84 (docs/results.md
+  # "PPO fine-tuning")
   behavior_weight: [1.0, 0.0]
 executor:
   actor:
