@@ -333,7 +333,8 @@ class _NumpyOps:
 @functools.lru_cache(maxsize=64)
 def _torch_const(values: tuple, device: torch.device) -> torch.Tensor:
     """The grid's and the rotation map's constants (tuples, the cache key), copied to a device once
-    (on CUDA each copy of host values would make the host wait); read only."""
+    (on CUDA each copy of host values would make the host wait). Shared by every call: never
+    modify one in place (the numpy ones are locked; torch has no such flag)."""
     with torch.inference_mode(False):  # a normal tensor, usable inside inference mode and outside it
         return torch.tensor(values, dtype=torch.float64, device=device)
 

@@ -11,10 +11,11 @@ name: o3f_cpu
 # learns over it, frozen. Shares of total_steps (ours) from speeds measured on 2 cores
 # (docs/results.md "Distilling the executor", pretrained/README.md): distill 25-28 env steps/s
 # (100k steps, ~60-66 min; dagger-e's student levelled off at ~80 % of its own options by ~76k),
-# the planner 46/s (150k, ~54 min, measured on easy scenes): ~2 h in all. Not yet run end to end.
+# the planner 46/s (150k, ~54 min, measured on easy scenes): ~2 h in all. Run end to end: 1 h 56 min
+# (docs/results.md "The CPU recipe end to end").
 # No PPO fine-tuning stage (["executor", share] after distill): 20k steps of it on 2 envs took the
 # distilled student from 0.83 to 0.19 of its own options; with the behaviour term below it stayed at
-# ~0.8 in training, but its mean action fell from 85 to 65 % of held-out options (docs/results.md
+# ~0.8 in training, but its mean action fell from 85 to 65 % of held-out options (n = 80; docs/results.md
 # "PPO fine-tuning").
 total_steps: 250000
 stages:
