@@ -245,8 +245,8 @@ class O3FRunner(PPORunner):
             row.update(student_option_success=_mean(self.distill.student_options),
                        teacher_option_success=_mean(self.distill.teacher_options),
                        teacher_share=self.distill.share(self._progress_at_start))  # this iteration's
-        elif self.behavior_weight() > 0:
-            row.update(behavior_weight=self.behavior_weight())
+        elif (weight := self.behavior_weight()) > 0:
+            row.update(behavior_weight=weight)
         row.update({f"planner_{k}": v for k, v in (planner_losses or {}).items()})
         self.log_iteration(row, losses, collect, learn)
         if self.writer is not None:
