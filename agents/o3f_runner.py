@@ -98,6 +98,8 @@ class O3FRunner(PPORunner):
         self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
         self.planned = PlannerOptions.for_env(self.planner.actor, venv)
         self.proposer = None  # the stage's, from the first iteration on: sampled or planned
+        self.stage_envs = {name: self._stage_env(name, env_id) for name, _ in self.stages}
+        self._env_setting = None  # the stage env setting the venv has now (None: its own, as built)
         self.stage_span, self._progress_at_start = (0, 1), 0.0  # the current stage's env steps (set by _stage)
         # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
         # the update at the end of the iteration empties it. Only where the planner learns: on the GPU
@@ -184,6 +186,35 @@ class O3FRunner(PPORunner):
             self._fine_tuning_settings()  # again after a resume: PPO's checkpoint does not hold them
         return stage in ("executor", "joint", "distill"), stage in ("planner", "joint")
 
+    def _stage_env(self, stage: str, env_id: str) -> tuple[dict, bool]:
+        """(gym reset options, deployment option ends?) of a stage's episodes: the planner's
+        `train_scenes` and `option_ends` where it proposes (planner, joint), the env's own scenes
+        and the training tolerances in every other stage."""
+        p_cfg = self.cfg["planner"]
+        scenes, ends = p_cfg.get("train_scenes") or {}, p_cfg.get("option_ends", "train")
+        if ends not in ("train", "deploy"):
+            raise ValueError(f"agent planner.option_ends={ends!r}; allowed: train, deploy")
+        if not isinstance(scenes, dict) or not all(isinstance(v, dict) for v in scenes.values()):
+            raise ValueError(f"agent planner.train_scenes={scenes!r}: a mapping of env id to gym reset options, "
+                             "e.g. {O3FGrasp-v0: {level: easy}}")
+        if stage not in ("planner", "joint"):
+            return {}, False
+        return dict(scenes.get(env_id, {})), ends == "deploy"
+
+    def _use_stage_env(self) -> None:
+        """The current stage's scenes and option ends on the venv, when they change; new scenes start
+        at once (every env resets), so the stage learns only on its own."""
+        setting = self.stage_envs[self.counters["stage"]]
+        if setting == self._env_setting or (self._env_setting is None and setting == ({}, False)):
+            self._env_setting = setting
+            return
+        scenes_change = setting[0] != (self._env_setting or ({}, False))[0]
+        self.venv.train_on(*setting)
+        self._env_setting = setting
+        if scenes_change:
+            self.venv.reset()
+            self.proposer = None  # every env begins a fresh option from the stage's proposer
+
     def begin_fine_tuning(self) -> None:
         """PPO takes over a trained (distilled) executor: the critic warms up first, and PPO runs with
         `agent.finetune`'s entropy bonus and learning rate from here on."""
@@ -218,6 +249,7 @@ class O3FRunner(PPORunner):
 
     def iteration(self, total_steps: int) -> dict:
         learn_executor, learn_planner = self._stage(total_steps)
+        self._use_stage_env()
         self._executor_dropout()
         self.planned.stochastic = learn_planner  # before the switch: its first decisions count too
         self.recording = learn_planner

@@ -74,6 +74,7 @@ class _CPUWorker(gym.Wrapper):
     step returns the post-reset observation and, in info, the step's true final one."""
 
     next_episode = None  # (seed, reset options) every later reset uses instead of its arguments (plan_episodes)
+    reset_options: dict = {}  # options every later unplanned reset starts with (set_reset_options)
     removal = None  # (N,) bool: slots `apply_removal` takes out of the scene (BatchedEnv.remove_objects)
 
     def __init__(self, env):
@@ -89,6 +90,8 @@ class _CPUWorker(gym.Wrapper):
     def reset(self, seed=None, options=None):
         if self.next_episode is not None:
             seed, options = self.next_episode[0], dict(self.next_episode[1])
+        else:
+            options = {**self.reset_options, **(options or {})}
         obs, info = self.env.reset(seed=seed, options=options)
         return _to_numpy_unbatched(obs), _to_numpy_unbatched(info)
 
@@ -176,6 +179,7 @@ class BatchedEnv:
         self.max_episode_steps = static["max_episode_steps"]
         self._last_obs: dict | None = None
         self._plan: list | None = None
+        self._reset_options: dict = {}
         if not isinstance(max_worker_restarts, int) or max_worker_restarts < 0:
             raise ValueError(f"max_worker_restarts={max_worker_restarts!r}: an int >= 0")
         self.max_worker_restarts, self.worker_restarts = max_worker_restarts, 0
@@ -205,6 +209,8 @@ class BatchedEnv:
         self._env = self._start_workers()
         if self._plan is not None:
             self._env.set_attr("next_episode", self._plan)
+        if self._reset_options:
+            self._env.set_attr("reset_options", [dict(self._reset_options)] * self.num_envs)
         # fresh training seeds below 2**31 (eval's test seeds lie above), apart from the earlier ones
         seeds = [(self._seed + self.worker_restarts * 7919 * self.num_envs + i) % 2**31 for i in range(self.num_envs)]
         obs, _ = self._env.reset(seed=seeds)
@@ -234,6 +240,16 @@ class BatchedEnv:
         if self.workers:
             self._env.set_attr("next_episode", plan if plan is not None else [None] * self.num_envs)
 
+    def set_reset_options(self, options: dict) -> None:
+        """From now on every reset that `plan_episodes` does not plan (auto-resets included) passes
+        these gym reset options, e.g. {"level": "easy"}; {}: the task's configured scenes. The task
+        checks the values at the next reset."""
+        if not isinstance(options, dict) or not all(isinstance(k, str) for k in options):
+            raise ValueError(f"set_reset_options: {options!r} must be a dict of gym reset options, e.g. {{'level': 'easy'}}")
+        self._reset_options = dict(options)
+        if self.workers:
+            self._env.set_attr("reset_options", [dict(options)] * self.num_envs)
+
     def set_wrapper_attr(self, name: str, values: list) -> None:
         """Set `name` on the wrapper that has it (e.g. a recorder's overlay) to the list of its envs'
         values: one list of all on the GPU, a list of one in each CPU worker."""
@@ -255,7 +271,7 @@ class BatchedEnv:
 
     def _in_process_reset(self, env_idx: torch.Tensor | None, seeds: list | None) -> dict:
         if self._plan is None:
-            options = {} if env_idx is None else dict(env_idx=env_idx)
+            options = dict(self._reset_options) if env_idx is None else dict(self._reset_options, env_idx=env_idx)
             return self._env.reset(seed=seeds, options=options)[0]
         # One reset per distinct options; ManiSkill takes a seed per env, also for the envs left alone
         # (their RNGs are re-seeded, and drawn from again only at their own next, planned, reset).

@@ -56,8 +56,7 @@ class ExecutorVecEnv(VecEnv):
         self.options_in_episode = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.episode_steps = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         opt = self.cfg["options"]
-        self.tolerance = opt["tolerance_deploy" if deploy else "tolerance_train"]
-        self.displaced = opt["displaced_deploy" if deploy else "displaced_train"]
+        self._option_ends(deploy)
         self.option_space = OptionSpace.above_table(task["table_center"], task["table_size"],
                                                     self.cfg["oet"]["height"], opt["workspace_margin"],
                                                     device=self.device)
@@ -108,6 +107,22 @@ class ExecutorVecEnv(VecEnv):
         self.episode_steps = torch.zeros_like(self.episode_steps)
         self._state = self._obs = None
         return self._scene
+
+    def train_on(self, reset_options: dict, deploy_tolerances: bool) -> None:
+        """From the next reset on, episodes start with these gym reset options (e.g. {"level":
+        "easy"}; {}: the task's configured scenes), and from the next step on options end at the
+        deployment tolerances (True) or the training ones: a training stage's scenes and option
+        ends (agents/o3f_runner.py). Running episodes keep their scenes until they end."""
+        if not isinstance(deploy_tolerances, bool):
+            raise ValueError(f"train_on: deploy_tolerances={deploy_tolerances!r}; allowed: True, False")
+        self.env.set_reset_options(reset_options)
+        self._option_ends(deploy_tolerances)
+
+    def _option_ends(self, deploy: bool) -> None:
+        """The goal tolerance and the others' displacement limit options end at (options.py)."""
+        opt = self.cfg["options"]
+        self.tolerance = opt["tolerance_deploy" if deploy else "tolerance_train"]
+        self.displaced = opt["displaced_deploy" if deploy else "displaced_train"]
 
     def restart(self, options: Option, options_per_episode: int | None = None) -> TensorDict:
         """Every env begins `options` now as its episode's first option (episodes keep running);

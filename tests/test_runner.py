@@ -140,22 +140,49 @@ def test_fine_tuning_a_loaded_executor_adds_the_teachers_decaying_behaviour_term
 
 
 def test_the_cpu_recipe_as_shipped_distills_then_trains_the_planner_over_the_frozen_student(env, tmp_path):
-    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    o3f = load_o3f_config("cpu")
+    venv = ExecutorVecEnv(env, o3f, seed=0)
     agent = tiny_agent("sequential")
-    agent["stages"] = load_agent_config("o3f_cpu")["stages"]  # the recipe's own stages and shares
+    shipped = load_agent_config("o3f_cpu")
+    agent["stages"] = shipped["stages"]  # the recipe's own stages and shares
+    assert shipped["planner"]["option_ends"] == "deploy"
+    # the planner stage's own scenes: a fixed layout here (env, as built: random easy scenes), so that
+    # every env's scene after the switch is the same
+    agent["planner"]["train_scenes"] = {"O3FGrasp-v0": {"layout": 3}, "O3FCollect-v0": {"level": "none"}}
     runner = O3FRunner(venv, agent, log_dir=tmp_path, env_id="O3FGrasp-v0",
                        scripted_executor=ScriptedExecutor(agent["scripted_executor"]))
     total = 5 * STEPS * env.num_envs
     want = [name for name, share in agent["stages"] for _ in range(round(share * 5))]
     snapshots = [(params(runner.executor), params(runner.planner))]
-    for _ in range(5):
-        runner.history.append(runner.iteration(total))
-        snapshots.append((params(runner.executor), params(runner.planner)))
-    assert [h["stage"] for h in runner.history] == want == ["distill", "distill", "planner", "planner", "planner"]
-    (ex0, pl0), (ex2, pl2), (ex5, pl5) = snapshots[0], snapshots[2], snapshots[5]
-    assert not torch.equal(ex0, ex2) and torch.equal(pl0, pl2)  # distilling: only the student learns
-    assert torch.equal(ex2, ex5) and not torch.equal(pl2, pl5)  # then the planner, over it frozen
+    ends, same_scene = [], []
+    try:
+        for _ in range(5):
+            runner.history.append(runner.iteration(total))
+            snapshots.append((params(runner.executor), params(runner.planner)))
+            ends.append((venv.tolerance, venv.displaced))
+            c = venv.scene()["object_centers"]
+            same_scene.append(torch.allclose(c[0], c[1], atol=0.01))
+    finally:
+        env.set_reset_options({})  # the module's env, as built, for the other tests
+    assert [h["stage"] for h in runner.history] == want == ["distill"] * 3 + ["planner"] * 2
+    (ex0, pl0), (ex3, pl3), (ex5, pl5) = snapshots[0], snapshots[3], snapshots[5]
+    assert not torch.equal(ex0, ex3) and torch.equal(pl0, pl3)  # distilling: only the student learns
+    assert torch.equal(ex3, ex5) and not torch.equal(pl3, pl5)  # then the planner, over it frozen
     assert runner.executor.actor.latent_dropout.p == 0.0  # the planner's executor acts without dropout
+    # the planner trains where it is deployed: eval.py's option ends, on the stage's scenes from its start
+    opt = o3f["options"]
+    train, deploy = (opt["tolerance_train"], opt["displaced_train"]), (opt["tolerance_deploy"], opt["displaced_deploy"])
+    assert train != deploy and ends == [train] * 3 + [deploy] * 2
+    assert same_scene == [False] * 3 + [True] * 2
+
+
+def test_stage_scene_and_option_end_settings_are_checked(env, tmp_path):
+    for key, value, allowed in (("option_ends", "loose", "allowed: train, deploy"),
+                                ("train_scenes", {"level": "easy"}, "a mapping of env id to gym reset options")):
+        agent = tiny_agent("planner")
+        agent["planner"][key] = value
+        with pytest.raises(ValueError, match=allowed):
+            O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), agent, log_dir=tmp_path, env_id="O3FGrasp-v0")
 
 
 def test_updates_run_on_update_threads_and_acting_keeps_its_own(env, tmp_path, monkeypatch):

@@ -70,6 +70,18 @@ def test_one_env_in_process_steps_as_a_worker_does():
         assert torch.allclose(a["object_centers"], b["object_centers"], atol=1e-5)
         with pytest.raises(ValueError, match="in_process=True on physx_cpu runs one env"):
             make_vec_env("O3FGrasp-v0", 2, backend="cpu", in_process=True)
+        # reset options for every later unplanned reset, auto-resets included: a fixed layout on both paths
+        random_scene = a["object_centers"].clone()
+        for env in (worker, local):
+            env.set_reset_options({"layout": 3})
+        for t in range(5):
+            a, *_ = worker.step(actions[t])
+            b, *_ = local.step(actions[t])
+        assert torch.allclose(a["object_centers"], b["object_centers"], atol=1e-5)
+        assert not torch.allclose(a["object_centers"], random_scene, atol=0.01)
+        assert torch.allclose(worker.reset(seed=11)["object_centers"], a["object_centers"], atol=1e-3)
+        with pytest.raises(ValueError, match="must be a dict of gym reset options"):
+            local.set_reset_options("easy")
     finally:
         worker.close()
         local.close()

@@ -9,20 +9,19 @@ name: o3f_cpu
 # The CPU recipe (docs/design.md "The CPU recipe"): PPO alone cannot learn to grasp within a CPU's
 # budget, so the executor is first distilled from the scripted teacher (DAgger), then the planner
 # learns over it, frozen. Shares of total_steps (ours) from speeds measured on 2 cores
-# (docs/results.md "Distilling the executor", pretrained/README.md): distill 25-28 env steps/s
-# (100k steps, ~60-66 min; dagger-e's student levelled off at ~80 % of its own options by ~76k),
-# the planner 46/s (150k, ~54 min, measured on easy scenes): ~2 h in all. Run end to end: 1 h 56 min
-# (docs/results.md "The CPU recipe end to end").
+# (docs/results.md "The CPU recipe end to end"): distill ~30 env steps/s (137,500 steps, ~76 min: the
+# first recipe's 100k left the student at 0.70 of its own options and still rising; dagger-e, the
+# shipped executor, distilled for 137k), the planner ~46/s (112,500, ~41 min): ~2 h in all.
 # No PPO fine-tuning stage (["executor", share] after distill): 20k steps of it on 2 envs took the
 # distilled student from 0.83 to 0.19 of its own options; with the behaviour term below it stayed at
 # ~0.8 in training, but its mean action fell from 85 to 65 % of held-out options (n = 80; docs/results.md
 # "PPO fine-tuning").
 total_steps: 250000
 stages:
-  - [distill, 0.4]
-  - [planner, 0.6]
+  - [distill, 0.55]
+  - [planner, 0.45]
 distill:
-  teacher_share_until: 0.16 # the teacher drives a share of the options over the first ~16k steps, as for dagger-e
+  teacher_share_until: 0.12 # the teacher drives a share of the options over the first ~16.5k steps, as for dagger-e
 finetune:
   # PPO fine-tuning's behaviour term (o3f.yaml), on: PPO alone took the distilled student from 0.83 to
   # 0.19 of its own options in 20k steps, with it the student stayed at 0.77-0.84 (docs/results.md
@@ -53,6 +52,11 @@ planner:
   # the settings of pretrained/O3FGrasp-v0's planner (which also trained on easy scenes only, with
   # the 0.05 m deployment tolerance)
   decisions_per_update: 32  # ours: the authors' 64 halved, twice the updates per CPU hour
+  # ours: the planner trains on easy grasping scenes (the executor succeeds there often enough for
+  # its decisions to earn a signal) and in the MDP it is deployed in (eval.py's option ends); the
+  # shipped planners trained so (with the deployment tolerance, the training displacement limit)
+  train_scenes: {O3FGrasp-v0: {level: easy}}
+  option_ends: deploy
   algorithm:
     entropy_coef: 0.0
     value_loss_coef: 0.5
