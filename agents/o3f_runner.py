@@ -299,6 +299,9 @@ class O3FRunner(PPORunner):
             return 0.0
         return linear_decay(self.behavior["behavior_weight"], self.behavior["behavior_until"], self._progress_at_start)
 
+    def updated_modules(self) -> list[torch.nn.Module]:
+        return super().updated_modules() + [self.planner.actor, self.planner.critic]
+
     @contextlib.contextmanager
     def updating(self):
         """PPO fine-tuning a loaded executor: for its first `finetune.critic_warmup_iterations`

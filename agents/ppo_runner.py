@@ -102,6 +102,9 @@ class PPORunner(Runner):
         """What happens between env.step and recording it (O3F: options); returns the observations."""
         return obs
 
+    def updated_modules(self) -> list[torch.nn.Module]:
+        return [self.executor.actor, self.executor.critic]
+
     def updating(self):
         """A context around the executor's update (O3F: the critic's warm-up before fine-tuning)."""
         return contextlib.nullcontext()

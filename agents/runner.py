@@ -158,17 +158,29 @@ class Runner(SavesOnStop, abc.ABC):
         if outcome.option_over.any():
             self.options.extend(outcome.option_reached[outcome.option_over].float().tolist())
 
+    def updated_modules(self) -> list[torch.nn.Module]:
+        """The networks the policy updates train (their Conv3d weights change layout in `updates`)."""
+        return []
+
     @contextlib.contextmanager
     def updates(self):
         """torch runs the policy updates on `update_threads` threads, then goes back to what it had.
         CPU sim workers wait while the main process updates, so an update may use every core that
-        acting leaves to them (train.torch_threads=1): 1.45x faster on 2 cores (docs/design.md)."""
+        acting leaves to them (train.torch_threads=1): 1.45x faster on 2 cores (docs/design.md).
+        On the CPU the networks' Conv3d weights are channels-last inside: oneDNN then runs the
+        batched forward and backward ~1.4x faster; acting (a few samples a step) is fastest with
+        the default layout, ~2x slower channels-last, so they go back after (docs/benchmarks.md)."""
         before = torch.get_num_threads()
         if self.update_threads:
             torch.set_num_threads(int(self.update_threads))
+        modules = self.updated_modules() if self.device.type == "cpu" else []
+        for module in modules:
+            module.to(memory_format=torch.channels_last_3d)  # only 5-D tensors change: Conv3d weights
         try:
             yield
         finally:
+            for module in modules:
+                module.to(memory_format=torch.contiguous_format)
             torch.set_num_threads(before)
 
     @contextlib.contextmanager

@@ -107,3 +107,14 @@ def test_soak_samples_every_process_and_reports_slopes(tmp_path):
     names = set(r["rss_slope_pct_per_hour"])
     assert {"main", "worker0", "worker1"} <= names  # the two sim workers, apart from multiprocessing's tracker
     assert r["keep_checkpoints"] == 2 and r["max_checkpoints"] <= 3 and r["folder_within_target"]
+
+
+def test_update_layout_times_both_layouts_side_by_side(tmp_path):
+    out = tmp_path / "layout.json"
+    _run("update_layout.py", "--batch", "8", "--rounds", "1", "--out", str(out))
+    r = json.loads(out.read_text())
+    assert r["grid"] == [25, 35, 17] and r["batch"] == 8
+    for layout in ("default", "channels_last"):
+        assert r["seconds_median"][layout]["update"] > 0 and r["seconds_median"][layout]["act"] > 0
+    med = r["seconds_median"]
+    assert r["update_speedup_channels_last"] == med["default"]["update"] / med["channels_last"]["update"]

@@ -202,6 +202,25 @@ def test_updates_run_on_update_threads_and_acting_keeps_its_own(env, tmp_path, m
     assert seen == dict(executor=3, planner=3) and acting == {1} and after == 1
 
 
+def test_updates_train_channels_last_conv_weights_and_acting_gets_the_default_layout_back(env, tmp_path, monkeypatch):
+    runner = make_runner(env, "joint", tmp_path)
+    convs = [m.weight for net in runner.updated_modules() for m in net.modules() if isinstance(m, torch.nn.Conv3d)]
+    assert len(convs) == 4 * 3  # executor and planner, actor and critic, 3 Conv3d blocks each
+    layered = [w for w in convs if w.shape[1] > 1]  # (a 1-channel input's weight is both layouts at once)
+    optimised = [id(p) for alg in (runner.executor, runner.planner) for g in alg.optimizer.param_groups for p in g["params"]]
+    inside, acting = [], []
+    update = runner.executor.update
+    monkeypatch.setattr(runner.executor, "update", lambda: (inside.append(
+        all(w.is_contiguous(memory_format=torch.channels_last_3d) and not w.is_contiguous() for w in layered)), update())[1])
+    monkeypatch.setattr(runner, "act", lambda obs, learn, f=runner.act: (acting.append(all(w.is_contiguous() for w in convs)),
+                                                                         f(obs, learn))[1])
+    before = params(runner.executor)
+    runner.learn(total_steps=STEPS * 2 * 2, progress=False)
+    assert inside == [True, True] and all(acting) and all(w.is_contiguous() for w in convs)
+    # the same Parameter objects (the optimisers' own), trained
+    assert all(id(w) in optimised for w in convs) and not torch.equal(params(runner.executor), before)
+
+
 def test_resume_continues_counters_and_weights(env, tmp_path):
     first = make_runner(env, "joint", tmp_path)
     first.learn(total_steps=STEPS * 2, progress=False)
