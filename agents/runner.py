@@ -169,11 +169,14 @@ class Runner(SavesOnStop, abc.ABC):
         acting leaves to them (train.torch_threads=1): 1.45x faster on 2 cores (docs/design.md).
         On the CPU the networks' Conv3d weights are channels-last inside: oneDNN then runs the
         batched forward and backward ~1.4x faster; acting (a few samples a step) is fastest with
-        the default layout, ~2x slower channels-last, so they go back after (docs/benchmarks.md)."""
+        the default layout, ~2x slower channels-last, so they go back after (docs/benchmarks.md);
+        torchrun's ranks keep the default layout."""
         before = torch.get_num_threads()
         if self.update_threads:
             torch.set_num_threads(int(self.update_threads))
-        modules = self.updated_modules() if self.device.type == "cpu" else []
+        # not under torchrun: rsl-rl's gradient all-reduce views each grad flat, which a
+        # channels-last tensor refuses
+        modules = self.updated_modules() if self.device.type == "cpu" and self.ranks is None else []
         for module in modules:
             module.to(memory_format=torch.channels_last_3d)  # only 5-D tensors change: Conv3d weights
         try:
