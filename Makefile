@@ -23,9 +23,9 @@ vulkan:
 test: install vulkan
 	$(PY) -m pytest -q
 
-# make train: without CUDA the CPU recipe (agent o3f_cpu: distill -> planner, 1 h 56 min measured
-# end to end on 2 cores), with CUDA the paper's (agent o3f); ARGS="resume=true"
-# continues the newest run at any stage
+# make train: without CUDA the CPU recipe (agent o3f_cpu: distill 137.5k -> planner 112.5k env steps,
+# ~2.2 h expected on 2 cores; the first shares, 100k -> 150k, ran 1 h 56 min end to end), with CUDA the
+# paper's (agent o3f); ARGS="resume=true" continues the newest run at any stage
 train: install vulkan
 	$(PY) train.py env=O3FGrasp-v0 $(ARGS)
 

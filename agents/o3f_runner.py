@@ -40,6 +40,7 @@ from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signatur
 from o3f_maniskill.agents.proposers import PlannerOptions, SampledOptions, give_options, start_options
 from o3f_maniskill.agents.runner import _fmt, _mean
 from o3f_maniskill.agents.smdp import DecisionBuffer
+from o3f_maniskill.config import ENV_IDS
 from o3f_maniskill.options import OPTION_DIM
 from o3f_maniskill.outcome import Outcome
 from o3f_maniskill.rewards import decision_reward
@@ -98,7 +99,7 @@ class O3FRunner(PPORunner):
         self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
         self.planned = PlannerOptions.for_env(self.planner.actor, venv)
         self.proposer = None  # the stage's, from the first iteration on: sampled or planned
-        self.stage_envs = {name: self._stage_env(name, env_id) for name, _ in self.stages}
+        self.stage_envs = {name: self._stage_env(name, env_id or venv.env.env_id) for name, _ in self.stages}
         self._env_setting = None  # the stage env setting the venv has now (None: its own, as built)
         self.stage_span, self._progress_at_start = (0, 1), 0.0  # the current stage's env steps (set by _stage)
         # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
@@ -188,32 +189,39 @@ class O3FRunner(PPORunner):
 
     def _stage_env(self, stage: str, env_id: str) -> tuple[dict, bool]:
         """(gym reset options, deployment option ends?) of a stage's episodes: the planner's
-        `train_scenes` and `option_ends` where it proposes (planner, joint), the env's own scenes
-        and the training tolerances in every other stage."""
+        `train_scenes` and `option_ends` in the planner stage (the executor learns in `joint`, so
+        its training MDP stays), the env's own scenes and the training tolerances in every other."""
         p_cfg = self.cfg["planner"]
         scenes, ends = p_cfg.get("train_scenes") or {}, p_cfg.get("option_ends", "train")
         if ends not in ("train", "deploy"):
             raise ValueError(f"agent planner.option_ends={ends!r}; allowed: train, deploy")
         if not isinstance(scenes, dict) or not all(isinstance(v, dict) for v in scenes.values()):
             raise ValueError(f"agent planner.train_scenes={scenes!r}: a mapping of env id to gym reset options, "
-                             "e.g. {O3FGrasp-v0: {level: easy}}")
-        if stage not in ("planner", "joint"):
+                             "e.g. {O3FGrasp-v0: {level: easy}}; null for the envs' own scenes")
+        unknown = sorted(set(scenes) - set(ENV_IDS))
+        if unknown:
+            raise ValueError(f"agent planner.train_scenes names {unknown}; env ids are {', '.join(ENV_IDS)}")
+        if stage != "planner":
             return {}, False
         return dict(scenes.get(env_id, {})), ends == "deploy"
 
     def _use_stage_env(self) -> None:
-        """The current stage's scenes and option ends on the venv, when they change; new scenes start
-        at once (every env resets), so the stage learns only on its own."""
+        """The current stage's scenes and option ends on the venv (from the first iteration on, and at
+        each stage switch); where the scenes change, every env starts a new one at once, so the stage
+        learns only on its own, and the switch is printed."""
         setting = self.stage_envs[self.counters["stage"]]
-        if setting == self._env_setting or (self._env_setting is None and setting == ({}, False)):
-            self._env_setting = setting
+        if setting == self._env_setting:
             return
-        scenes_change = setting[0] != (self._env_setting or ({}, False))[0]
-        self.venv.train_on(*setting)
+        first = self._env_setting is None
         self._env_setting = setting
-        if scenes_change:
+        if self.venv.train_on(*setting):
             self.venv.reset()
             self.proposer = None  # every env begins a fresh option from the stage's proposer
+        if not (first and setting == ({}, False)):
+            scenes, deploy = setting
+            print(f"[o3f] stage {self.counters['stage']}: episodes {scenes or 'as the env is configured'}, "
+                  f"options end at the {'deployment' if deploy else 'training'} tolerance ({self.venv.tolerance} m, "
+                  f"others displaced > {self.venv.displaced} m)", flush=True)
 
     def begin_fine_tuning(self) -> None:
         """PPO takes over a trained (distilled) executor: the critic warms up first, and PPO runs with

@@ -159,7 +159,7 @@ class Runner(SavesOnStop, abc.ABC):
             self.options.extend(outcome.option_reached[outcome.option_over].float().tolist())
 
     def updated_modules(self) -> list[torch.nn.Module]:
-        """The networks the policy updates train (their Conv3d weights change layout in `updates`)."""
+        """The networks the policy updates train (their Conv3d layers change layout in `updates`)."""
         return []
 
     @contextlib.contextmanager
@@ -168,22 +168,23 @@ class Runner(SavesOnStop, abc.ABC):
         CPU sim workers wait while the main process updates, so an update may use every core that
         acting leaves to them (train.torch_threads=1): 1.45x faster on 2 cores (docs/design.md).
         On the CPU the networks' Conv3d weights are channels-last inside: oneDNN then runs the
-        batched forward and backward ~1.4x faster; acting (a few samples a step) is fastest with
-        the default layout, ~2x slower channels-last, so they go back after (docs/benchmarks.md);
-        torchrun's ranks keep the default layout."""
+        batched forward and backward faster (1.33x for o3f_cpu's actor at 256 samples); acting on a
+        few samples a step gains nothing from it (0.98x) and each Conv3d layer is slower, so they go
+        back after (docs/benchmarks.md); torchrun's ranks keep the default layout."""
         before = torch.get_num_threads()
         if self.update_threads:
             torch.set_num_threads(int(self.update_threads))
         # not under torchrun: rsl-rl's gradient all-reduce views each grad flat, which a
         # channels-last tensor refuses
-        modules = self.updated_modules() if self.device.type == "cpu" and self.ranks is None else []
-        for module in modules:
-            module.to(memory_format=torch.channels_last_3d)  # only 5-D tensors change: Conv3d weights
+        nets = self.updated_modules() if self.device.type == "cpu" and self.ranks is None else []
+        convs = [m for net in nets for m in net.modules() if isinstance(m, torch.nn.Conv3d)]
+        for conv in convs:
+            conv.to(memory_format=torch.channels_last_3d)  # its 5-D weight (and grad): the same Parameter
         try:
             yield
         finally:
-            for module in modules:
-                module.to(memory_format=torch.contiguous_format)
+            for conv in convs:
+                conv.to(memory_format=torch.contiguous_format)
             torch.set_num_threads(before)
 
     @contextlib.contextmanager

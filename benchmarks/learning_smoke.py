@@ -43,7 +43,8 @@ EXECUTOR = [*COMMON, *ONE_CUBE, "env.task.level=easy", "train.mode=executor", "a
             "++o3f.options.tolerance_train=0.05",  # the authors' deployment tolerance (train: 0.02)
             "++o3f.rewards.executor.variant=authors"]
 PLANNER = [*COMMON, "env.task.level=easy", "train.mode=planner", "agent.num_steps_per_env=64",
-           "agent.planner.decisions_per_update=32", "++o3f.options.tolerance_train=0.05"]
+           "agent.planner.decisions_per_update=32", "++o3f.options.tolerance_train=0.05",
+           "agent.planner.option_ends=train", "agent.planner.train_scenes=null"]  # as measured: the level and tolerance above
 EVAL_SEED = 10_000  # training runs use seed 0 (envs 0, 1); evaluation scenes and options come from these
 
 

@@ -248,7 +248,15 @@ class BatchedEnv:
             raise ValueError(f"set_reset_options: {options!r} must be a dict of gym reset options, e.g. {{'level': 'easy'}}")
         self._reset_options = dict(options)
         if self.workers:
-            self._env.set_attr("reset_options", [dict(options)] * self.num_envs)
+            try:
+                self._env.set_attr("reset_options", [dict(options)] * self.num_envs)
+            except _WORKER_GONE:
+                pass  # the next reset or step restarts the workers, which get the options (_restart_workers)
+
+    @property
+    def reset_options(self) -> dict:
+        """The gym reset options of every unplanned reset (set_reset_options; {} as built)."""
+        return dict(self._reset_options)
 
     def set_wrapper_attr(self, name: str, values: list) -> None:
         """Set `name` on the wrapper that has it (e.g. a recorder's overlay) to the list of its envs'

@@ -108,15 +108,18 @@ class ExecutorVecEnv(VecEnv):
         self._state = self._obs = None
         return self._scene
 
-    def train_on(self, reset_options: dict, deploy_tolerances: bool) -> None:
+    def train_on(self, reset_options: dict, deploy_tolerances: bool) -> bool:
         """From the next reset on, episodes start with these gym reset options (e.g. {"level":
         "easy"}; {}: the task's configured scenes), and from the next step on options end at the
         deployment tolerances (True) or the training ones: a training stage's scenes and option
-        ends (agents/o3f_runner.py). Running episodes keep their scenes until they end."""
+        ends (agents/o3f_runner.py). Running episodes keep their scenes until they end (reset()
+        ends them); returns whether the reset options changed."""
         if not isinstance(deploy_tolerances, bool):
             raise ValueError(f"train_on: deploy_tolerances={deploy_tolerances!r}; allowed: True, False")
+        changed = self.env.reset_options != reset_options
         self.env.set_reset_options(reset_options)
         self._option_ends(deploy_tolerances)
+        return changed
 
     def _option_ends(self, deploy: bool) -> None:
         """The goal tolerance and the others' displacement limit options end at (options.py)."""

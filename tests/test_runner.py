@@ -148,7 +148,7 @@ def test_the_cpu_recipe_as_shipped_distills_then_trains_the_planner_over_the_fro
     assert shipped["planner"]["option_ends"] == "deploy"
     # the planner stage's own scenes: a fixed layout here (env, as built: random easy scenes), so that
     # every env's scene after the switch is the same
-    agent["planner"]["train_scenes"] = {"O3FGrasp-v0": {"layout": 3}, "O3FCollect-v0": {"level": "none"}}
+    agent["planner"]["train_scenes"] = {"O3FGrasp-v0": {"layout": 3}, "O3FCollect-v0": {"cubes": 1}}  # not this env's
     runner = O3FRunner(venv, agent, log_dir=tmp_path, env_id="O3FGrasp-v0",
                        scripted_executor=ScriptedExecutor(agent["scripted_executor"]))
     total = 5 * STEPS * env.num_envs
@@ -178,11 +178,17 @@ def test_the_cpu_recipe_as_shipped_distills_then_trains_the_planner_over_the_fro
 
 def test_stage_scene_and_option_end_settings_are_checked(env, tmp_path):
     for key, value, allowed in (("option_ends", "loose", "allowed: train, deploy"),
-                                ("train_scenes", {"level": "easy"}, "a mapping of env id to gym reset options")):
+                                ("train_scenes", {"level": "easy"}, "a mapping of env id to gym reset options"),
+                                ("train_scenes", {"O3FGrasp-V0": {"level": "easy"}}, "names .'O3FGrasp-V0'.; env ids are")):
         agent = tiny_agent("planner")
         agent["planner"][key] = value
         with pytest.raises(ValueError, match=allowed):
             O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), agent, log_dir=tmp_path, env_id="O3FGrasp-v0")
+    # o3f_cpu's: the planner stage on easy scenes at the deployment option ends; joint trains the
+    # executor too, so its episodes stay the env's own
+    for mode, want in (("planner", ({"level": "easy"}, True)), ("joint", ({}, False))):
+        runner = O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), tiny_agent(mode), log_dir=tmp_path)
+        assert runner.stage_envs == {mode: want}  # the env id from the venv when none is given
 
 
 def test_updates_run_on_update_threads_and_acting_keeps_its_own(env, tmp_path, monkeypatch):
@@ -204,21 +210,29 @@ def test_updates_run_on_update_threads_and_acting_keeps_its_own(env, tmp_path, m
 
 def test_updates_train_channels_last_conv_weights_and_acting_gets_the_default_layout_back(env, tmp_path, monkeypatch):
     runner = make_runner(env, "joint", tmp_path)
-    convs = [m.weight for net in runner.updated_modules() for m in net.modules() if isinstance(m, torch.nn.Conv3d)]
+
+    def conv_weights():
+        return [m.weight for net in runner.updated_modules() for m in net.modules() if isinstance(m, torch.nn.Conv3d)]
+
+    convs = conv_weights()
     assert len(convs) == 4 * 3  # executor and planner, actor and critic, 3 Conv3d blocks each
-    layered = [w for w in convs if w.shape[1] > 1]  # (a 1-channel input's weight is both layouts at once)
-    optimised = [id(p) for alg in (runner.executor, runner.planner) for g in alg.optimizer.param_groups for p in g["params"]]
+    before = [w.detach().clone() for w in convs]
     inside, acting = [], []
-    update = runner.executor.update
-    monkeypatch.setattr(runner.executor, "update", lambda: (inside.append(
-        all(w.is_contiguous(memory_format=torch.channels_last_3d) and not w.is_contiguous() for w in layered)), update())[1])
-    monkeypatch.setattr(runner, "act", lambda obs, learn, f=runner.act: (acting.append(all(w.is_contiguous() for w in convs)),
+    for name in ("executor", "planner"):  # (a 1-channel input's weight is both layouts at once)
+        alg = getattr(runner, name)
+        monkeypatch.setattr(alg, "update", lambda f=alg.update, n=name: (inside.append((n, all(
+            w.is_contiguous(memory_format=torch.channels_last_3d) and not w.is_contiguous()
+            for w in conv_weights() if w.shape[1] > 1))), f())[1])
+    monkeypatch.setattr(runner, "act", lambda obs, learn, f=runner.act: (acting.append(all(w.is_contiguous() for w in conv_weights())),
                                                                          f(obs, learn))[1])
-    before = params(runner.executor)
     runner.learn(total_steps=STEPS * 2 * 2, progress=False)
-    assert inside == [True, True] and all(acting) and all(w.is_contiguous() for w in convs)
-    # the same Parameter objects (the optimisers' own), trained
-    assert all(id(w) in optimised for w in convs) and not torch.equal(params(runner.executor), before)
+    assert ("executor", True) in inside and ("planner", True) in inside and all(ok for _, ok in inside)
+    assert all(acting) and all(w.is_contiguous() for w in conv_weights())
+    # the optimisers' own Parameter objects, trained: every Conv3d weight moved
+    optimised = [p for alg in (runner.executor, runner.planner) for g in alg.optimizer.param_groups for p in g["params"]]
+    after = conv_weights()
+    assert all(any(w is p for p in optimised) for w in after)
+    assert all(not torch.equal(a, b) for a, b in zip(after, before))
 
 
 def test_resume_continues_counters_and_weights(env, tmp_path):

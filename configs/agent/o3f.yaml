@@ -49,11 +49,12 @@ executor:
 planner:
   decisions_per_update: 64  # authors' code: 64 planner steps per PPO update
   buffer_rows_per_env: 64   # decision rows kept per env before an update is forced (ours)
-  # The planner's training episodes (stages planner and joint; agents/o3f_runner.py): gym reset options
-  # per env id, e.g. {O3FGrasp-v0: {level: easy}} (an env not named: its configured scenes), and the
-  # option ends: train (options.tolerance_train, displaced_train: the authors' training values) or deploy
-  # (the deployment ones eval.py uses). The paper's recipe: the env's scenes, the training tolerances.
-  train_scenes: {}
+  # The planner stage's episodes (agents/o3f_runner.py; not joint, where the executor learns too): gym
+  # reset options per env id, e.g. {O3FGrasp-v0: {level: easy}} (an env not named: its configured
+  # scenes; null: none, which `={}` on the command line is not: it merges), and the option ends: train
+  # (options.tolerance_train, displaced_train: the authors' training values) or deploy (the deployment
+  # ones eval.py uses). The paper's recipe: the env's scenes, the training tolerances.
+  train_scenes: null
   option_ends: train
   obs_groups:
     actor: [oet, joints, task]

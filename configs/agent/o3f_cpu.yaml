@@ -9,9 +9,9 @@ name: o3f_cpu
 # The CPU recipe (docs/design.md "The CPU recipe"): PPO alone cannot learn to grasp within a CPU's
 # budget, so the executor is first distilled from the scripted teacher (DAgger), then the planner
 # learns over it, frozen. Shares of total_steps (ours) from speeds measured on 2 cores
-# (docs/results.md "The CPU recipe end to end"): distill ~30 env steps/s (137,500 steps, ~76 min: the
+# (docs/results.md "The CPU recipe end to end"): distill 25-30 env steps/s (137,500 steps, 76-92 min: the
 # first recipe's 100k left the student at 0.70 of its own options and still rising; dagger-e, the
-# shipped executor, distilled for 137k), the planner ~46/s (112,500, ~41 min): ~2 h in all.
+# shipped executor, distilled for 137k), the planner ~46/s (112,500, ~41 min): 2-2.2 h in all.
 # No PPO fine-tuning stage (["executor", share] after distill): 20k steps of it on 2 envs took the
 # distilled student from 0.83 to 0.19 of its own options; with the behaviour term below it stayed at
 # ~0.8 in training, but its mean action fell from 85 to 65 % of held-out options (n = 80; docs/results.md
@@ -54,7 +54,7 @@ planner:
   decisions_per_update: 32  # ours: the authors' 64 halved, twice the updates per CPU hour
   # ours: the planner trains on easy grasping scenes (the executor succeeds there often enough for
   # its decisions to earn a signal) and in the MDP it is deployed in (eval.py's option ends); the
-  # shipped planners trained so (with the deployment tolerance, the training displacement limit)
+  # shipped planners trained nearly so (the deployment tolerance with the training displacement limit)
   train_scenes: {O3FGrasp-v0: {level: easy}}
   option_ends: deploy
   algorithm:
