@@ -99,7 +99,9 @@ class O3FRunner(PPORunner):
         self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
         self.planned = PlannerOptions.for_env(self.planner.actor, venv)
         self.proposer = None  # the stage's, from the first iteration on: sampled or planned
-        self.stage_envs = {name: self._stage_env(name, env_id or venv.env.env_id) for name, _ in self.stages}
+        planner_env = self._planner_env(env_id or venv.env.env_id)
+        # the planner stage's scenes and option ends; every other stage: the env's own, training tolerances
+        self.stage_envs = {name: planner_env if name == "planner" else ({}, False) for name, _ in self.stages}
         self._env_setting = None  # the stage env setting the venv has now (None: its own, as built)
         self.stage_span, self._progress_at_start = (0, 1), 0.0  # the current stage's env steps (set by _stage)
         # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
@@ -187,10 +189,10 @@ class O3FRunner(PPORunner):
             self._fine_tuning_settings()  # again after a resume: PPO's checkpoint does not hold them
         return stage in ("executor", "joint", "distill"), stage in ("planner", "joint")
 
-    def _stage_env(self, stage: str, env_id: str) -> tuple[dict, bool]:
-        """(gym reset options, deployment option ends?) of a stage's episodes: the planner's
-        `train_scenes` and `option_ends` in the planner stage (the executor learns in `joint`, so
-        its training MDP stays), the env's own scenes and the training tolerances in every other."""
+    def _planner_env(self, env_id: str) -> tuple[dict, bool]:
+        """(gym reset options, deployment option ends?) of the planner stage's episodes, from the
+        planner's `train_scenes` and `option_ends` (not `joint`'s: the executor learns there too, so
+        its training MDP stays), checked."""
         p_cfg = self.cfg["planner"]
         scenes, ends = p_cfg.get("train_scenes") or {}, p_cfg.get("option_ends", "train")
         if ends not in ("train", "deploy"):
@@ -201,8 +203,6 @@ class O3FRunner(PPORunner):
         unknown = sorted(set(scenes) - set(ENV_IDS))
         if unknown:
             raise ValueError(f"agent planner.train_scenes names {unknown}; env ids are {', '.join(ENV_IDS)}")
-        if stage != "planner":
-            return {}, False
         return dict(scenes.get(env_id, {})), ends == "deploy"
 
     def _use_stage_env(self) -> None:
