@@ -209,6 +209,7 @@ def test_updates_run_on_update_threads_and_acting_keeps_its_own(env, tmp_path, m
 
 
 def test_updates_train_channels_last_conv_weights_and_acting_gets_the_default_layout_back(env, tmp_path, monkeypatch):
+    torch.manual_seed(0)  # the tiny encoders' initial weights: not whatever earlier tests left in the global RNG
     runner = make_runner(env, "joint", tmp_path)
 
     def conv_weights():
@@ -228,11 +229,14 @@ def test_updates_train_channels_last_conv_weights_and_acting_gets_the_default_la
     runner.learn(total_steps=STEPS * 2 * 2, progress=False)
     assert ("executor", True) in inside and ("planner", True) in inside and all(ok for _, ok in inside)
     assert all(acting) and all(w.is_contiguous() for w in conv_weights())
-    # the optimisers' own Parameter objects, trained: every Conv3d weight moved
+    # the optimisers' own Parameter objects, trained: a Conv3d weight stays put only where its gradient was zero
+    # (a 2-channel encoder's last ReLU layer can be dead on the sparse OET: no gradient reaches its convs)
     optimised = [p for alg in (runner.executor, runner.planner) for g in alg.optimizer.param_groups for p in g["params"]]
     after = conv_weights()
     assert all(any(w is p for p in optimised) for w in after)
-    assert all(not torch.equal(a, b) for a, b in zip(after, before))
+    moved = [not torch.equal(a, b) for a, b in zip(after, before)]
+    assert all(m or w.grad is None or not w.grad.any() for m, w in zip(moved, after))
+    assert any(moved[:6]) and any(moved[6:]), moved  # executor (actor, critic) and planner (actor, critic) trained
 
 
 def test_resume_continues_counters_and_weights(env, tmp_path):
