@@ -9,7 +9,7 @@ STAMP := $(VENV)/.o3f-installed
 
 .PHONY: test train eval bench smoke vulkan install clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml o3f_maniskill/_oet_kernel.c
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH)"
 	$(PY) -m pip install -q -e ".[test]"

@@ -1,5 +1,6 @@
 """OET voxelisation throughput: grids/s and bytes per grid at B = 1, 64, 1024, 4096 for 1 cm and 2 cm
-voxels, against a reference that does what the authors' code did (a Python loop over boxes
+voxels (on CPU the default back end, the C kernel, and beside it the array algorithm on numpy and
+torch), against a reference that does what the authors' code did (a Python loop over boxes
 writing axis-aligned index-range slices into a numpy array, rotation ignored), measured side by
 side in one run; and the OET's share of an O3FGrasp-v0 env step. Each row also gives the bytes
 of grids written per second as a share of this machine's memcpy bandwidth, measured in the same
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 import o3f_maniskill  # noqa: F401
-from o3f_maniskill.oet import Code, OETGrid, voxelize
+from o3f_maniskill.oet import CPU_ARRAYS, CPU_BACKENDS, Code, OETGrid, voxelize
 
 
 def make_env():
@@ -149,6 +150,9 @@ def main() -> None:
             c, q, h, k = tile(boxes, b)
             dev = [t.to(args.device) for t in (c, q, h, k)]
             fns = {"ours": lambda: voxelize(*dev, grid)}
+            if args.device == "cpu" and b <= args.reference_max_batch:  # each CPU back end on its own
+                fns.update({f"ours_{be}": lambda be=be: voxelize(*dev, grid, cpu_backend=be)
+                            for be in CPU_BACKENDS if be != CPU_ARRAYS})
             if b <= args.reference_max_batch:
                 fns["reference"] = lambda: authors_reference(c, h, k, grid)
             if b == 1:  # the share of a step: env steps timed in the same alternating rounds
@@ -157,9 +161,13 @@ def main() -> None:
             ours = rates["ours"]
             row = dict(voxel_size=voxel, batch=b, grid=list(grid.shape), bytes_per_grid=int(np.prod(grid.shape)),
                        device=args.device, grids_per_s=ours * b)
+            if args.device == "cpu":
+                row["backend"] = CPU_ARRAYS
+                row.update({f"grids_per_s_{k[5:]}": rates[k] * b for k in rates if k.startswith("ours_")})
             if "reference" in rates:
                 ref = rates["reference"]
                 row.update(reference_cpu_grids_per_s=ref * b, speedup=ours / ref)
+                row.update({f"speedup_{k[5:]}": rates[k] / ref for k in rates if k.startswith("ours_")})
             if b == 1:
                 row.update(env_step_s=1 / rates["env_step"], oet_share_of_env_step=rates["env_step"] / ours)
             if args.device == "cuda":

@@ -12,15 +12,20 @@ row (no per-column gather of box data, no integer division). All runs of all box
 are laid out in one flat ragged list (no padding to the largest box); boxes sorted by code make
 that list grouped by code, so plain writes of each code's voxels in ascending order leave the
 highest code where boxes overlap (no scatter-max). No Python loop over envs or boxes. The
-algorithm is written once against a few dozen array operations and runs on torch (CUDA) or numpy
-(CPU, where eager torch's per-operation overhead dominates at the sizes of one step); both give
-the same voxels.
+algorithm is written once against a few dozen array operations and runs on torch (CUDA) or numpy.
+
+On CPU the default is a compiled kernel (_oet_kernel.c, built at install): the same per-column
+runs, one box at a time with max-writes, so it touches only the boxes' columns and voxels and
+allocates nothing but the output. The array algorithm costs a few dozen array operations a call
+(their fixed overhead dominates at one env) and passes over int64 voxel indices (at many envs);
+benchmarks/oet_throughput.py times every back end side by side. All give the same voxels.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import os
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Sequence
@@ -47,9 +52,12 @@ NUM_CODES = len(Code)
 BOUNDARY_TOLERANCE = 1e-6  # metres: a centre on a box face counts as inside despite float rounding
 # Voxel columns processed per pass; bigger batches are split over envs to bound memory.
 MAX_COLUMNS_PER_CHUNK = 1 << 20
-# Array back end for CPU tensors: numpy's lower per-operation overhead made it faster than eager
-# torch at every batch size measured (1 to 1024 envs, benchmarks/oet_throughput.py); CUDA uses torch.
-CPU_ARRAYS = "numpy"
+# Back end for CPU tensors: "c" (the compiled kernel, _oet_kernel.c: per box, only its columns and
+# voxels, no intermediate arrays), "numpy" or "torch" (the array algorithm below; numpy's lower
+# per-operation overhead beats eager torch on CPU). CUDA always uses torch. The environment
+# variable O3F_OET_CPU sets it per process (e.g. numpy where no C compiler built the kernel).
+CPU_BACKENDS = ("c", "numpy", "torch")
+CPU_ARRAYS = os.environ.get("O3F_OET_CPU", "c")
 
 
 @dataclass(frozen=True)
@@ -68,7 +76,7 @@ class OETGrid:
         object.__setattr__(self, "lower", tuple(float(v) for v in self.lower))
         object.__setattr__(self, "upper", tuple(float(v) for v in self.upper))
 
-    @property
+    @functools.cached_property  # (read on every call of voxelize: computing it was ~2 us of a one-env grid's ~50)
     def shape(self) -> tuple[int, int, int]:
         # a partial last voxel counts as one; the slack keeps 0.50 / 0.02 at 25 despite rounding
         return tuple(max(1, math.ceil((u - l) / self.voxel_size - 1e-6)) for l, u in zip(self.lower, self.upper))
@@ -104,16 +112,62 @@ def _check_codes(low: int, high: int) -> None:
 
 
 def voxelize(centers: torch.Tensor, quats: torch.Tensor, half_sizes: torch.Tensor, codes: torch.Tensor,
-             grid: OETGrid) -> torch.Tensor:
+             grid: OETGrid, cpu_backend: str | None = None) -> torch.Tensor:
     """Oriented boxes -> (B, X, Y, Z) uint8 OET.
 
     centers (B, N, 3), quats (B, N, 4) wxyz, half_sizes (B, N, 3), codes (B, N) integer (0 = skip).
+    cpu_backend: one of CPU_BACKENDS for CPU tensors (default CPU_ARRAYS); CUDA tensors use torch.
+    Any two back ends give the same voxels (tests/test_oet.py).
     """
+    backend = CPU_ARRAYS if cpu_backend is None else cpu_backend
+    if backend not in CPU_BACKENDS:
+        raise ValueError(f"voxelize: cpu_backend={backend!r} (or O3F_OET_CPU); allowed: {', '.join(CPU_BACKENDS)}")
     _check_inputs(centers, quats, half_sizes, codes)
-    if centers.device.type == "cpu" and CPU_ARRAYS == "numpy":  # the same algorithm on numpy arrays
-        arrays = [t.detach().numpy() for t in (centers, quats, half_sizes, codes)]
-        return torch.from_numpy(_voxelize(_NUMPY, *arrays, grid))
-    return _voxelize(_TORCH, centers, quats, half_sizes, codes, grid)
+    if centers.device.type != "cpu" or backend == "torch":
+        return _voxelize(_TORCH, centers, quats, half_sizes, codes, grid)
+    if backend == "c":
+        return torch.from_numpy(_voxelize_c(centers, quats, half_sizes, codes, grid))
+    arrays = [t.detach().numpy() for t in (centers, quats, half_sizes, codes)]  # the same algorithm on numpy
+    return torch.from_numpy(_voxelize(_NUMPY, *arrays, grid))
+
+
+@functools.lru_cache(maxsize=1)
+def _c_kernel():
+    """The compiled kernel's entry point. Its arrays go as raw pointers (ctypes' checked array types cost
+    ~40 us a call, a quarter of a one-env grid): _voxelize_c makes them C-contiguous of the right dtypes."""
+    import ctypes
+    import importlib
+
+    try:
+        kernel = importlib.import_module("o3f_maniskill._oet_kernel")
+    except ImportError as e:
+        raise ImportError("voxelize: the OET's C kernel (o3f_maniskill/_oet_kernel.c) is not built; reinstall "
+                          "with a C compiler (pip install -e .), or run with O3F_OET_CPU=numpy") from e
+    fn = ctypes.CDLL(kernel.__file__).oet_voxelize
+    ptr, f64, i64 = ctypes.c_void_p, ctypes.c_double, ctypes.c_int64
+    fn.argtypes = [ptr, ptr, ptr, ptr, i64, i64, f64, f64, f64, f64, i64, i64, i64, f64, i64, ptr]
+    fn.restype = i64
+    return fn
+
+
+def _voxelize_c(centers, quats, half_sizes, codes, grid: OETGrid) -> np.ndarray:
+    """The C kernel on CPU tensors: float64 copies of the boxes (what the array back ends compute in), one call."""
+    f64 = lambda t: np.ascontiguousarray(t.detach().numpy(), dtype=np.float64)  # noqa: E731
+    c, q, h = f64(centers), f64(quats), f64(half_sizes)
+    k = np.ascontiguousarray(codes.detach().numpy(), dtype=np.int64)
+    b, n = k.shape
+    shape = grid.shape
+    out = np.zeros((b, *shape), dtype=np.uint8)
+    bad = _c_kernel()(c.ctypes.data, q.ctypes.data, h.ctypes.data, k.ctypes.data, b, n, *grid.lower, grid.voxel_size,
+                      *shape, BOUNDARY_TOLERANCE, NUM_CODES, out.ctypes.data)
+    if bad >= 0:
+        _check_codes(int(k.min()), int(k.max()))
+    if bad <= -2:
+        env, box = divmod(-2 - int(bad), n)
+        raise ValueError(f"voxelize: box {box} of env {env} (code {int(k[env, box])}) has a non-finite or zero "
+                         f"centre, quaternion or size: centre {c[env, box].tolist()}, quat {q[env, box].tolist()}, "
+                         f"half size {h[env, box].tolist()}")
+    return out
 
 
 def _voxelize(xp, centers, quats, half_sizes, codes, grid: OETGrid):

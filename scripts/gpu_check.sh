@@ -87,6 +87,11 @@ install_carried() {
     local icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
     [ -f "$icd" ] && echo "export VK_DRIVER_FILES=$icd" > "$OUT/env.sh"
     PYTHONPATH="$SITE" "$PY" -c "import o3f_maniskill, mani_skill, sapien, rsl_rl; print('imports ok', sapien.__version__)" || return 1
+    # the OET's C kernel is built where a C compiler is; without one the CPU back end is the array one
+    if ! PYTHONPATH="$SITE" "$PY" -c "import o3f_maniskill._oet_kernel" 2>/dev/null; then
+        echo "no C compiler built the OET kernel here: CPU OETs use O3F_OET_CPU=numpy"
+        echo "export O3F_OET_CPU=numpy" >> "$OUT/env.sh"
+    fi
     if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
         echo "no CUDA here: a rehearsal of the install; the gpu tests will skip"
     elif [ ! -f "$dir/libPhysXGpu_64.so" ]; then

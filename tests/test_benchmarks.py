@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -40,6 +42,9 @@ def test_oet_throughput_writes_rows_for_both_voxel_sizes(tmp_path):
     assert set(r["targets"]) >= {"cpu_b64_2cm_speedup_at_least_10", "cpu_b1024_1cm_at_least_10pct_of_memcpy",
                                  "oet_share_of_step_at_most_5pct"}
     assert r["targets"]["cpu_1cm_speedup_at_least_1"]["B=64"] is None  # not measured at B = 1, 2
+    for row in rows.values():  # the default back end (the C kernel) and, beside it, the array algorithm's two
+        assert row["backend"] == "c" and row["grids_per_s_numpy"] > 0 and row["grids_per_s_torch"] > 0
+        assert row["speedup_numpy"] * row["reference_cpu_grids_per_s"] == pytest.approx(row["grids_per_s_numpy"])
 
 
 def test_learning_smoke_runs_both_phases_and_writes_json_and_png(tmp_path):

@@ -10,10 +10,10 @@ from o3f_maniskill.oet import BOUNDARY_TOLERANCE, Code, OETGrid, voxelize
 TABLE = OETGrid.above_table((-0.1, 0.0), (0.50, 0.70), 0.34, 0.02)
 
 
-@pytest.fixture(autouse=True, params=["torch", "numpy"])
+@pytest.fixture(autouse=True, params=["c", "torch", "numpy"])
 def implementation(request, monkeypatch):
-    """Every test runs on both array back ends of the one algorithm (numpy on CPU by default;
-    torch on CUDA, and here on CPU too)."""
+    """Every test runs on each CPU back end: the C kernel (the default), and the array algorithm on
+    numpy and on torch (which CUDA uses)."""
     import o3f_maniskill.oet as oet
 
     monkeypatch.setattr(oet, "CPU_ARRAYS", request.param)
@@ -180,3 +180,28 @@ def test_recorded_scene_grids_are_reproduced_bit_for_bit(monkeypatch, chunk_colu
         got = voxelize(get("centers"), get("quats"), get("half_sizes"), get("codes"), grid)
         want = get("grid")
         assert want.sum() > 0 and torch.equal(got, want), f"case {case}: {(got != want).sum().item()} voxels differ"
+
+
+def test_the_c_kernel_names_non_finite_boxes_and_a_missing_build(monkeypatch, implementation):
+    import sys
+
+    import o3f_maniskill.oet as oet
+
+    if implementation != "c":
+        pytest.skip("the C kernel's own checks")
+    c, q, h = torch.full((2, 3, 3), 0.1), torch.tensor([1.0, 0, 0, 0]).repeat(2, 3, 1), torch.full((2, 3, 3), 0.02)
+    k = torch.tensor([[6, 6, 6], [6, 0, 6]])
+    c[1, 1] = float("nan")  # code 0: skipped, no error
+    assert voxelize(c, q, h, k, TABLE).sum() > 0
+    c[1, 2, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"box 2 of env 1 \(code 6\) has a non-finite"):
+        voxelize(c, q, h, k, TABLE)
+    with pytest.raises(ValueError, match=r"cpu_backend='fortran' \(or O3F_OET_CPU\); allowed: c, numpy, torch"):
+        voxelize(c, q, h, k, TABLE, cpu_backend="fortran")
+    oet._c_kernel.cache_clear()
+    monkeypatch.setitem(sys.modules, "o3f_maniskill._oet_kernel", None)  # as if never built: import fails
+    try:
+        with pytest.raises(ImportError, match="C kernel .* is not built"):
+            voxelize(c, q, h, k, TABLE)
+    finally:
+        oet._c_kernel.cache_clear()

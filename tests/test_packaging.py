@@ -19,7 +19,8 @@ def wheel(tmp_path_factory):
     out = tmp_path_factory.mktemp("dist")
     src = tmp_path_factory.mktemp("src") / "o3f-maniskill"
     # a copy, so setuptools' in-tree build/ and egg-info never land in (or come from) the checkout
-    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "runs", "__pycache__"))
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "runs", "__pycache__",
+                                                            "*.so"))  # the OET kernel: built from source below
     # --no-isolation: build with this venv's setuptools, no registry access needed
     subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(out), str(src)],
                    check=True, capture_output=True)
@@ -34,6 +35,7 @@ def test_wheel_holds_only_the_o3f_maniskill_package(wheel):
     for needed in ("o3f_maniskill/tasks/grasp.py", "o3f_maniskill/tasks/table.py", "o3f_maniskill/agents/__init__.py",
                    "o3f_maniskill/configs/env/O3FGrasp-v0.yaml", "o3f_maniskill/configs/train.yaml"):
         assert needed in names, needed
+    assert any(n.startswith("o3f_maniskill/_oet_kernel.") and n.endswith(".so") for n in names)  # compiled
 
 
 def test_wheel_in_a_fresh_venv_registers_and_runs_from_tmp(wheel, tmp_path):
@@ -53,6 +55,12 @@ def test_wheel_in_a_fresh_venv_registers_and_runs_from_tmp(wheel, tmp_path):
         "assert importlib.util.find_spec('tasks') is None and importlib.util.find_spec('agents') is None\n"
         "env = gym.make('O3FGrasp-v0', sim_backend='physx_cpu', render_backend='none')\n"
         "obs, _ = env.reset(seed=0)\n"
+        "import torch, o3f_maniskill._oet_kernel as kernel\n"  # the OET's C kernel came with the wheel and runs
+        f"assert kernel.__file__.startswith({str(site)!r}), kernel.__file__\n"
+        "from o3f_maniskill.oet import OETGrid, voxelize\n"
+        "g = voxelize(torch.zeros(1, 1, 3), torch.tensor([[[1.0, 0, 0, 0]]]), torch.full((1, 1, 3), 0.05),\n"
+        "             torch.tensor([[6]]), OETGrid((-0.1, -0.1, -0.1), (0.1, 0.1, 0.1), 0.02), cpu_backend='c')\n"
+        "assert int(g.sum()) == 6 * 6 ** 3, int(g.sum())\n"  # centres -0.05..0.05: the faces' count (inclusive)
         "print('OK', tuple(obs.shape))\n"
     )
     res = subprocess.run([str(py), "-c", code], cwd="/tmp", capture_output=True, text=True)
