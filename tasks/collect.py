@@ -124,10 +124,10 @@ class O3FCollectEnv(ClutterTableEnv):
         return info
 
     # ------------------------------------------------------------------ O3F task hooks
-    def o3f_task_info(self, info: dict) -> torch.Tensor:
+    def o3f_task_info(self, info: dict, scene: dict) -> torch.Tensor:
         """The area (centre xy, size xy), objects inside / slots, active objects / slots, and per slot
         whether it is inside (inactive slots 0)."""
-        centers, _ = self.object_poses()
+        centers = scene["object_centers"]
         inside = self.objects_inside(centers).float()
         n = float(self.num_slots)
         b = self.num_envs
@@ -135,7 +135,7 @@ class O3FCollectEnv(ClutterTableEnv):
                           inside.sum(dim=1, keepdim=True) / n, self.object_active.float().sum(dim=1, keepdim=True) / n,
                           inside], dim=1)
 
-    def o3f_task_goal(self) -> torch.Tensor:
+    def o3f_task_goal(self, scene: dict) -> torch.Tensor:
         """No single goal position (every object's goal is the area, given in the task info): NaN,
         which the planner's OET leaves unmarked."""
         return torch.full((self.num_envs, 3), float("nan"), device=self.device)

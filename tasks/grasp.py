@@ -185,10 +185,10 @@ class O3FGraspEnv(LiftTargetEnv):
         return Layout(positions[:, :n], quats[:, :n], active[:, :n], torch.zeros(b, dtype=torch.long, device=dev), level)
 
     # ------------------------------------------------------------------ O3F task hooks, reward
-    def o3f_task_info(self, info: dict) -> torch.Tensor:
+    def o3f_task_info(self, info: dict, scene: dict) -> torch.Tensor:
         """Target position (3), its height above its start (1), active objects / slots (1), highest
         object top above the table (1), target grasped (1)."""
-        centers, _ = self.object_poses()
+        centers = scene["object_centers"]
         target = centers[:, 0]
         h = self.object_half_sizes[:, 2]
         tops = torch.where(self.object_active, centers[..., 2] + h, torch.zeros_like(centers[..., 2]))

@@ -213,10 +213,10 @@ class O3FMobileGraspEnv(LiftTargetEnv):
                       torch.zeros(b, dtype=torch.long, device=dev))
 
     # ------------------------------------------------------------------ O3F task hooks, reward
-    def o3f_task_info(self, info: dict) -> torch.Tensor:
+    def o3f_task_info(self, info: dict, scene: dict) -> torch.Tensor:
         """Bottle position (3), its rise above its start (1), active objects / slots (1), bottle grasped
         (1), the base's pose (x, y, cos yaw, sin yaw) in the world (4)."""
-        centers, _ = self.object_poses()
+        centers = scene["object_centers"]
         bottle = centers[:, 0]
         grasped = info["grasped"].float()  # evaluate()'s, this step's
         base = self.agent.base_link.pose

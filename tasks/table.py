@@ -28,10 +28,9 @@ import torch
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
-from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
 from mani_skill.utils.geometry.trimesh_utils import get_component_mesh
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
-from mani_skill.utils.structs import Actor, Pose
+from mani_skill.utils.structs import Actor, Link, Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from o3f_maniskill.config import task_defaults
@@ -245,6 +244,10 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             centers.append((lo + hi) / 2)
             halves.append((hi - lo) / 2)
         self.box_links = links
+        # one view over all of them: one pose read a step (Link.merge would also merge their joints,
+        # which fails on a Fetch's fixed ones; the poses need only the bodies)
+        self._box_links_view = Link.create([o for link in links for o in link._objs], scene=self.scene,
+                                           scene_idxs=torch.cat([link._scene_idxs for link in links]))
         self.link_names = [link.name for link in links]
         self.link_box_offsets = torch.tensor(np.array(centers), dtype=torch.float32, device=self.device)
         self.link_half_sizes = torch.tensor(np.array(halves), dtype=torch.float32, device=self.device)
@@ -316,17 +319,20 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
 
     def link_boxes(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Robot links as oriented boxes: centres (B, L, 3), quats (B, L, 4), half sizes (B, L, 3)."""
-        raw = torch.stack([link.pose.raw_pose for link in self.box_links], dim=1)  # one pose read per link
+        raw = self._box_links_view.pose.raw_pose.view(len(self.box_links), -1, 7).transpose(0, 1)  # merged: link-major
         p, q = raw[..., :3], raw[..., 3:]
-        centers = p + quaternion_apply(q, self.link_box_offsets.expand_as(p))
+        centers = p + rotate(q, self.link_box_offsets.expand_as(p))
         return centers, q, self.link_half_sizes.expand_as(p)
 
     def table_box(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """The table-top footprint as a box whose top face is the table surface: centre (3,), half size (3,)."""
-        (cx, cy), (sx, sy) = self.cfg["table_center"], self.cfg["table_size"]
-        half_t = 0.025  # nominal slab thickness; only the top face matters
-        return (torch.tensor([cx, cy, -half_t], device=self.device),
-                torch.tensor([sx / 2, sy / 2, half_t], device=self.device))
+        """The table-top footprint as a box whose top face is the table surface: centre (3,), half size (3,).
+        Made once (read every step; never written: callers get views of the same tensors)."""
+        if getattr(self, "_table_box", None) is None:
+            (cx, cy), (sx, sy) = self.cfg["table_center"], self.cfg["table_size"]
+            half_t = 0.025  # nominal slab thickness; only the top face matters
+            self._table_box = (torch.tensor([cx, cy, -half_t], device=self.device),
+                               torch.tensor([sx / 2, sy / 2, half_t], device=self.device))
+        return self._table_box
 
     def object_velocities(self) -> torch.Tensor:
         """(B, N, 3) linear velocities of all slots."""
@@ -338,6 +344,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         link_c, link_q, link_h = self.link_boxes()
         table_c, table_h = self.table_box()
         fix_c, fix_h = self.fixture_boxes()
+        tcp = self.agent.tcp.pose
         return dict(
             object_centers=centers,
             object_quats=quats,
@@ -354,18 +361,18 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             fixture_half_sizes=fix_h.expand(self.num_envs, -1, -1),
             qpos=self.agent.robot.get_qpos(),
             qvel=self.agent.robot.get_qvel(),
-            tcp_pos=self.agent.tcp.pose.p,
-            tcp_quat=self.agent.tcp.pose.q,
+            tcp_pos=tcp.p,
+            tcp_quat=tcp.q,
         )
 
     # ------------------------------------------------------------------ O3F task hooks
     @abc.abstractmethod
-    def o3f_task_info(self, info: dict) -> torch.Tensor:
+    def o3f_task_info(self, info: dict, scene: dict) -> torch.Tensor:
         """(B, T) the task information of the paper's IV-B (what the planner needs of the task);
-        `info` is this step's evaluate()."""
+        `info` is this step's evaluate(), `scene` this step's get_scene_state() (poses read once a step)."""
 
     @abc.abstractmethod
-    def o3f_task_goal(self) -> torch.Tensor:
+    def o3f_task_goal(self, scene: dict) -> torch.Tensor:
         """(B, 3) where the task wants its target: marked in the planner's OET as the goal."""
 
     @abc.abstractmethod
@@ -381,7 +388,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         """Everything the O3F layer reads each step, as one flat dict of batched tensors.
         `object_grasped` (B, N) only with report_object_grasps (it costs a contact query per slot)."""
         obs = self.get_scene_state()
-        obs.update(task_info=self.o3f_task_info(info), task_goal=self.o3f_task_goal(),
+        obs.update(task_info=self.o3f_task_info(info, obs), task_goal=self.o3f_task_goal(obs),
                    task_progress=self.o3f_task_progress(info))
         if self.cfg["report_object_grasps"]:
             obs["object_grasped"] = self.object_grasps()
@@ -414,6 +421,16 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
 
 
 
+def rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """v (..., 3) rotated by unit quaternions q (..., 4) wxyz. With q = (w, u):
+    q v q* = v + w t + u x t,  t = 2 u x v  (expand q v q* and use u x (u x v) = u (u.v) - v |u|^2
+    with w^2 + |u|^2 = 1). Two cross products: a tenth of ManiSkill's quaternion_apply's time here
+    (it multiplies quaternions twice), on the robot's links every step."""
+    u = q[..., 1:]
+    t = 2 * torch.linalg.cross(u, v, dim=-1)
+    return v + q[..., :1] * t + torch.linalg.cross(u, t, dim=-1)
+
+
 class LiftTargetEnv(ClutterTableEnv):
     """A clutter task whose goal is to grasp the target (slot 0) and lift it (O3FGrasp-v0,
     O3FMobileGrasp-v0): success, the planner's lift goal and r_task, the state obs extras."""
@@ -439,9 +456,9 @@ class LiftTargetEnv(ClutterTableEnv):
         info.update(success=grasped & lifted & ~info["fail"], grasped=grasped, lifted=lifted, level=self.level.clone())
         return info
 
-    def o3f_task_goal(self) -> torch.Tensor:
+    def o3f_task_goal(self, scene: dict) -> torch.Tensor:
         """The lift goal: above the target, its bottom `lift_height` (+1 cm) over the table."""
-        goal = self.target.pose.p.clone()
+        goal = scene["object_centers"][:, 0].clone()  # slot 0: the target
         goal[:, 2] = self.object_half_sizes[0, 2] + self.cfg["lift_height"] + 0.01
         return goal
 

@@ -164,6 +164,30 @@ def test_scene_state_shapes_and_link_boxes(grasp_env):
     for _ in range(5):
         grasp_env.step(a)
     assert (u.get_scene_state()["link_centers"] - before)[0, -1, 2] > 0.05
+    # the one merged pose read gives each link's own pose, its box offset rotated as ManiSkill rotates it
+    from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
+
+    s = u.get_scene_state()
+    for i, link in enumerate(u.box_links):
+        pose = link.pose
+        assert torch.equal(s["link_quats"][:, i], pose.q)
+        want = pose.p + quaternion_apply(pose.q, u.link_box_offsets[i].expand_as(pose.p))
+        assert torch.allclose(s["link_centers"][:, i], want, atol=1e-6), link.name
+
+
+def test_rotate_matches_maniskill_on_random_quaternions_and_hand_computed_turns():
+    from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
+
+    from o3f_maniskill.tasks.table import rotate
+
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn((64, 4), generator=g, dtype=torch.float64)
+    q = q / q.norm(dim=-1, keepdim=True)
+    v = torch.randn((64, 3), generator=g, dtype=torch.float64)
+    assert torch.allclose(rotate(q, v), quaternion_apply(q, v), atol=1e-12)
+    quarter_z = torch.tensor([[np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)]], dtype=torch.float64)  # +90 deg about z
+    assert torch.allclose(rotate(quarter_z, torch.tensor([[1.0, 0, 0]], dtype=torch.float64)),
+                          torch.tensor([[0.0, 1, 0]], dtype=torch.float64), atol=1e-12)
 
 
 
