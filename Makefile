@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml o3f_maniskill/_oet_kernel.c
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH)"
 	$(PY) -m pip install -q -e ".[test]"
+	@$(PY) -c "import importlib.util as u, sys; sys.exit(u.find_spec('o3f_maniskill._oet_kernel') is None)" || \
+		echo "WARNING: the OET's C kernel did not build (no C compiler?): CPU voxelisation will fail; install gcc and rerun make install, or export O3F_OET_CPU=numpy"
 	@touch $(STAMP)
 
 install: $(STAMP)

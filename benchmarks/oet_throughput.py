@@ -67,6 +67,19 @@ def authors_reference(centers, half_sizes, codes, grid: OETGrid) -> np.ndarray:
     return out
 
 
+def available_backends() -> list[str]:
+    """The CPU back ends this install can run (the C kernel only where it was built; the default
+    back end is timed as "ours" and fails loudly if it cannot run)."""
+    from o3f_maniskill.oet import _c_kernel
+
+    try:
+        _c_kernel()
+        return list(CPU_BACKENDS)
+    except ImportError as e:
+        print(f"oet_throughput: not timing the C kernel: {e}")
+        return [be for be in CPU_BACKENDS if be != "c"]
+
+
 def calls_per_s(fn, seconds, sync):
     n, t0 = 0, time.perf_counter()
     while True:
@@ -152,7 +165,7 @@ def main() -> None:
             fns = {"ours": lambda: voxelize(*dev, grid)}
             if args.device == "cpu" and b <= args.reference_max_batch:  # each CPU back end on its own
                 fns.update({f"ours_{be}": lambda be=be: voxelize(*dev, grid, cpu_backend=be)
-                            for be in CPU_BACKENDS if be != CPU_ARRAYS})
+                            for be in available_backends() if be != CPU_ARRAYS})
             if b <= args.reference_max_batch:
                 fns["reference"] = lambda: authors_reference(c, h, k, grid)
             if b == 1:  # the share of a step: env steps timed in the same alternating rounds

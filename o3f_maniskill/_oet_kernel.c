@@ -11,12 +11,9 @@
    evaluates each column directly (float64 throughout). Compiled without floating-point contraction
    (pyproject.toml) so that every platform rounds the same way.
 
-   Python calls oet_voxelize through ctypes (o3f_maniskill/oet.py, which checks shapes and dtypes);
-   the module init below exists only so that the shared library installs and imports like any other
-   extension module. */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
-
+   Python calls oet_voxelize through ctypes (o3f_maniskill/oet.py, which checks shapes and dtypes and
+   finds this library where setuptools built it as the extension o3f_maniskill._oet_kernel; it is
+   never imported as a module, so it needs no Python headers, only a C compiler). */
 #include <math.h>
 #include <stdint.h>
 
@@ -28,9 +25,12 @@ static inline double min2(double a, double b) { return a < b ? a : b; }
 static inline int64_t ceil_to(double v) { int64_t t = (int64_t)v; return t < v ? t + 1 : t; }
 static inline int64_t floor_to(double v) { int64_t t = (int64_t)v; return t > v ? t - 1 : t; }
 
+/* The argument list's version: oet.py refuses a library built from another one (a stale build). */
+int64_t oet_kernel_abi(void) { return 1; }
+
 /* Returns -1 when done; otherwise the flat index (env * num_boxes + box) of the first box with a
    code outside 0..num_codes-1 (nothing written), or, as -2 - index, of the first coded box with a
-   non-finite centre, quaternion or size (boxes before it are written). */
+   non-finite centre, quaternion or size, or a zero quaternion (boxes before it are written). */
 int64_t oet_voxelize(const double *centers, const double *quats, const double *half_sizes,
                      const int64_t *codes, int64_t num_envs, int64_t num_boxes, double lower_x,
                      double lower_y, double lower_z, double voxel, int64_t X, int64_t Y, int64_t Z,
@@ -99,8 +99,3 @@ int64_t oet_voxelize(const double *centers, const double *quats, const double *h
     }
     return -1;
 }
-
-static struct PyModuleDef kernel_module = {PyModuleDef_HEAD_INIT, "_oet_kernel",
-                                           "The OET voxeliser's CPU kernel (called through ctypes).", -1, NULL};
-
-PyMODINIT_FUNC PyInit__oet_kernel(void) { return PyModule_Create(&kernel_module); }

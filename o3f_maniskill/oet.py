@@ -16,7 +16,7 @@ algorithm is written once against a few dozen array operations and runs on torch
 
 On CPU the default is a compiled kernel (_oet_kernel.c, built at install): the same per-column
 runs, one box at a time with max-writes, so it touches only the boxes' columns and voxels and
-allocates nothing but the output. The array algorithm costs a few dozen array operations a call
+allocates nothing (its caller makes float64 copies of the boxes and the zeroed output). The array algorithm costs a few dozen array operations a call
 (their fixed overhead dominates at one env) and passes over int64 voxel indices (at many envs);
 benchmarks/oet_throughput.py times every back end side by side. All give the same voxels.
 """
@@ -131,19 +131,27 @@ def voxelize(centers: torch.Tensor, quats: torch.Tensor, half_sizes: torch.Tenso
     return torch.from_numpy(_voxelize(_NUMPY, *arrays, grid))
 
 
+C_KERNEL_ABI = 1  # _oet_kernel.c's oet_kernel_abi(): the argument list below
+
+
 @functools.lru_cache(maxsize=1)
 def _c_kernel():
     """The compiled kernel's entry point. Its arrays go as raw pointers (ctypes' checked array types cost
-    ~40 us a call, a quarter of a one-env grid): _voxelize_c makes them C-contiguous of the right dtypes."""
+    ~40 us a call, a quarter of a one-env grid): _voxelize_c makes them C-contiguous of the right dtypes.
+    The library is found where setuptools built it (as an extension module's file), not imported."""
     import ctypes
-    import importlib
+    import importlib.util
 
-    try:
-        kernel = importlib.import_module("o3f_maniskill._oet_kernel")
-    except ImportError as e:
+    spec = importlib.util.find_spec("o3f_maniskill._oet_kernel")
+    if spec is None or spec.origin is None:
         raise ImportError("voxelize: the OET's C kernel (o3f_maniskill/_oet_kernel.c) is not built; reinstall "
-                          "with a C compiler (pip install -e .), or run with O3F_OET_CPU=numpy") from e
-    fn = ctypes.CDLL(kernel.__file__).oet_voxelize
+                          "where a C compiler is (pip install -e .), or run with O3F_OET_CPU=numpy")
+    lib = ctypes.CDLL(spec.origin)
+    lib.oet_kernel_abi.restype = ctypes.c_int64
+    if lib.oet_kernel_abi() != C_KERNEL_ABI:
+        raise ImportError(f"voxelize: {spec.origin} was built from another version of _oet_kernel.c (argument "
+                          f"list {lib.oet_kernel_abi()}, this oet.py needs {C_KERNEL_ABI}): reinstall (pip install -e .)")
+    fn = lib.oet_voxelize
     ptr, f64, i64 = ctypes.c_void_p, ctypes.c_double, ctypes.c_int64
     fn.argtypes = [ptr, ptr, ptr, ptr, i64, i64, f64, f64, f64, f64, i64, i64, i64, f64, i64, ptr]
     fn.restype = i64
@@ -164,8 +172,8 @@ def _voxelize_c(centers, quats, half_sizes, codes, grid: OETGrid) -> np.ndarray:
         _check_codes(int(k.min()), int(k.max()))
     if bad <= -2:
         env, box = divmod(-2 - int(bad), n)
-        raise ValueError(f"voxelize: box {box} of env {env} (code {int(k[env, box])}) has a non-finite or zero "
-                         f"centre, quaternion or size: centre {c[env, box].tolist()}, quat {q[env, box].tolist()}, "
+        raise ValueError(f"voxelize: box {box} of env {env} (code {int(k[env, box])}) has a non-finite centre, "
+                         f"quaternion or size, or a zero quaternion: centre {c[env, box].tolist()}, quat {q[env, box].tolist()}, "
                          f"half size {h[env, box].tolist()}")
     return out
 

@@ -85,10 +85,11 @@ install_carried() {
         ldconfig 2>/dev/null || true
     fi
     local icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
-    [ -f "$icd" ] && echo "export VK_DRIVER_FILES=$icd" > "$OUT/env.sh"
+    : > "$OUT/env.sh"  # this run's settings only
+    [ -f "$icd" ] && echo "export VK_DRIVER_FILES=$icd" >> "$OUT/env.sh"
     PYTHONPATH="$SITE" "$PY" -c "import o3f_maniskill, mani_skill, sapien, rsl_rl; print('imports ok', sapien.__version__)" || return 1
     # the OET's C kernel is built where a C compiler is; without one the CPU back end is the array one
-    if ! PYTHONPATH="$SITE" "$PY" -c "import o3f_maniskill._oet_kernel" 2>/dev/null; then
+    if ! PYTHONPATH="$SITE" "$PY" -c "import importlib.util as u, sys; sys.exit(u.find_spec('o3f_maniskill._oet_kernel') is None)"; then
         echo "no C compiler built the OET kernel here: CPU OETs use O3F_OET_CPU=numpy"
         echo "export O3F_OET_CPU=numpy" >> "$OUT/env.sh"
     fi

@@ -330,8 +330,9 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         if getattr(self, "_table_box", None) is None:
             (cx, cy), (sx, sy) = self.cfg["table_center"], self.cfg["table_size"]
             half_t = 0.025  # nominal slab thickness; only the top face matters
-            self._table_box = (torch.tensor([cx, cy, -half_t], device=self.device),
-                               torch.tensor([sx / 2, sy / 2, half_t], device=self.device))
+            with torch.inference_mode(False):  # normal tensors, whether first read inside inference mode or not
+                self._table_box = (torch.tensor([cx, cy, -half_t], device=self.device),
+                                   torch.tensor([sx / 2, sy / 2, half_t], device=self.device))
         return self._table_box
 
     def object_velocities(self) -> torch.Tensor:
@@ -339,7 +340,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         return self._slots_view.linear_velocity.view(self.num_slots, -1, 3).transpose(0, 1)
 
     def get_scene_state(self) -> dict[str, torch.Tensor]:
-        """Batched scene state for the O3F layer (voxelisation, options, rewards): no voxels here."""
+        """Batched scene state for the O3F layer (voxelisation, options, rewards): no voxels here.
+        Read-only: some entries are views of tensors the env keeps (the table box, the half sizes)."""
         centers, quats = self.object_poses()
         link_c, link_q, link_h = self.link_boxes()
         table_c, table_h = self.table_box()

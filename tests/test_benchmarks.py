@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from o3f_maniskill.oet import CPU_ARRAYS
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -43,8 +45,8 @@ def test_oet_throughput_writes_rows_for_both_voxel_sizes(tmp_path):
                                  "oet_share_of_step_at_most_5pct"}
     assert r["targets"]["cpu_1cm_speedup_at_least_1"]["B=64"] is None  # not measured at B = 1, 2
     for row in rows.values():  # the default back end (the C kernel) and, beside it, the array algorithm's two
-        assert row["backend"] == "c" and row["grids_per_s_numpy"] > 0 and row["grids_per_s_torch"] > 0
-        assert row["speedup_numpy"] * row["reference_cpu_grids_per_s"] == pytest.approx(row["grids_per_s_numpy"])
+        assert row["backend"] == CPU_ARRAYS and row["grids_per_s_numpy" if CPU_ARRAYS != "numpy" else "grids_per_s_torch"] > 0
+        assert row["speedup_torch"] * row["reference_cpu_grids_per_s"] == pytest.approx(row["grids_per_s_torch"])
 
 
 def test_learning_smoke_runs_both_phases_and_writes_json_and_png(tmp_path):

@@ -114,9 +114,11 @@ def test_boxes_outside_the_grid_are_clipped_not_errors():
     assert out[8:, 3:7, 3:7].eq(Code.TABLE).all() and out[:8].eq(0).all()
 
 
-def test_large_batches_split_into_chunks_give_the_same_grid(monkeypatch):
+def test_large_batches_split_into_chunks_give_the_same_grid(monkeypatch, implementation):
     import o3f_maniskill.oet as oet
 
+    if implementation == "c":
+        pytest.skip("the C kernel needs no chunks")
     boxes = random_boxes(6, 8, 7, TABLE.lower, TABLE.upper)
     whole = voxelize(*boxes, TABLE)
     monkeypatch.setattr(oet, "MAX_COLUMNS_PER_CHUNK", 50)  # several chunks, one env alone too big for one
@@ -159,7 +161,7 @@ def test_rotation_matrices_match_maniskill():
 
 
 @pytest.mark.parametrize("chunk_columns", [None, 50])  # 50: the chunked path, an env at a time or less
-def test_recorded_scene_grids_are_reproduced_bit_for_bit(monkeypatch, chunk_columns):
+def test_recorded_scene_grids_are_reproduced_bit_for_bit(monkeypatch, chunk_columns, implementation):
     """tests/data/oet_recorded.npz: the voxeliser's inputs and outputs on real scenes of all three
     tasks at 1 and 2 cm (2 envs each, after 25 random steps), recorded with the column-gather
     voxeliser this one replaced (o3f_maniskill 2026-12-16): any change to the algorithm must give
@@ -170,6 +172,8 @@ def test_recorded_scene_grids_are_reproduced_bit_for_bit(monkeypatch, chunk_colu
     import o3f_maniskill.oet as oet
 
     if chunk_columns is not None:
+        if implementation == "c":
+            pytest.skip("the C kernel needs no chunks")
         monkeypatch.setattr(oet, "MAX_COLUMNS_PER_CHUNK", chunk_columns)
     data = np.load(Path(__file__).parent / "data" / "oet_recorded.npz", allow_pickle=False)
     cases = sorted({key.split("_")[0] for key in data.files})
@@ -199,7 +203,10 @@ def test_the_c_kernel_names_non_finite_boxes_and_a_missing_build(monkeypatch, im
     with pytest.raises(ValueError, match=r"cpu_backend='fortran' \(or O3F_OET_CPU\); allowed: c, numpy, torch"):
         voxelize(c, q, h, k, TABLE, cpu_backend="fortran")
     oet._c_kernel.cache_clear()
-    monkeypatch.setitem(sys.modules, "o3f_maniskill._oet_kernel", None)  # as if never built: import fails
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name.endswith("_oet_kernel") else real(name, *a))
     try:
         with pytest.raises(ImportError, match="C kernel .* is not built"):
             voxelize(c, q, h, k, TABLE)

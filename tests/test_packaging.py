@@ -55,8 +55,9 @@ def test_wheel_in_a_fresh_venv_registers_and_runs_from_tmp(wheel, tmp_path):
         "assert importlib.util.find_spec('tasks') is None and importlib.util.find_spec('agents') is None\n"
         "env = gym.make('O3FGrasp-v0', sim_backend='physx_cpu', render_backend='none')\n"
         "obs, _ = env.reset(seed=0)\n"
-        "import torch, o3f_maniskill._oet_kernel as kernel\n"  # the OET's C kernel came with the wheel and runs
-        f"assert kernel.__file__.startswith({str(site)!r}), kernel.__file__\n"
+        "import torch, importlib.util\n"  # the OET's C kernel came with the wheel and runs
+        "kernel = importlib.util.find_spec('o3f_maniskill._oet_kernel').origin\n"
+        f"assert kernel.startswith({str(site)!r}), kernel\n"
         "from o3f_maniskill.oet import OETGrid, voxelize\n"
         "g = voxelize(torch.zeros(1, 1, 3), torch.tensor([[[1.0, 0, 0, 0]]]), torch.full((1, 1, 3), 0.05),\n"
         "             torch.tensor([[6]]), OETGrid((-0.1, -0.1, -0.1), (0.1, 0.1, 0.1), 0.02), cpu_backend='c')\n"
