@@ -16,9 +16,10 @@ algorithm is written once against a few dozen array operations and runs on torch
 
 On CPU the default is a compiled kernel (_oet_kernel.c, built at install): the same per-column
 runs, one box at a time with max-writes, so it touches only the boxes' columns and voxels and
-allocates nothing (its caller makes float64 copies of the boxes and the zeroed output). The array algorithm costs a few dozen array operations a call
-(their fixed overhead dominates at one env) and passes over int64 voxel indices (at many envs);
-benchmarks/oet_throughput.py times every back end side by side. All give the same voxels.
+allocates nothing (its caller makes float64 copies of the boxes and the zeroed output). The
+array algorithm costs a few dozen array operations a call (their fixed overhead dominates at one
+env) and passes over int64 voxel indices (at many envs); benchmarks/oet_throughput.py times every
+back end side by side. All give the same voxels (tested: brute force and recorded grids).
 """
 
 from __future__ import annotations
