@@ -28,6 +28,23 @@ def test_same_seed_same_scene_on_cpu_and_cuda():
         cpu.close()
 
 
+def test_link_boxes_of_the_merged_view_are_each_envs_own_links():
+    """The one merged pose read (link-major) regrouped as (B, L): each env's row is its own links' poses."""
+    env = gym.make("O3FGrasp-v0", num_envs=3, sim_backend="physx_cuda", render_backend="none")
+    try:
+        env.reset(seed=[0, 1, 2])
+        u = env.unwrapped
+        action = torch.zeros(env.action_space.shape, device="cuda")
+        action[1, 2] = 1.0  # only env 1's arm moves: the envs' link poses differ
+        for _ in range(5):
+            env.step(action)
+        _, quats, _ = u.link_boxes()
+        for i, link in enumerate(u.box_links):
+            assert torch.equal(quats[:, i], link.pose.q), link.name
+    finally:
+        env.close()
+
+
 def test_partial_reset_leaves_the_other_envs_untouched():
     env = gym.make("O3FGrasp-v0", num_envs=4, sim_backend="physx_cuda", render_backend="none")
     try:
