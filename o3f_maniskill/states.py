@@ -45,6 +45,10 @@ class StateBuilder:
     velocity_scale: float = 0.5
     gripper_state: bool = True
 
+    def __post_init__(self):
+        # the robot links' codes never change: made once, not every step
+        self.link_codes = torch.where(self.finger_links.bool(), Code.FINGER, Code.ARM)
+
     @classmethod
     def from_config(cls, o3f_cfg: dict, task_cfg: dict, joint_limits: torch.Tensor, link_names: list[str], device):
         oet = o3f_cfg["oet"]
@@ -71,8 +75,7 @@ class StateBuilder:
              torch.where(has_goal, Code.OPTION_GOAL, Code.AIR)[:, None]),
         ]
         if self.include_robot:
-            link_codes = torch.where(self.finger_links, Code.FINGER, Code.ARM).expand(b, -1)
-            parts.append((obs["link_centers"], obs["link_quats"], obs["link_half_sizes"], link_codes))
+            parts.append((obs["link_centers"], obs["link_quats"], obs["link_half_sizes"], self.link_codes.expand(b, -1)))
         if self.include_table:
             parts.append((obs["table_center"][:, None], _identity(b, 1, goal.device), obs["table_half_size"][:, None],
                           torch.full((b, 1), Code.TABLE, device=goal.device)))

@@ -19,6 +19,7 @@ physx_cpu and physx_cuda, whatever the number of envs.
 from __future__ import annotations
 
 import abc
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -324,15 +325,17 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         centers = p + rotate(q, self.link_box_offsets.expand_as(p))
         return centers, q, self.link_half_sizes.expand_as(p)
 
+    @functools.cached_property
+    def _table_box(self) -> tuple[torch.Tensor, torch.Tensor]:
+        (cx, cy), (sx, sy) = self.cfg["table_center"], self.cfg["table_size"]
+        half_t = 0.025  # nominal slab thickness; only the top face matters
+        with torch.inference_mode(False):  # normal tensors, whether first read inside inference mode or not
+            return (torch.tensor([cx, cy, -half_t], device=self.device),
+                    torch.tensor([sx / 2, sy / 2, half_t], device=self.device))
+
     def table_box(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The table-top footprint as a box whose top face is the table surface: centre (3,), half size (3,).
         Made once (read every step; never written: callers get views of the same tensors)."""
-        if getattr(self, "_table_box", None) is None:
-            (cx, cy), (sx, sy) = self.cfg["table_center"], self.cfg["table_size"]
-            half_t = 0.025  # nominal slab thickness; only the top face matters
-            with torch.inference_mode(False):  # normal tensors, whether first read inside inference mode or not
-                self._table_box = (torch.tensor([cx, cy, -half_t], device=self.device),
-                                   torch.tensor([sx / 2, sy / 2, half_t], device=self.device))
         return self._table_box
 
     def object_velocities(self) -> torch.Tensor:
