@@ -129,9 +129,10 @@ def to_csv(rows: list[dict]) -> str:
 
 def write_results(results: dict, out_dir: Path) -> dict[str, Path]:
     """results.md, results.json, summary.csv (method x suite, mean and std), runs.csv (checkpoint x
-    suite) and episodes.csv (one row per test episode per checkpoint) in out_dir."""
+    suite), episodes.csv (one row per test episode per checkpoint) and, for option policies,
+    options.csv (one row per option: evaluation.OptionLog) in out_dir."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary_rows, run_rows, episode_rows = [], [], []
+    summary_rows, run_rows, episode_rows, option_rows = [], [], [], []
     for m, v in results["methods"].items():
         for s, stats in v["aggregate"].items():
             row = dict(method=m, suite=s, checkpoints=len(v["checkpoints"]))
@@ -144,6 +145,7 @@ def write_results(results: dict, out_dir: Path) -> dict[str, Path]:
         for ck in v["checkpoints"]:
             run_rows += [dict(method=m, checkpoint=ck["path"], suite=s, **stats) for s, stats in ck["suites"].items()]
             episode_rows += [dict(method=m, checkpoint=ck["path"], **r) for r in ck["episodes"]]
+            option_rows += [dict(method=m, checkpoint=ck["path"], **r) for r in ck.get("options", [])]
     paths = dict(md=out_dir / "results.md", json=out_dir / "results.json", summary_csv=out_dir / "summary.csv",
                  runs_csv=out_dir / "runs.csv", episodes_csv=out_dir / "episodes.csv")
     paths["md"].write_text(markdown(results))
@@ -151,4 +153,7 @@ def write_results(results: dict, out_dir: Path) -> dict[str, Path]:
     paths["summary_csv"].write_text(to_csv(summary_rows))
     paths["runs_csv"].write_text(to_csv(run_rows))
     paths["episodes_csv"].write_text(to_csv(episode_rows))
+    if option_rows:
+        paths["options_csv"] = out_dir / "options.csv"
+        paths["options_csv"].write_text(to_csv(option_rows))
     return paths
