@@ -31,6 +31,7 @@ import torch
 import yaml
 
 from o3f_maniskill.batched_env import WorkerDied
+from o3f_maniskill.options import gather_slot
 from o3f_maniskill.tables import aggregate, markdown, summarize, to_csv, write_results
 
 TEST_SEED_BASE = 2**31  # ManiSkill's training episode seeds are < 2**31
@@ -95,56 +96,57 @@ class O3FAgent:
         return obs, extras
 
 
+# an option's own ends (Outcome flags) and an episode's ends, in the order a row names the first one set
+OPTION_ENDS = (("reached", "option_reached"), ("failed", "option_failed"), ("timed_out", "option_out_of_time"))
+EPISODE_ENDS = ("success", "fail_dropped", "fail_table_collision", "decision_limit")
+
+
 class OptionLog:
-    """One row per option of an option policy's test episodes (options.csv): the object, where it
-    was, the goal it was given, and how the option ended. An option is read when it begins (the
-    planner's proposal and the scene then) and written when it ends; flat and VPG policies have no
-    options (`current_options()` is None) and leave no rows."""
+    """One row per option of an option policy's test episodes (episode_options.csv): the object, where
+    it was, the goal it was given, and how the option ended (`episode_ended`: its episode ended first,
+    e.g. truncated). An option is read when it begins (the planner's proposal and the scene then) and
+    written when it ends. Flat and VPG policies have no options (`current_options()` is None): no log."""
 
-    OUTCOMES = ("reached", "failed", "timed_out")  # the option's own end; else its episode ended it
+    def __init__(self, venv):
+        """The envs' first options, given at their episodes' start."""
+        self.rows, self.venv = [], venv
+        self.begun = self._now(venv)
 
-    def __init__(self, rows: list):
-        self.rows, self.begun = rows, None
-
-    def begin(self, venv, mask: torch.Tensor) -> None:
-        """The options of the envs in `mask` begin now: keep what they were given."""
+    @staticmethod
+    def _now(venv) -> dict:
         option = venv.current_options()
-        if option is None:
-            return
-        centre = venv.scene()["object_centers"][torch.arange(venv.num_envs, device=mask.device), option.object_index]
-        now = dict(object=option.object_index, task=option.is_task, start=centre, goal=option.goal)
-        if self.begun is None:
-            self.begun = {k: v.clone() for k, v in now.items()}
-        else:
-            for k, v in now.items():
-                self.begun[k] = torch.where(mask.view(-1, *[1] * (v.dim() - 1)), v, self.begun[k])
+        return dict(object=option.object_index, task=option.is_task, goal=option.goal,
+                    start=gather_slot(venv.scene()["object_centers"], option.object_index))
+
+    def begin(self, mask: torch.Tensor) -> None:
+        """The envs in `mask` began new options in this step: keep what they were given."""
+        for k, v in self._now(self.venv).items():
+            self.begun[k] = torch.where(mask.view(-1, *[1] * (v.dim() - 1)), v, self.begun[k])
 
     def end(self, o, running: list, number: torch.Tensor) -> None:
         """Rows for the options that ended in this step (Outcome `o`, on the CPU) of counted episodes;
         `number`: each env's options so far in its episode, this one included."""
-        if self.begun is None:
-            return
         b = {k: v.cpu() for k, v in self.begun.items()}
         for i in o.option_over.nonzero().flatten().tolist():
-            if running[i] is None:
-                continue
-            own = [k for k, flag in zip(self.OUTCOMES, (o.option_reached, o.option_failed, o.option_out_of_time))
-                   if flag[i]]
-            ended = next((k for k in ("success", "fail_dropped", "fail_table_collision", "decision_limit")
-                          if o.episode_over[i] and getattr(o, k)[i]), "")
-            self.rows.append(dict(
-                suite=running[i].suite, index=running[i].index, option=int(number[i]), object=int(b["object"][i]),
-                task=bool(b["task"][i]), **{f"start_{a}": round(float(b["start"][i, j]), 4) for j, a in enumerate("xyz")},
-                **{f"goal_{a}": round(float(b["goal"][i, j]), 4) for j, a in enumerate("xyz")},
-                outcome=own[0] if own else "episode_ended", steps=int(o.option_length[i]), episode_end=ended))
+            if running[i] is not None:
+                self.rows.append(self._row(o, i, running[i], int(number[i]), b))
+
+    @staticmethod
+    def _row(o, i: int, episode: "EvalEpisode", number: int, b: dict) -> dict:
+        own = next((name for name, flag in OPTION_ENDS if getattr(o, flag)[i]), "episode_ended")
+        ended = next((k for k in EPISODE_ENDS if getattr(o, k)[i]), "") if o.episode_over[i] else ""
+        xyz = {f"{part}_{a}": round(float(b[part][i, j]), 4) for part in ("start", "goal") for j, a in enumerate("xyz")}
+        return dict(suite=episode.suite, index=episode.index, option=number, object=int(b["object"][i]),
+                    task=bool(b["task"][i]), **xyz, outcome=own, steps=int(o.option_length[i]), episode_end=ended)
 
 
 def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before_step=None,
-                 records: list | None = None, options: list | None = None) -> list[dict]:
+                 records: list | None = None, option_rows: list | None = None) -> list[dict]:
     """Run every test episode once on `venv` (an ExecutorVecEnv, FlatVecEnv or PrimitiveVecEnv) with
     `agent`; one record each, in test-set order. `before_step(venv, running)` is called before each
     step (videos). `records`: a list the records are appended to as episodes end (kept by a caller
-    whose run fails midway). `options`: a list that gets one row per option (OptionLog)."""
+    whose run fails midway). `option_rows`: a list that gets one row per option (OptionLog), in
+    test-set order too."""
     env, n = venv.env, venv.num_envs
     queue = iter(episodes)
     running = [next(queue, None) for _ in range(n)]
@@ -161,20 +163,17 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
     env.plan_episodes(plan(upcoming))
     counts = {k: torch.zeros(n, dtype=torch.long, device=venv.device) for k in ("reached", "failed", "timed_out", "ended")}
     records = [] if records is None else records
-    log = OptionLog(options) if options is not None else None
-    if log is not None:
-        log.begin(venv, torch.ones(n, dtype=torch.bool, device=venv.device))
+    log = OptionLog(venv) if option_rows is not None and venv.current_options() is not None else None
     while any(e is not None for e in running):
         if before_step is not None:
             before_step(venv, running)
         obs, extras = agent.step(venv, obs)
         o = extras["outcome"]
-        for key, flag in (("reached", o.option_reached), ("failed", o.option_failed),
-                          ("timed_out", o.option_out_of_time), ("ended", o.option_over)):
-            counts[key] = counts[key] + flag.long()
+        for key, flag in (*OPTION_ENDS, ("ended", "option_over")):
+            counts[key] = counts[key] + getattr(o, flag).long()
         if log is not None and o.option_over.any():
             log.end(o.to("cpu"), running, counts["ended"].cpu())
-            log.begin(venv, o.option_over)  # the next options, given in this step
+            log.begin(o.option_over)  # the options the planner gave in this step
         if not o.episode_over.any():
             continue
         o, c = o.to("cpu"), {k: v.cpu() for k, v in counts.items()}
@@ -195,6 +194,8 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
         counts = {k: torch.where(ended, 0, v) for k, v in counts.items()}
         env.plan_episodes(plan(upcoming))
     order = {(e.suite, e.index): j for j, e in enumerate(episodes)}
+    if log is not None:
+        option_rows += sorted(log.rows, key=lambda r: (order[(r["suite"], r["index"])], r["option"]))
     return sorted(records, key=lambda r: order[(r["suite"], r["index"])])
 
 
@@ -346,14 +347,15 @@ def evaluate(cfg: dict) -> dict:
             agent = make_agent(run, venv, ev, env_id)
             with tqdm(total=len(episodes), desc=f"eval {run.path.parent.name}/{run.path.name}", unit="ep",
                       disable=not ev.get("progress", True)) as bar:
-                records, options = [], []
+                records, option_rows = [], []
                 try:
-                    run_episodes(venv, agent, episodes, progress=bar, records=records, options=options)
+                    records[:] = run_episodes(venv, agent, episodes, progress=bar, records=records,
+                                              option_rows=option_rows)  # in test-set order, as option_rows
                 except WorkerDied as err:
                     raise _partial(err, out_dir, methods, run, records, episodes) from None
             per_suite = {s: summarize([r for r in records if r["suite"] == s]) for s in suite_names}
             methods.setdefault(run.method, dict(checkpoints=[]))["checkpoints"].append(
-                dict(path=str(run.path), executor=run.executor, suites=per_suite, episodes=records, options=options))
+                dict(path=str(run.path), executor=run.executor, suites=per_suite, episodes=records, options=option_rows))
             if ev.get("oet_pictures") and run is runs[0]:
                 _oet_pictures(venv, episodes, out_dir)
     finally:

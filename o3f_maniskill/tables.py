@@ -130,7 +130,7 @@ def to_csv(rows: list[dict]) -> str:
 def write_results(results: dict, out_dir: Path) -> dict[str, Path]:
     """results.md, results.json, summary.csv (method x suite, mean and std), runs.csv (checkpoint x
     suite), episodes.csv (one row per test episode per checkpoint) and, for option policies,
-    options.csv (one row per option: evaluation.OptionLog) in out_dir."""
+    episode_options.csv (one row per option: evaluation.OptionLog) in out_dir."""
     out_dir.mkdir(parents=True, exist_ok=True)
     summary_rows, run_rows, episode_rows, option_rows = [], [], [], []
     for m, v in results["methods"].items():
@@ -154,6 +154,6 @@ def write_results(results: dict, out_dir: Path) -> dict[str, Path]:
     paths["runs_csv"].write_text(to_csv(run_rows))
     paths["episodes_csv"].write_text(to_csv(episode_rows))
     if option_rows:
-        paths["options_csv"] = out_dir / "options.csv"
-        paths["options_csv"].write_text(to_csv(option_rows))
+        paths["episode_options_csv"] = out_dir / "episode_options.csv"
+        paths["episode_options_csv"].write_text(to_csv(option_rows))
     return paths

@@ -135,12 +135,14 @@ def test_eval_of_fresh_policies_gives_the_tables_per_level_and_is_reproducible(c
     assert "| Method | Easy | Medium | Hard | Average |" in md and "| O3F |" in md and "layout4 (hard)" in md
     rows = (tmp_path / "a" / "episodes.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 11
-    # options.csv: one row per option, numbered in its episode, ending as the episode's counts say,
-    # the last one with the episode's end; a task option's goal is its object lifted straight up
-    # from where the option found it (the row's start is read when the option begins)
+    # episode_options.csv: one row per option in test-set order, numbered in its episode, ending as
+    # the episode's counts say, the last one with the episode's end; a task option's goal is its
+    # object lifted straight up from where the option found it (the row's start: when it began)
     options = [o for ck in res["methods"]["O3F"]["checkpoints"] for o in ck["options"]]
-    assert len((tmp_path / "a" / "options.csv").read_text().splitlines()) == 1 + len(options)
+    assert len((tmp_path / "a" / "episode_options.csv").read_text().splitlines()) == 1 + len(options)
     for ck in res["methods"]["O3F"]["checkpoints"]:
+        assert [(o["suite"], o["index"]) for o in ck["options"]] == \
+            [(r["suite"], r["index"]) for r in ck["episodes"] for _ in range(r["options_ended"])]
         for r in ck["episodes"]:
             mine = [o for o in ck["options"] if (o["suite"], o["index"]) == (r["suite"], r["index"])]
             assert [o["option"] for o in mine] == list(range(1, r["options_ended"] + 1))
@@ -165,16 +167,19 @@ def test_eval_of_fresh_policies_gives_the_tables_per_level_and_is_reproducible(c
 
 
 def test_option_log_rows_keep_each_option_as_it_began_and_name_how_it_ended():
-    """OptionLog on hand-made options and outcomes: 2 envs; env 0's option reaches its goal while
-    env 1's goes on, then env 1's episode fails by a table collision mid-option."""
+    """OptionLog on hand-made options and outcomes, 3 envs: env 0's option reaches its goal while
+    env 1's goes on, then env 1's episode fails by a table collision mid-option (a failed option, as
+    the env reports it) and env 0's is truncated (out of control steps); env 2 runs a spare episode."""
     from o3f_maniskill.evaluation import EvalEpisode, OptionLog
     from o3f_maniskill.options import Option
     from o3f_maniskill.outcome import Outcome
 
     class Venv:
-        num_envs = 2
-        option = Option(torch.tensor([0, 2]), torch.tensor([[0.1, 0.2, 0.3], [0.4, 0.5, 0.0]]), torch.tensor([True, False]))
-        centers = torch.tensor([[[0.1, 0.2, 0.025], [0, 0, 0], [0, 0, 0]], [[0, 0, 0], [0, 0, 0], [-0.1, 0.3, 0.075]]])
+        option = Option(torch.tensor([0, 2, 1]), torch.tensor([[0.1, 0.2, 0.3], [0.4, 0.5, 0.0], [0.0, 0.0, 0.0]]),
+                        torch.tensor([True, False, False]))
+        centers = torch.zeros(3, 3, 3)
+        centers[0, 0] = torch.tensor([0.1, 0.2, 0.025])
+        centers[1, 2] = torch.tensor([-0.1, 0.3, 0.075])
 
         def current_options(self):
             return self.option
@@ -182,28 +187,28 @@ def test_option_log_rows_keep_each_option_as_it_began_and_name_how_it_ended():
         def scene(self):
             return {"object_centers": self.centers}
 
-    def outcome(over, reached=(False, False), collision=(False, False), episode=(False, False), length=(5, 9)):
-        b, zero = lambda v: torch.tensor(v), torch.zeros(2, dtype=torch.bool)
-        return Outcome(b(over), b(reached), zero, zero, torch.tensor(length), torch.zeros(2), b(episode), zero,
-                       b(collision), zero, b(collision), zero, torch.tensor(length), torch.ones(2, dtype=torch.long))
+    def outcome(over, reached=(0, 0, 0), failed=(0, 0, 0), collision=(0, 0, 0), limit=(0, 0, 0), length=(5, 9, 2)):
+        b, no = lambda v: torch.tensor(v, dtype=torch.bool), torch.zeros(3, dtype=torch.bool)
+        episode = b(collision) | b(limit)
+        return Outcome(b(over), b(reached), b(failed), no, torch.tensor(length), torch.zeros(3), episode, no,
+                       b(collision), no, b(collision), b(limit), torch.tensor(length), torch.ones(3, dtype=torch.long))
 
-    venv, rows = Venv(), []
-    log = OptionLog(rows)
-    running = [EvalEpisode("easy", "easy", 0, 1, {}), EvalEpisode("hard", "hard", 3, 2, {})]
-    log.begin(venv, torch.tensor([True, True]))
-    venv.option = Option(torch.tensor([1, 1]), torch.zeros(2, 3), torch.tensor([False, False]))  # the next proposals
-    venv.centers = venv.centers + 1.0  # the scene moved on
-    log.end(outcome([True, False], reached=[True, False]), running, torch.tensor([1, 1]))
-    log.begin(venv, torch.tensor([True, False]))  # env 0 begins its 2nd option, env 1 keeps its 1st
-    log.end(outcome([False, True], collision=[False, True], episode=[False, True], length=(3, 14)), running,
-            torch.tensor([2, 1]))
-    assert rows == [
+    venv = Venv()
+    log = OptionLog(venv)  # the first options, given at the episodes' start
+    running = [EvalEpisode("easy", "easy", 0, 1, {}), EvalEpisode("hard", "hard", 3, 2, {}), None]
+    venv.option = Option(torch.tensor([1, 1, 1]), torch.zeros(3, 3), torch.tensor([False, False, False]))
+    venv.centers = venv.centers + 1.0  # the scene moves on; the planner's next proposals
+    log.end(outcome([1, 0, 1], reached=[1, 0, 1]), running, torch.tensor([1, 1, 1]))
+    log.begin(torch.tensor([True, False, True]))  # env 0 begins its 2nd option, env 1 keeps its 1st
+    log.end(outcome([1, 1, 0], failed=[0, 1, 0], collision=[0, 1, 0], limit=[1, 0, 0], length=(3, 14, 2)), running,
+            torch.tensor([2, 1, 1]))
+    assert log.rows == [
         dict(suite="easy", index=0, option=1, object=0, task=True, start_x=0.1, start_y=0.2, start_z=0.025,
              goal_x=0.1, goal_y=0.2, goal_z=0.3, outcome="reached", steps=5, episode_end=""),
+        dict(suite="easy", index=0, option=2, object=1, task=False, start_x=1.0, start_y=1.0, start_z=1.0,
+             goal_x=0.0, goal_y=0.0, goal_z=0.0, outcome="episode_ended", steps=3, episode_end="decision_limit"),
         dict(suite="hard", index=3, option=1, object=2, task=False, start_x=-0.1, start_y=0.3, start_z=0.075,
-             goal_x=0.4, goal_y=0.5, goal_z=0.0, outcome="episode_ended", steps=14, episode_end="fail_table_collision")]
-    OptionLog(rows := []).end(outcome([True, True]), running, torch.tensor([1, 1]))  # nothing begun: no rows
-    assert rows == []
+             goal_x=0.4, goal_y=0.5, goal_z=0.0, outcome="failed", steps=14, episode_end="fail_table_collision")]
 
 
 def test_planned_episodes_start_the_same_scene_in_any_env():
