@@ -25,6 +25,7 @@ from rsl_rl.env import VecEnv
 
 from o3f_maniskill.batched_env import BatchedEnv, _expand, check_actions
 from o3f_maniskill.config import load_o3f_config
+from o3f_maniskill.free_goals import FreeGoals
 from o3f_maniskill.options import Option, OptionSpace, others_displaced, terminated
 from o3f_maniskill.outcome import Outcome
 from o3f_maniskill.rewards import distances, executor_reward, executor_reward_authors
@@ -59,7 +60,8 @@ class ExecutorVecEnv(VecEnv):
         self._option_ends(deploy)
         self.option_space = OptionSpace.above_table(task["table_center"], task["table_size"],
                                                     self.cfg["oet"]["height"], opt["workspace_margin"],
-                                                    device=self.device)
+                                                    device=self.device,
+                                                    free_goals=FreeGoals.from_config(opt.get("free_goals")))
         self.states = StateBuilder.from_config(self.cfg, task, env.joint_limits, env.link_names, self.device)
         self.reward_cfg = self.cfg["rewards"]
         # r_task (paper IV-C) is the task's progress at the option's end (grasping: the target is

@@ -3,7 +3,9 @@
 `OptionSpace.map(o, obs)` turns the planner's 6 numbers into (which object, where to): the active
 object whose centre is nearest the select point, and the target point clipped to the workspace.
 Choosing the task's target object means "bring the target to the task goal" (for grasping: the
-lift goal), as the authors' code did. `terminated` is the paper's beta(s, o).
+lift goal), as the authors' code did. With `free_goals` (ours, off by default: free_goals.py) a
+relocation goal inside another object or the target's column moves to the nearest free point.
+`terminated` is the paper's beta(s, o).
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+
+from o3f_maniskill.free_goals import FreeGoals
 
 OPTION_DIM = 6
 
@@ -40,13 +44,14 @@ class OptionSpace:
 
     lower: torch.Tensor  # (3,)
     upper: torch.Tensor  # (3,)
+    free_goals: FreeGoals | None = None  # ours: relocation goals projected onto free space (None: the paper's)
 
     @classmethod
-    def above_table(cls, center_xy, size_xy, height, margin=0.0, device=None):
+    def above_table(cls, center_xy, size_xy, height, margin=0.0, device=None, free_goals: FreeGoals | None = None):
         (cx, cy), (sx, sy) = center_xy, size_xy
         lower = torch.tensor([cx - sx / 2 + margin, cy - sy / 2 + margin, 0.0], device=device)
         upper = torch.tensor([cx + sx / 2 - margin, cy + sy / 2 - margin, height], device=device)
-        return cls(lower, upper)
+        return cls(lower, upper, free_goals)
 
     def check(self, options: torch.Tensor, num_envs: int) -> None:
         if options.shape != (num_envs, OPTION_DIM):
@@ -68,7 +73,10 @@ class OptionSpace:
         dist = torch.where(obs["object_active"], dist, torch.full_like(dist, torch.inf))
         index = dist.argmin(dim=1)
         is_task = index == obs["target_index"]
-        goal = torch.where(is_task[:, None], obs["task_goal"], target.clamp(self.lower, self.upper))
+        goal = target.clamp(self.lower, self.upper)
+        if self.free_goals is not None:
+            goal, _ = self.free_goals.project(goal, index, obs, self.lower, self.upper)
+        goal = torch.where(is_task[:, None], obs["task_goal"], goal)
         return Option(index, goal, is_task)
 
 

@@ -308,6 +308,30 @@ def test_random_options_stay_in_the_workspace(env):
     assert ((goal >= venv.option_space.lower) & (goal <= venv.option_space.upper)).all()
 
 
+def test_free_goals_from_the_config_move_exactly_the_relocations_that_land_in_the_scenes_cubes(env):
+    paper_venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    assert paper_venv.option_space.free_goals is None  # the paper's option space by default
+    cfg = load_o3f_config("cpu")
+    cfg["options"]["free_goals"]["enabled"] = True
+    venv = ExecutorVecEnv(env, cfg, seed=0)
+    free = venv.option_space.free_goals
+    # the same draws through both spaces, on the real scene of the sim's reset
+    paper = RandomOptions(paper_venv.option_space, 16, "cpu", seed=3)
+    ours = RandomOptions(venv.option_space, 16, "cpu", seed=3)
+    everyone = torch.ones(venv.num_envs, dtype=torch.bool)
+    scene = venv.scene()
+    moved = kept = 0
+    for _ in range(20):
+        a, b = paper.propose(scene, everyone, everyone), ours.propose(scene, everyone, everyone)
+        assert torch.equal(a.object_index, b.object_index) and torch.equal(a.is_task, b.is_task)
+        relocation = ~a.is_task
+        was_inside = free.occupied(a.goal[:, None], a.object_index, scene)[:, 0] & relocation
+        assert not (free.occupied(b.goal[:, None], b.object_index, scene)[:, 0] & relocation).any()
+        assert torch.equal(a.goal[~was_inside], b.goal[~was_inside])  # free goals (and the task's) unchanged
+        moved, kept = moved + int(was_inside.sum()), kept + int((relocation & ~was_inside).sum())
+    assert moved > 0 and kept > 0, (moved, kept)
+
+
 class CountingOptions(RandomOptions):
     """Random options that record which envs asked, call by call."""
 

@@ -18,6 +18,11 @@ options:
   displaced_train: 0.05   # authors' code: another object displaced > 0.05 m fails the option (training)
   displaced_deploy: 0.10  # authors' code: 0.10 m at deployment
   workspace_margin: 0.0   # shrink the option-target box inside the table footprint (ours)
+  free_goals:             # ours, not the paper's option space (o3f_maniskill/free_goals.py): a relocation goal inside
+    enabled: false        # another object or the task target's column moves to the nearest free point
+    clearance: 0.01       # m between bounding circles of the moved object and any other
+    target_clearance: 0.03  # m kept from the target's bounding circle at any height: room for the gripper's fingers
+    spacing: 0.01         # m between candidate points
 
 rewards:
   executor:               # paper IV-D: r = r_success + 0.001 r_time + 0.1 r_handnear + 0.1 r_objnear
