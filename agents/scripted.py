@@ -14,6 +14,9 @@ Not holding the object (fingers apart, or on another object):
      fingers never sweep sideways through the neighbours. Below the funnel it first rises
      straight up;
   3. within `grasp_radius` of the object's centre: close.
+  A cube a top-down grasp cannot take (a finger's column beside it taken: the teacher group's
+  push_dir, states.push_direction) is first pushed along x: closed fingers down behind it, then
+  on past it until push_dir turns 0 (`push: true`; older configs have no push keys: no push).
 Holding it: the same funnel over the goal for the object (carried above every other object's top),
 then, for a goal resting on something (the table, a stack top), open once the object is within
 `release_radius` of the goal and back off upwards; an in-air goal (nothing under it) and the task's
@@ -43,8 +46,10 @@ class ScriptedExecutor:
             "release_xy", "release_dz", "support_gap", "align", "funnel_slope", "below", "side_rise", "side",
             "clearance", "hover", "task_overshoot", "gain", "max_action", "max_action_held", "action_scale")
 
+    PUSH_KEYS = ("push_gap", "push_height", "push_radius", "push_ahead", "push_close")
+
     def __init__(self, cfg: dict):
-        missing = [k for k in self.KEYS if k not in cfg]
+        missing = [k for k in self.KEYS if k not in cfg] + [k for k in self.PUSH_KEYS if cfg.get("push") and k not in cfg]
         if missing:
             raise ValueError(f"scripted_executor config lacks {missing} (an older run's config.yaml?); the keys are "
                              "in configs/agent/o3f.yaml: evaluate that run with eval.executor=learned, or retrain")
@@ -97,9 +102,35 @@ class ScriptedExecutor:
         grip = torch.where(held, torch.where(release, OPEN, CLOSE), grip)
         # released: back off upwards with open fingers until the option ends
         target = torch.where((placed | release)[:, None], _above(tcp, tcp[:, 2] + c["hover"]), target)
+        if c.get("push", False):  # runs from before the push have no push keys: their teacher, as it trained
+            target, grip = self._push(s, tcp, obj, half, travel, held | placed, target, grip)
         limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]
         move = ((target - tcp) * c["gain"] / c["action_scale"]).clamp(-limit, limit)
         return torch.cat([move, grip[:, None]], dim=1)
+
+    def _push(self, s, tcp, obj, half, travel, busy, target, grip):
+        """Where the object cannot be grasped top-down (states.push_direction: a finger's column beside
+        it is taken) and the option is not holding or done (`busy`): push it along x first, closed
+        fingers `push_height` above its bottom, from `push_gap` behind its back face. Down the funnel
+        to that point; once within `push_radius` of it, aim `push_ahead` past it, so the fingers keep
+        pushing as the object slides (the point moves with it); the fingers close within `push_close`
+        of it in xy. Stateless: when the object is clear,
+        push_dir turns 0 and the grasp above takes over."""
+        c = self.cfg
+        side = s["push_dir"][:, 0]
+        pushing = (side != 0) & ~busy
+        behind = obj.clone()
+        behind[:, 0] = obj[:, 0] - side * (half + c["push_gap"])
+        behind[:, 2] = obj[:, 2] - half + c["push_height"]
+        at = ((tcp - behind).abs() < c["push_radius"]).all(dim=1)
+        ahead = behind.clone()
+        ahead[:, 0] += side * c["push_ahead"]
+        approach = self._funnel(tcp, behind, travel - behind[:, 2])
+        push_to = torch.where(at[:, None], ahead, approach)
+        # the fingers close only over the push point: closing at once would grab what the last
+        # option just released under them
+        close = pushing & ((tcp[:, :2] - behind[:, :2]).norm(dim=1) < c["push_close"])
+        return torch.where(pushing[:, None], push_to, target), torch.where(close, CLOSE, grip)
 
     def _funnel(self, point: torch.Tensor, dest: torch.Tensor, ceiling: torch.Tensor) -> torch.Tensor:
         """Where `point` should head for `dest`: above it at a height (over dest) of slope x (xy distance

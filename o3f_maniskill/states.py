@@ -29,8 +29,10 @@ OPTION_INFO_DIM = 7
 # its half height, the option's goal, the finger opening, whether it is the task's own move, the highest
 # top of the other active objects (what a carried object must clear; 0 = the table top), the height
 # of the surface under the goal (a stacking goal: the top it rests on; 0: the table; above it: in the air)
+# of the goal (a stacking goal: the top it rests on; 0: the table; above it: in the air), and the
+# side to push the object from when a top-down grasp cannot take it (push_direction; 0: none)
 TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_width", 1), ("is_task", 1),
-           ("clear_top", 1), ("goal_support", 1))
+           ("clear_top", 1), ("goal_support", 1), ("push_dir", 1))
 
 
 @dataclass
@@ -44,6 +46,7 @@ class StateBuilder:
     joint_velocities: bool = False
     velocity_scale: float = 0.5
     gripper_state: bool = True
+    finger_clearance: tuple | None = None  # sampler.finger_clearance: the fingers' reach beside an object [x, y] (m)
 
     def __post_init__(self):
         # the robot links' codes never change: made once, not every step
@@ -57,7 +60,8 @@ class StateBuilder:
         fingers = torch.tensor(["finger" in n for n in link_names], device=device)
         st = o3f_cfg["states"]
         return cls(grid, limits[:, 0], limits[:, 1], fingers, oet["include_robot"], oet["include_table"],
-                   st["joint_velocities"], st["velocity_scale"], st.get("gripper_state", True))
+                   st["joint_velocities"], st["velocity_scale"], st.get("gripper_state", True),
+                   tuple(o3f_cfg["sampler"]["finger_clearance"]))
 
     # ------------------------------------------------------------------ the four processed states
     def oet(self, obs: dict, marked_object: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -109,17 +113,18 @@ class StateBuilder:
         centre = gather_slot(obs["object_centers"], option.object_index)
         if self.gripper_state:
             groups["gripper"] = torch.cat([obs["tcp_pos"], centre - obs["tcp_pos"]], dim=1)
-        groups["teacher"] = self.teacher(obs, option, centre)
+        groups["teacher"] = self.teacher(obs, option, centre, self.finger_clearance)
         return TensorDict(groups, batch_size=[b])
 
     @staticmethod
-    def teacher(obs: dict, option: Option, centre: torch.Tensor) -> torch.Tensor:
-        """(B, 14) the privileged state a scripted teacher executor reads and no learned executor is
+    def teacher(obs: dict, option: Option, centre: torch.Tensor, finger_clearance) -> torch.Tensor:
+        """(B, 15) the privileged state a scripted teacher executor reads and no learned executor is
         given (in no obs_groups): the TEACHER fields in order.
 
         clear_top = max over the other active objects j of (z_j + h_j), 0 if none;
         goal_support = the same max over those whose bounding circle (radius sqrt(2) * max half
-        size) holds the goal's xy: what an object put at the goal would rest on."""
+        size) holds the goal's xy: what an object put at the goal would rest on; push_dir: see
+        `push_direction`."""
         half_z = gather_slot(obs["object_half_sizes"], option.object_index)[:, 2:3]
         width = obs["qpos"][:, -2:].sum(dim=1, keepdim=True)  # the two finger joints (m apart, summed)
         n = obs["object_active"].shape[1]
@@ -129,8 +134,9 @@ class StateBuilder:
         radius = obs["object_half_sizes"][..., :2].amax(dim=-1) * 2 ** 0.5
         under = (obs["object_centers"][..., :2] - option.goal[:, None, :2]).norm(dim=-1) < radius
         support = torch.where(under, tops, torch.zeros_like(tops))
+        push = push_direction(obs, option, centre, finger_clearance)
         return torch.cat([obs["tcp_pos"], centre, half_z, option.goal, width, option.is_task[:, None].float(),
-                          tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True)], dim=1)
+                          tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True), push[:, None]], dim=1)
 
     def planner_obs(self, obs: dict) -> TensorDict:
         """Planner (paper IV-C): OET with the task's target and goal marked, joints, task info."""
@@ -147,3 +153,38 @@ def _identity(b: int, n: int, device) -> torch.Tensor:
     q = torch.zeros((b, n, 4), device=device)
     q[..., 0] = 1
     return q
+
+
+def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clearance) -> torch.Tensor:
+    """(B,) +1 / -1: push the option object along world +x / -x before grasping it; 0: grasp it as it is.
+
+    The fingers close along world y, so a top-down grasp needs a finger's column free on both y faces:
+    another active object j is in the way when |dx| < h_j + reach_x, |dy| < h_i + h_j + reach_y and
+    their heights overlap (|dz| < h_i + h_j) (the sampler's blocker test, for any object). Then a
+    push along x moves the object out of the way (scripts/probe_side_push.py), from the side whose
+    finger column just behind the object (its centre h_i + reach_x behind the face's centre) is
+    clear of every other object's bounding circle (+ reach_x), and whose path ahead (the object's y
+    band, 4 h_i + reach_x) holds no other object. The goal's x side first. Never for the task's own
+    move (the target is not pushed: the planner clears what blocks it)."""
+    reach_x, reach_y = finger_clearance
+    c, h, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
+    b, n = active.shape
+    rows = torch.arange(b, device=c.device)
+    h_i = h[rows, option.object_index]  # (B, 3)
+    others = active & (torch.arange(n, device=c.device)[None] != option.object_index[:, None])
+    d = c - centre[:, None]  # (B, N, 3)
+    blocked = ((d[..., 0].abs() < h[..., 0] + reach_x) & (d[..., 1].abs() < h_i[:, None, 1] + h[..., 1] + reach_y)
+               & (d[..., 2].abs() < h_i[:, None, 2] + h[..., 2]) & others).any(dim=1)
+    radius = h[..., :2].norm(dim=-1)  # (B, N) bounding circles
+    toward_goal = torch.where(option.goal[:, 0] >= centre[:, 0], 1.0, -1.0)
+    result = torch.zeros(b, device=c.device)
+    for sx in (-toward_goal, toward_goal):  # the goal's side last: it overwrites where both are fine
+        behind = centre[:, :2].clone()
+        behind[:, 0] -= sx * (h_i[:, 0] + reach_x)
+        column = ((c[..., :2] - behind[:, None]).norm(dim=-1) < radius + reach_x) & others
+        ahead = sx[:, None] * d[..., 0]
+        path = ((d[..., 1].abs() < h_i[:, None, 1] + h[..., 1]) & (ahead > 0) & (ahead < 4 * h_i[:, None, 0] + reach_x)
+                & (d[..., 2].abs() < h_i[:, None, 2] + h[..., 2]) & others)
+        ok = ~column.any(dim=1) & ~path.any(dim=1)
+        result = torch.where(ok, sx, result)
+    return torch.where(blocked & ~option.is_task, result, torch.zeros_like(result))

@@ -16,6 +16,7 @@ from o3f_maniskill.sampling import OptionSampler
 from o3f_maniskill.states import TEACHER, StateBuilder
 
 CFG = load_agent_config("o3f")["scripted_executor"]
+FINGERS = tuple(load_o3f_config()["sampler"]["finger_clearance"])
 H = 0.025  # the grasp task's cubes: 5 cm
 
 
@@ -43,17 +44,17 @@ def test_teacher_fields_heights_around_the_object_and_under_the_goal():
     scene = _scene([[0.0, 0.0, H], [0.2, 0.0, 3 * H], [0.3, 0.3, 0.5]], yaws=[math.pi / 4, 0, 0],
                    active=[True, True, False])
     on_stack = Option(torch.tensor([0]), torch.tensor([[0.2, 0.01, 5 * H + 0.002]]), torch.tensor([False]))
-    t = _fields(StateBuilder.teacher(scene, on_stack, scene["object_centers"][:, 0]))
+    t = _fields(StateBuilder.teacher(scene, on_stack, scene["object_centers"][:, 0], FINGERS))
     assert t["clear_top"].item() == pytest.approx(4 * H)  # the stack's top; the parked slot 2 does not count
     assert t["goal_support"].item() == pytest.approx(4 * H)  # the goal rests on it
     assert t["finger_width"].item() == pytest.approx(0.08)
     table = Option(torch.tensor([1]), torch.tensor([[-0.2, 0.0, H]]), torch.tensor([False]))
-    t = _fields(StateBuilder.teacher(scene, table, scene["object_centers"][:, 1]))
+    t = _fields(StateBuilder.teacher(scene, table, scene["object_centers"][:, 1], FINGERS))
     assert t["goal_support"].item() == 0.0 and t["clear_top"].item() == pytest.approx(2 * H)  # slot 0's top
 
 
-def _teacher_obs(tcp, obj, goal, width, clear_top=0.05, support=0.0, is_task=0.0):
-    vec = torch.tensor([[*tcp, *obj, H, *goal, width, is_task, clear_top, support]])
+def _teacher_obs(tcp, obj, goal, width, clear_top=0.05, support=0.0, is_task=0.0, push_dir=0.0):
+    vec = torch.tensor([[*tcp, *obj, H, *goal, width, is_task, clear_top, support, push_dir]])
     return TensorDict(teacher=vec, batch_size=[1])
 
 
@@ -298,3 +299,48 @@ def test_dagger_dataset_keeps_the_newest_states_oldest_first_and_survives_a_roun
         type(alg)(alg.student, alg.teacher, alg.storage, 64, 16, 0)
     with pytest.raises(ValueError, match="teacher_share_until=1.5 .*in \\[0, 1\\]"):
         _distill(until=1.5)
+
+
+def test_push_direction_only_for_a_cube_a_finger_cannot_get_beside_and_toward_a_clear_side():
+    # the option cube (slot 1) touches the target (slot 0) on the fingers' axis, y: a finger's column is taken
+    scene = _scene([[0.0, 0.0, H], [0.0, -0.052, H], [0.3, 0.3, H]])
+    goal_right = Option(torch.tensor([1]), torch.tensor([[0.2, -0.2, H]]), torch.tensor([False]))
+    t = _fields(StateBuilder.teacher(scene, goal_right, scene["object_centers"][:, 1], FINGERS))
+    assert t["push_dir"].item() == 1.0  # toward the goal's x side: from -x, where the fingers' column is free
+    goal_left = Option(torch.tensor([1]), torch.tensor([[-0.2, -0.2, H]]), torch.tensor([False]))
+    assert _fields(StateBuilder.teacher(scene, goal_left, scene["object_centers"][:, 1], FINGERS))["push_dir"].item() == -1.0
+    # a cube 8 cm behind it on the -x side takes the fingers' column there and stands in the path the
+    # other way (its y band, within 4 h + reach_x): no push, the ordinary grasp
+    boxed = _scene([[0.0, 0.0, H], [0.0, -0.052, H], [-0.08, -0.052, H]])
+    assert _fields(StateBuilder.teacher(boxed, goal_right, boxed["object_centers"][:, 1], FINGERS))["push_dir"].item() == 0.0
+    # 13 cm behind: column and path clear again
+    far = _scene([[0.0, 0.0, H], [0.0, -0.052, H], [-0.13, -0.052, H]])
+    assert _fields(StateBuilder.teacher(far, goal_right, far["object_centers"][:, 1], FINGERS))["push_dir"].item() == 1.0
+    # the same cube 6 cm from the target in x (not on the fingers' axis): grasped as it is
+    aside = _scene([[0.0, 0.0, H], [0.06, 0.0, H], [0.3, 0.3, H]])
+    opt = Option(torch.tensor([1]), torch.tensor([[0.2, -0.2, H]]), torch.tensor([False]))
+    assert _fields(StateBuilder.teacher(aside, opt, aside["object_centers"][:, 1], FINGERS))["push_dir"].item() == 0.0
+    # the task's own move is never pushed
+    task = Option(torch.tensor([0]), torch.tensor([[0.0, 0.0, 0.135]]), torch.tensor([True]))
+    assert _fields(StateBuilder.teacher(scene, task, scene["object_centers"][:, 0], FINGERS))["push_dir"].item() == 0.0
+
+
+def test_the_teacher_pushes_with_closed_fingers_from_behind_and_grasps_once_the_cube_is_clear():
+    teacher = ScriptedExecutor(CFG)
+    obj = [0.0, 0.0, H]
+    behind_x = -(H + CFG["push_gap"])
+    low = -H + CFG["push_height"] + H  # fingertips push_height above the cube's bottom (the table)
+    # at the push point: close, and aim push_ahead past it along +x, at the push height
+    a = teacher(_teacher_obs([behind_x, 0.0, low], obj, [0.2, 0.0, H], 0.0, push_dir=1.0))
+    assert a[0, 3].item() == CLOSE
+    assert _target(a, [behind_x, 0.0, low])[0] == pytest.approx(behind_x + CFG["push_ahead"], abs=1e-4)
+    # far from it, fingers open: they stay open (the last option's cube may be under them) and it heads there high
+    a = teacher(_teacher_obs([0.2, 0.2, 0.15], obj, [0.2, 0.0, H], 0.08, push_dir=1.0))
+    assert a[0, 3].item() == OPEN
+    # without push_dir, the same state is the ordinary grasp: fingers open over the cube, then down
+    a = teacher(_teacher_obs([0.0, 0.0, H + 0.005], obj, [0.2, 0.0, H], 0.08, push_dir=0.0))
+    assert a[0, 3].item() == CLOSE  # within grasp_radius: close on it
+    # a run from before the push (no push keys): the same state is grasped, not pushed
+    old = ScriptedExecutor({k: v for k, v in CFG.items() if not k.startswith("push")})
+    a = old(_teacher_obs([behind_x, 0.0, low], obj, [0.2, 0.0, H], 0.0, push_dir=1.0))
+    assert _target(a, [behind_x, 0.0, low])[0] != pytest.approx(behind_x + CFG["push_ahead"], abs=1e-3)

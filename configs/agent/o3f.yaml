@@ -145,3 +145,11 @@ scripted_executor:
   max_action: 0.6           # at most 6 cm a step commanded with empty fingers (the arm covers ~40 % of it in a step)
   max_action_held: 0.35     # and 3.5 cm carrying: faster jerks shake the cube out of the fingers
   action_scale: 0.1         # pd_ee_delta_pos: one action unit = 0.1 m
+  # a cube a top-down grasp cannot take (a finger's column beside it taken: states.push_direction) is
+  # first pushed along x with closed fingers (scripts/probe_side_push.py: 30 of 30 freed on hard scenes)
+  push: true
+  push_gap: 0.015           # the fingers' centre this far behind the object's back face
+  push_height: 0.02         # fingertips this far above the object's bottom
+  push_radius: 0.015        # within this of that point (each axis): push
+  push_ahead: 0.04          # aim this far past it while pushing
+  push_close: 0.05          # close the fingers within this of that point in xy (not before: they may be around the last option's object)
