@@ -122,6 +122,6 @@ class DAggerDistillation(Distillation):
         """Replace the dataset by a saved one (its newest `dataset_size` states, if it is larger)."""
         self.observations, self.labels, self.size, self.head = None, None, 0, 0
         n = int(state["size"])
-        if n > 0:
-            self.aggregate(TensorDict(state["observations"], batch_size=[n]).to(self.device),
+        if n > 0:  # datasets saved before push_dir joined it hold a (narrower) teacher group: no model reads it
+            self.aggregate(TensorDict(state["observations"], batch_size=[n]).exclude("teacher").to(self.device),
                            state["labels"].to(self.device))

@@ -115,7 +115,7 @@ class ExecutorDistillation:
         they earn the next rehearse() its steps (not during the critic's warm-up, whose states would
         otherwise come due all at once after it)."""
         with torch.no_grad():
-            self.alg.aggregate(obs, self.alg.teacher(obs))
+            self.alg.aggregate(obs.exclude("teacher"), self.alg.teacher(obs))  # the labels carry what it said
         if owed:
             self._unrehearsed += obs.shape[0]
 

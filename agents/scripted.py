@@ -102,7 +102,7 @@ class ScriptedExecutor:
         grip = torch.where(held, torch.where(release, OPEN, CLOSE), grip)
         # released: back off upwards with open fingers until the option ends
         target = torch.where((placed | release)[:, None], _above(tcp, tcp[:, 2] + c["hover"]), target)
-        if c.get("push", False):  # runs from before the push have no push keys: their teacher, as it trained
+        if c.get("push", False):  # configs from before the push have no push keys: eval.py drives them as they trained
             target, grip = self._push(s, tcp, obj, half, travel, held | placed, target, grip)
         limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]
         move = ((target - tcp) * c["gain"] / c["action_scale"]).clamp(-limit, limit)

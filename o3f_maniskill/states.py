@@ -28,9 +28,8 @@ OPTION_INFO_DIM = 7
 # the executor observation's "teacher" group, in order: gripper (tcp) position, option object centre,
 # its half height, the option's goal, the finger opening, whether it is the task's own move, the highest
 # top of the other active objects (what a carried object must clear; 0 = the table top), the height
-# of the surface under the goal (a stacking goal: the top it rests on; 0: the table; above it: in the air)
-# of the goal (a stacking goal: the top it rests on; 0: the table; above it: in the air), and the
-# side to push the object from when a top-down grasp cannot take it (push_direction; 0: none)
+# of the surface under the goal (a stacking goal: the top it rests on; 0: the table; above it: in the air),
+# and the side to push the object from when a top-down grasp cannot take it (push_direction; 0: none)
 TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_width", 1), ("is_task", 1),
            ("clear_top", 1), ("goal_support", 1), ("push_dir", 1))
 
@@ -160,12 +159,17 @@ def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clear
 
     The fingers close along world y, so a top-down grasp needs a finger's column free on both y faces:
     another active object j is in the way when |dx| < h_j + reach_x, |dy| < h_i + h_j + reach_y and
-    their heights overlap (|dz| < h_i + h_j) (the sampler's blocker test, for any object). Then a
-    push along x moves the object out of the way (scripts/probe_side_push.py), from the side whose
-    finger column just behind the object (its centre h_i + reach_x behind the face's centre) is
-    clear of every other object's bounding circle (+ reach_x), and whose path ahead (the object's y
-    band, 4 h_i + reach_x) holds no other object. The goal's x side first. Never for the task's own
-    move (the target is not pushed: the planner clears what blocks it)."""
+    their heights overlap (|dz| < h_i + h_j) (the sampler's finger test, with a plain height overlap
+    in place of its resting rules). Then a push along x moves the object out of the way
+    (scripts/probe_side_push.py), from the side whose finger column just behind the object (at
+    h_i + reach_x behind the object's centre) is clear of every other object's bounding circle
+    (+ reach_x), and whose path ahead (the object's y band, 4 h_i + reach_x) holds no other object.
+    +x first where both sides would do: a fixed preference, because one read off the moving object
+    (say, toward the goal's side) can flip in mid-push and undo it. Never for the task's own move
+    (the target is not pushed: the planner clears what blocks it)."""
+    if finger_clearance is None:
+        raise ValueError("push_direction needs finger_clearance [x, y] (m): StateBuilder.from_config reads it "
+                         "from the O3F config's sampler.finger_clearance")
     reach_x, reach_y = finger_clearance
     c, h, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
     b, n = active.shape
@@ -176,9 +180,9 @@ def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clear
     blocked = ((d[..., 0].abs() < h[..., 0] + reach_x) & (d[..., 1].abs() < h_i[:, None, 1] + h[..., 1] + reach_y)
                & (d[..., 2].abs() < h_i[:, None, 2] + h[..., 2]) & others).any(dim=1)
     radius = h[..., :2].norm(dim=-1)  # (B, N) bounding circles
-    toward_goal = torch.where(option.goal[:, 0] >= centre[:, 0], 1.0, -1.0)
     result = torch.zeros(b, device=c.device)
-    for sx in (-toward_goal, toward_goal):  # the goal's side last: it overwrites where both are fine
+    for sign in (-1.0, 1.0):  # +x last: it overwrites where both sides are fine
+        sx = torch.full((b,), sign, device=c.device)
         behind = centre[:, :2].clone()
         behind[:, 0] -= sx * (h_i[:, 0] + reach_x)
         column = ((c[..., :2] - behind[:, None]).norm(dim=-1) < radius + reach_x) & others

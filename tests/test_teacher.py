@@ -306,9 +306,15 @@ def test_push_direction_only_for_a_cube_a_finger_cannot_get_beside_and_toward_a_
     scene = _scene([[0.0, 0.0, H], [0.0, -0.052, H], [0.3, 0.3, H]])
     goal_right = Option(torch.tensor([1]), torch.tensor([[0.2, -0.2, H]]), torch.tensor([False]))
     t = _fields(StateBuilder.teacher(scene, goal_right, scene["object_centers"][:, 1], FINGERS))
-    assert t["push_dir"].item() == 1.0  # toward the goal's x side: from -x, where the fingers' column is free
+    assert t["push_dir"].item() == 1.0  # +x first: from -x, where the fingers' column is free
+    # the goal's side plays no part: it would flip as the pushed cube passes the goal's x
     goal_left = Option(torch.tensor([1]), torch.tensor([[-0.2, -0.2, H]]), torch.tensor([False]))
-    assert _fields(StateBuilder.teacher(scene, goal_left, scene["object_centers"][:, 1], FINGERS))["push_dir"].item() == -1.0
+    assert _fields(StateBuilder.teacher(scene, goal_left, scene["object_centers"][:, 1], FINGERS))["push_dir"].item() == 1.0
+    # a cube 8 cm ahead on the +x side, in the path: the other way, from +x toward -x
+    ahead = _scene([[0.0, 0.0, H], [0.0, -0.052, H], [0.13, -0.052, H]])
+    assert _fields(StateBuilder.teacher(ahead, goal_right, ahead["object_centers"][:, 1], FINGERS))["push_dir"].item() == 1.0
+    ahead = _scene([[0.0, 0.0, H], [0.0, -0.052, H], [0.10, -0.052, H]])
+    assert _fields(StateBuilder.teacher(ahead, goal_right, ahead["object_centers"][:, 1], FINGERS))["push_dir"].item() == -1.0
     # a cube 8 cm behind it on the -x side takes the fingers' column there and stands in the path the
     # other way (its y band, within 4 h + reach_x): no push, the ordinary grasp
     boxed = _scene([[0.0, 0.0, H], [0.0, -0.052, H], [-0.08, -0.052, H]])
@@ -337,7 +343,10 @@ def test_the_teacher_pushes_with_closed_fingers_from_behind_and_grasps_once_the_
     # far from it, fingers open: they stay open (the last option's cube may be under them) and it heads there high
     a = teacher(_teacher_obs([0.2, 0.2, 0.15], obj, [0.2, 0.0, H], 0.08, push_dir=1.0))
     assert a[0, 3].item() == OPEN
-    # without push_dir, the same state is the ordinary grasp: fingers open over the cube, then down
+    # at the cube's centre, low: with push_dir it first rises straight up (the funnel to the push
+    # point: no sideways sweep through the cube), without it closes on the cube where it is
+    a = teacher(_teacher_obs([0.0, 0.0, H + 0.005], obj, [0.2, 0.0, H], 0.08, push_dir=1.0))
+    assert a[0, 0].item() == pytest.approx(0.0) and a[0, 2].item() > 0
     a = teacher(_teacher_obs([0.0, 0.0, H + 0.005], obj, [0.2, 0.0, H], 0.08, push_dir=0.0))
     assert a[0, 3].item() == CLOSE  # within grasp_radius: close on it
     # a run from before the push (no push keys): the same state is grasped, not pushed
