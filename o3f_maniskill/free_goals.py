@@ -18,7 +18,13 @@ circumscribed circle, any yaw) and z half-height h_i, at a candidate centre p:
 Candidates: the requested goal itself, then the points of a `spacing` grid over the option space's
 xy box (shrunk by r_i, so the object stays on it) at the requested height. The free candidate nearest
 the requested goal in xy wins; a free requested goal is kept exactly. Where nothing is free, the
-requested goal stays (counted by `project`'s second output). Batched: (B, K, N) distances, no loops.
+requested goal stays (counted by `project`'s second output). Batched: (B, K, N) distances, no loops
+(K ~ 3,600 points at 1 cm on the grasp table: ~1 GB of intermediates at 4,096 envs; chunk before
+using it on the GPU).
+
+Not covered: fixtures (the mobile task's basket walls) are not obstacles here, and a goal sunk a
+little into another object's top (a stack aimed too low) moves sideways at that height, becoming an
+in-air goal. Tried on O3FGrasp-v0 only.
 """
 
 from __future__ import annotations

@@ -146,7 +146,8 @@ scripted_executor:
   max_action_held: 0.35     # and 3.5 cm carrying: faster jerks shake the cube out of the fingers
   action_scale: 0.1         # pd_ee_delta_pos: one action unit = 0.1 m
   # a cube a top-down grasp cannot take (a finger's column beside it taken: states.push_direction) is
-  # first pushed along x with closed fingers (scripts/probe_side_push.py: 30 of 30 freed on hard scenes)
+  # first pushed along x with closed fingers, until it is clear (scripts/probe_side_push.py: a scripted
+  # 10 cm push freed 30 of 30 on hard scenes; the teacher's own push: tests/test_side_push_probe.py)
   push: true
   push_gap: 0.015           # the fingers' centre this far behind the object's back face
   push_height: 0.02         # fingertips this far above the object's bottom
