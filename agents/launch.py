@@ -191,14 +191,15 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
             venv = FlatVecEnv(env, o3f_cfg, seed=seed, reward=flat_reward)
             runner = FlatRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, ranks=ranks)
         else:
-            venv = ExecutorVecEnv(env, o3f_cfg, seed=seed)
             # the scripted executor acts (train.executor=scripted), teaches (train.mode=distill), or
-            # labels PPO fine-tuning's states for its behaviour term (mode executor from a checkpoint)
+            # labels PPO fine-tuning's states for its behaviour term (mode executor from a checkpoint);
+            # only then do the executor observations carry its privileged group
             teaches = "distill" in [name for name, _ in resolve_stages(agent, mode)]
             guides = (mode == "executor" and max(check_behavior(agent["finetune"])["behavior_weight"]) > 0 and
                       _fine_tunes(train_cfg, setup["resume_ckpt"]))
-            scripted = (ScriptedExecutor(agent["scripted_executor"]).check(venv)
-                        if executor_kind == "scripted" or teaches or guides else None)
+            uses_teacher = executor_kind == "scripted" or teaches or guides
+            venv = ExecutorVecEnv(env, o3f_cfg, seed=seed, teacher_state=uses_teacher)
+            scripted = ScriptedExecutor(agent["scripted_executor"]).check(venv) if uses_teacher else None
             runner = O3FRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, scripted_executor=scripted,
                                ranks=ranks, seed=seed)
         resume_ckpt = setup["resume_ckpt"]
@@ -212,6 +213,10 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
                 role = {"executor": "PPO fine-tunes it, the critic warming up first" +
                         (", with the teacher's behaviour term" if scripted is not None else ""), "joint": "it learns on"}
                 print(f"[o3f] executor from {train_cfg['executor_checkpoint']} ({role.get(mode, 'frozen')})")
+        if resume_ckpt is None and train_cfg.get("planner_checkpoint"):
+            runner.load_planner(train_cfg["planner_checkpoint"])
+            if setup["main"]:
+                print(f"[o3f] planner starts from {train_cfg['planner_checkpoint']}")
         if setup["main"]:
             _write_config(cfg, setup, mode)
         summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)) and

@@ -432,17 +432,24 @@ class O3FRunner(PPORunner):
         """Only the executor of checkpoint `path`, e.g. one trained on another task: the executor is
         universal (paper V) as long as its observations and actions match; a planner belongs to its task.
         A run folder stands for its newest checkpoint."""
-        if Path(path).is_dir():
-            newest = newest_checkpoint(path)
-            if newest is None:
-                raise CheckpointError(f"train.executor_checkpoint={str(path)!r}: a folder without any model_<i>.pt")
-            path = newest
+        path = _checkpoint_file(path, "train.executor_checkpoint")
         state = load_checkpoint(path, self.device)
         check_signature(path, self.comparable(state["signature"]), self.signature,
                         ["num_actions", "option_dim", "executor_obs", "executor_model"])
         self.load_state_dict(state, Path(path), policies=("executor",))
         if self.mode == "executor":  # PPO fine-tunes it: the critic warms up first
             self.begin_fine_tuning()
+        return state
+
+    def load_planner(self, path: str | Path) -> dict:
+        """Only the planner of checkpoint `path` (a run folder: its newest), to train on from: e.g. a
+        trained planner over a new executor. A planner belongs to its task: the env id, its
+        observations and its model must match this run's."""
+        path = _checkpoint_file(path, "train.planner_checkpoint")
+        state = load_checkpoint(path, self.device)
+        check_signature(path, self.comparable(state["signature"]), self.signature,
+                        ["env_id", "option_dim", "planner_obs", "planner_model"])
+        self.load_state_dict(state, Path(path), policies=("planner",))
         return state
 
     def summary_fields(self, elapsed: float, steps: int) -> dict:
@@ -461,3 +468,13 @@ class O3FRunner(PPORunner):
                         teacher=_fmt(row.get("teacher_option_success")), share=_fmt(row.get("teacher_share")))
         return dict(stage=self.counters["stage"], task=_fmt(row.get("task_success")),
                     option=_fmt(row.get("option_success")))
+
+
+def _checkpoint_file(path: str | Path, key: str) -> Path:
+    """`path`, or for a run folder its newest model_<i>.pt (`key`: the setting that named it)."""
+    if not Path(path).is_dir():
+        return Path(path)
+    newest = newest_checkpoint(path)
+    if newest is None:
+        raise CheckpointError(f"{key}={str(path)!r}: a folder without any model_<i>.pt")
+    return newest

@@ -63,6 +63,9 @@ class ScriptedExecutor:
                              f"behaviour term) drives a Panda with pd_ee_delta_pos (4-D actions); {venv.env.env_id} has "
                              f"{robot!r} with {venv.num_actions}-D actions (fine-tune without it: "
                              "agent.finetune.behavior_weight=[0,0])")
+        if not venv.teacher_state:
+            raise ValueError("the scripted executor reads the executor observations' privileged \"teacher\" group: "
+                             "make its ExecutorVecEnv with teacher_state=True (it was made with False)")
         return self
 
     def __call__(self, obs: TensorDict) -> torch.Tensor:

@@ -2,6 +2,10 @@
 bookkeeping and rewards: ExecutorVecEnv.step) against the same task's plain ManiSkill step, and
 ManiSkill's PickCube-v1, in one run on one backend. JSON out (stdout and --out).
 
+The layer as a learned executor runs it (eval, planner training, PPO: no teacher group), and,
+as `layer_share_with_teacher`, with the scripted teacher's privileged group that distillation
+adds (states.TEACHER), each in its own process.
+
 The two are timed on the same env, in alternating rounds (median over rounds), so that machine
 noise hits both alike; each env runs in its own process (one GPU PhysX scene per process).
 
@@ -40,7 +44,8 @@ def _raw_round(env, steps: int) -> float:
     return time.perf_counter() - start
 
 
-def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, kwargs: dict, queue) -> None:
+def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, kwargs: dict, teacher: bool,
+             queue) -> None:
     import gymnasium as gym
     import mani_skill.envs  # noqa: F401  (PickCube-v1)
 
@@ -52,7 +57,7 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
         gpu = backend == "physx_cuda"
         if env_id.startswith("O3F"):
             env = make_vec_env(env_id, num_envs, backend="gpu" if gpu else "cpu", in_process=True, **kwargs)
-            venv = ExecutorVecEnv(env, seed=0)
+            venv = ExecutorVecEnv(env, seed=0, teacher_state=teacher)
             proposer = SampledOptions.for_env(venv)
             start_options(venv, proposer)
             maniskill = env._env.env  # under the SceneObservation wrapper: the plain ManiSkill env
@@ -90,10 +95,11 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
         queue.put(dict(env_id=env_id, error=f"{type(err).__name__}: {err}"))
 
 
-def measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, kwargs: dict) -> dict:
+def measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, kwargs: dict,
+            teacher: bool = False) -> dict:
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    proc = ctx.Process(target=_measure, args=(env_id, backend, num_envs, steps, rounds, kwargs, queue))
+    proc = ctx.Process(target=_measure, args=(env_id, backend, num_envs, steps, rounds, kwargs, teacher, queue))
     proc.start()
     row = queue.get()
     proc.join()
@@ -110,6 +116,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=100, help="steps per round")
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
+    p.add_argument("--no-teacher", action="store_true", help="skip the with-teacher-group runs")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/sim_throughput.json"))
     args = p.parse_args()
     num_envs = args.num_envs or (1 if args.backend == "physx_cpu" else 1024)
@@ -121,6 +128,9 @@ def main() -> None:
     for env_id in args.tasks:
         row = measure(env_id, args.backend, num_envs, args.steps, args.rounds, TASKS[env_id])
         row["o3f_over_pickcube"] = row["o3f_env_steps_per_s"] / ref["raw_env_steps_per_s"]
+        if not args.no_teacher:
+            row["layer_share_with_teacher"] = measure(env_id, args.backend, num_envs, args.steps, args.rounds,
+                                                      TASKS[env_id], teacher=True)["layer_share_of_step"]
         row["layer_target_met"] = row["layer_share_of_step"] <= LAYER_TARGET
         tasks[env_id] = row
     result = dict(

@@ -292,7 +292,8 @@ def make_venv(run: Run, env, seed: int):
         return PrimitiveVecEnv(env, run.o3f, run.agent["primitives"], seed=seed)
     if run.agent["mode"] == "flat":
         return FlatVecEnv(env, run.o3f, seed=seed, reward=run.agent.get("flat_reward", "planner"))
-    return ExecutorVecEnv(env, run.o3f, seed=seed, deploy=True)
+    # the teacher's privileged group only for the scripted executor, the one reader
+    return ExecutorVecEnv(env, run.o3f, seed=seed, deploy=True, teacher_state=run.executor == "scripted")
 
 
 def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:

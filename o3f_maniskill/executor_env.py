@@ -42,9 +42,12 @@ class _OptionState:
 
 
 class ExecutorVecEnv(VecEnv):
-    """See the module docstring. `deploy=True`: the deployment tolerances (eval.py)."""
+    """See the module docstring. `deploy=True`: the deployment tolerances (eval.py). `teacher_state`:
+    the executor observations carry the privileged "teacher" group (states.TEACHER) that the scripted
+    executor reads; False where nothing reads it (a learned executor alone), which saves its cost."""
 
-    def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, deploy: bool = False):
+    def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, deploy: bool = False,
+                 teacher_state: bool = True):
         self.env = env
         # presets: 2 cm voxels on CPU workers (affordable there), the paper's 1 cm on the GPU
         self.cfg = o3f_cfg or load_o3f_config("cpu" if env.backend == "cpu" else "default")
@@ -63,6 +66,9 @@ class ExecutorVecEnv(VecEnv):
                                                     device=self.device,
                                                     free_goals=FreeGoals.from_config(opt.get("free_goals")))
         self.states = StateBuilder.from_config(self.cfg, task, env.joint_limits, env.link_names, self.device)
+        if not isinstance(teacher_state, bool):
+            raise ValueError(f"ExecutorVecEnv: teacher_state={teacher_state!r}; allowed: True, False")
+        self.states.teacher_state = self.teacher_state = teacher_state
         self.reward_cfg = self.cfg["rewards"]
         # r_task (paper IV-C) is the task's progress at the option's end (grasping: the target is
         # grasped) or, for tasks that say `task_reward: change`, its change over the option (collecting)

@@ -6,8 +6,9 @@ run's O3F config) draws the options on held-out scenes (seeded like the test set
 seed), and the executor acts deterministically; each env's first ceil(N / envs) options count (so
 N rounded up to a multiple of the env count: counting the first N to end anywhere would favour
 the quick ones). Reported,
-overall and per sampler mode and per goal kind (table spot, stack top, in the air, the task's own
-lift): option success (beta reached), failures by reason (another object displaced, an object
+overall, per sampler mode, per goal kind (table spot, stack top, in the air, the task's own
+lift) and per grasp kind (`push`: a neighbour stood in a finger's column when the option began, so
+a top-down grasp could not take the object as it stood, states.push_direction; `direct`: the rest): option success (beta reached), failures by reason (another object displaced, an object
 dropped off the table, the robot hitting the table), time-outs (T_max steps), options cut short by
 their episode ending for another reason (the task completing mid-option), and steps per option.
 `checkpoint=scripted` evaluates the scripted teacher (agents/scripted.py) on the same options.
@@ -53,6 +54,14 @@ def goal_kinds(teacher: torch.Tensor, support_gap: float) -> list[str]:
             for li, a, st in zip(lift.tolist(), air.tolist(), stack.tolist())]
 
 
+def grasp_kinds(teacher: torch.Tensor) -> list[str]:
+    """Per env, `push` where the teacher group's push_dir is set (a top-down grasp cannot take the
+    option's object as it stands), else `direct`."""
+    names = [n for n, _ in TEACHER]
+    push = teacher[:, sum(k for _, k in TEACHER[:names.index("push_dir")])]
+    return ["push" if p != 0 else "direct" for p in push.tolist()]
+
+
 def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=None) -> list[dict]:
     """Step `venv` with `act(obs) -> actions` on `proposer`'s options until every env has ended
     `per_env` options; one record per option (env, sampler mode, goal kind, result, steps), each
@@ -62,7 +71,7 @@ def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=
 
     def labels(obs):
         modes = [SAMPLER_MODES[int(m)] for m in proposer.sampler.episode_mode]
-        return list(zip(modes, goal_kinds(obs["teacher"], support_gap)))
+        return list(zip(modes, goal_kinds(obs["teacher"], support_gap), grasp_kinds(obs["teacher"])))
 
     records: list[dict] = []
     counted = [0] * venv.num_envs
@@ -75,8 +84,8 @@ def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=
             for e, kind in enumerate(outcome_kinds(outcome)):
                 if kind is not None and counted[e] < per_env:
                     counted[e] += 1
-                    records.append(dict(env=e, mode=current[e][0], goal=current[e][1], result=kind,
-                                        steps=int(outcome.option_length[e])))
+                    records.append(dict(env=e, mode=current[e][0], goal=current[e][1], grasp=current[e][2],
+                                        result=kind, steps=int(outcome.option_length[e])))
                     if progress is not None:
                         progress.update(1)
             if over.any():
@@ -95,10 +104,10 @@ def summarize_options(records: list[dict]) -> dict:
         out.update(options=n, mean_steps=sum(r["steps"] for r in rows) / n if n else None)
         return out
 
-    groups = {"mode": defaultdict(list), "goal": defaultdict(list)}
+    groups = {"mode": defaultdict(list), "goal": defaultdict(list), "grasp": defaultdict(list)}
     for r in records:
-        groups["mode"][r["mode"]].append(r)
-        groups["goal"][r["goal"]].append(r)
+        for key, rows in groups.items():
+            rows[r[key]].append(r)
     return dict(overall=rates(records), **{f"by_{k}": {name: rates(rows) for name, rows in sorted(v.items())}
                                              for k, v in groups.items()})
 
@@ -112,7 +121,7 @@ def markdown_options(summary: dict, title: str) -> str:
         return f"| {name} | {r['options']} | " + " | ".join(cells) + f" | {r['mean_steps']:.1f} |"
 
     lines.append(row("**all**", summary["overall"]))
-    for key in ("by_mode", "by_goal"):
+    for key in ("by_mode", "by_goal", "by_grasp"):
         for name, r in summary[key].items():
             lines.append(row(f"{key[3:]}: {name}", r))
     return "\n".join(lines)

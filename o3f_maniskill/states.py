@@ -7,8 +7,8 @@ From one O3F observation dict (`ClutterTableEnv.o3f_observation`, batched tensor
 - option info: the option object's centre, its goal, and the gripper-object distance;
 - gripper (executor only, `states.gripper_state`): the gripper's position and the option object's
   offset from it, as the authors' executor state had (their 25-D executor state holds both);
-- teacher (executor only, in no model's obs_groups): the privileged state a scripted teacher reads
-  (`TEACHER`), so a teacher acts on the same observations as the student.
+- teacher (executor only, in no model's obs_groups, only with `teacher_state`): the privileged state
+  a scripted teacher reads (`TEACHER`), so a teacher acts on the same observations as the student.
 
 Observations are rsl-rl TensorDicts of named groups; the OET group stays uint8 and 5-D
 (B, 1, X, Y, Z): the model turns it into floats.
@@ -46,6 +46,8 @@ class StateBuilder:
     velocity_scale: float = 0.5
     gripper_state: bool = True
     finger_clearance: tuple | None = None  # sampler.finger_clearance: the fingers' reach beside an object [x, y] (m)
+    teacher_state: bool = True  # the executor obs' privileged "teacher" group (off where no teacher reads it: it was
+    # ~40 % of the O3F layer's cost of a one-env step, benchmarks/sim_throughput.py)
 
     def __post_init__(self):
         # the robot links' codes never change: made once, not every step
@@ -112,7 +114,8 @@ class StateBuilder:
         centre = gather_slot(obs["object_centers"], option.object_index)
         if self.gripper_state:
             groups["gripper"] = torch.cat([obs["tcp_pos"], centre - obs["tcp_pos"]], dim=1)
-        groups["teacher"] = self.teacher(obs, option, centre, self.finger_clearance)
+        if self.teacher_state:
+            groups["teacher"] = self.teacher(obs, option, centre, self.finger_clearance)
         return TensorDict(groups, batch_size=[b])
 
     @staticmethod

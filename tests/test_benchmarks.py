@@ -26,6 +26,7 @@ def test_sim_throughput_writes_the_layers_share_for_every_task(tmp_path):
     for row in r["tasks"].values():
         assert row["raw_env_steps_per_s"] > 0 and row["o3f_env_steps_per_s"] > 0
         assert row["layer_share_of_step"] < 1 and row["layer_target_met"] == (row["layer_share_of_step"] <= 0.10)
+        assert row["layer_share_with_teacher"] < 1  # distillation's layer, the teacher group added
     assert r["targets"]["o3f_layer_at_most_10pct_of_a_step"] == all(row["layer_target_met"] for row in r["tasks"].values())
 
 

@@ -45,6 +45,14 @@ def test_vpg_trains_in_one_process():
     assert resolve_mode(train("flat", distributed=True), FLAT) == "flat"
 
 
+def test_a_planner_checkpoint_only_where_a_planner_trains():
+    for mode in ("planner", "joint", "sequential"):
+        resolve_mode(train(mode, executor_checkpoint="x/model_1.pt", planner_checkpoint="y"), O3F)
+    for mode in ("executor", "distill"):
+        with pytest.raises(ValueError, match=f"train.planner_checkpoint .* not '{mode}'"):
+            resolve_mode(train(mode, planner_checkpoint="y"), O3F)
+
+
 def test_distill_learns_from_the_teacher_alone():
     for given in (dict(executor="scripted"), dict(executor_checkpoint="runs/x")):
         with pytest.raises(ValueError, match="train.mode=distill trains the executor from the scripted teacher"):

@@ -124,7 +124,7 @@ def test_fine_tuning_a_loaded_executor_adds_the_teachers_decaying_behaviour_term
     for i in range(4):
         rows.append(runner.iteration(total))
         snapshots.append(params(runner.executor))
-        stored.append(runner.executor.storage.observations.flatten(0, 1)["teacher"].clone())
+        stored.append(runner.executor.storage.observations.flatten(0, 1).clone())
         runner.save(tmp_path / f"it{i}.pt")
         assert (tmp_path / "dagger_dataset.pt").exists() == (i < 2)  # kept while the term is on
     # it 1: the critic's warm-up, the actor held, its states labelled but earning no steps (else they
@@ -134,8 +134,10 @@ def test_fine_tuning_a_loaded_executor_adds_the_teachers_decaying_behaviour_term
     assert [r.get("behavior_weight") for r in rows] == [1.0, 0.5, None, None]
     assert [("executor_behavior" in r) for r in rows] == [False, True, False, False]
     alg = runner.distill.alg
-    assert alg.size == 2 * per_rollout and torch.equal(alg.observations[:per_rollout]["teacher"], stored[0])
-    assert torch.equal(alg.labels[per_rollout:2 * per_rollout], teacher(alg.observations[per_rollout:2 * per_rollout]))
+    # the dataset keeps the states without the teacher's group (no model reads it), labelled by the teacher
+    assert alg.size == 2 * per_rollout and "teacher" not in alg.observations.keys()
+    assert torch.equal(alg.observations[:per_rollout]["oet"], stored[0]["oet"])
+    assert torch.equal(alg.labels[per_rollout:2 * per_rollout], teacher(stored[1]))
     assert runner.executor.actor.latent_dropout.p == 0.0  # PPO's ratios: no dropout in fine-tuning
 
 
@@ -425,3 +427,21 @@ def test_training_survives_a_dead_sim_worker_and_logs_the_restart(tmp_path, capf
         assert os.path.isfile(err.value.saved_checkpoint)  # the weights of the interval are kept
     finally:
         env.close()
+
+
+def test_load_planner_takes_only_the_planner_and_refuses_another_model(env, tmp_path):
+    trained = make_runner(env, "planner", tmp_path / "a")
+    saved = trained.save(tmp_path / "a" / "model_0.pt")
+    torch.manual_seed(123)  # another init: equal weights below come from the file
+    fresh = make_runner(env, "planner", tmp_path / "b")
+    executor_before = params(fresh.executor)
+    assert not torch.equal(params(fresh.planner), params(trained.planner))
+    fresh.load_planner(tmp_path / "a")  # a run folder stands for its newest checkpoint
+    assert torch.equal(params(fresh.planner), params(trained.planner))
+    assert torch.equal(params(fresh.executor), executor_before)  # the executor is not the file's
+    other = make_runner(env, "planner", tmp_path / "c", channels=(2, 2, 4))
+    with pytest.raises(CheckpointError, match="planner_model"):
+        other.load_planner(saved)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CheckpointError, match="a folder without any model_"):
+        other.load_planner(tmp_path / "empty")

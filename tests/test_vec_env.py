@@ -117,6 +117,30 @@ def test_executor_vec_env_follows_rsl_rl_and_ends_options(two_workers):
     assert ended.all() and (ex.episode_length_buf <= 1).all()  # fresh options started
 
 
+def test_teacher_group_only_when_asked_for_and_the_scripted_executor_refuses_without_it(two_workers):
+    from o3f_maniskill.agents.scripted import ScriptedExecutor
+    from o3f_maniskill.config import load_agent_config
+
+    with_teacher, without = (ExecutorVecEnv(two_workers, seed=2, teacher_state=t) for t in (True, False))
+    obs, stepped = {}, {}
+    for name, ex in (("with", with_teacher), ("without", without)):
+        ex.reset()
+        obs[name] = start_options(ex, SampledOptions.for_env(ex, seed=2))
+        stepped[name] = ex.step(torch.zeros(2, 4))[0]
+    for o in (obs, stepped):
+        assert "teacher" in o["with"].keys() and "teacher" not in o["without"].keys()
+    # everything else the same on the same seeded scenes and options (compared before any physics
+    # step: PhysX on a reused scene need not repeat a step to the last bit)
+    for key in obs["without"].keys():
+        assert torch.equal(obs["with"][key], obs["without"][key]), key
+    scripted = ScriptedExecutor(load_agent_config("o3f")["scripted_executor"])
+    assert scripted.check(with_teacher) is scripted
+    with pytest.raises(ValueError, match="teacher_state=True"):
+        scripted.check(without)
+    with pytest.raises(ValueError, match="teacher_state='yes'"):
+        ExecutorVecEnv(two_workers, seed=2, teacher_state="yes")
+
+
 def test_bad_actions_raise_clear_errors(two_workers):
     ex = ExecutorVecEnv(two_workers, seed=1)
     start_options(ex, SampledOptions.for_env(ex, seed=1))

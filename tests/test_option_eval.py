@@ -1,0 +1,43 @@
+"""option_eval's per-option labels and its summary, on hand-made teacher groups and records."""
+
+import torch
+
+from o3f_maniskill.option_eval import goal_kinds, grasp_kinds, summarize_options
+from o3f_maniskill.states import TEACHER
+
+
+def teacher_rows(*rows: dict) -> torch.Tensor:
+    """(B, 15) teacher groups: each row's named fields set, the rest 0."""
+    out = torch.zeros(len(rows), sum(k for _, k in TEACHER))
+    start = {}
+    at = 0
+    for name, k in TEACHER:
+        start[name] = (at, k)
+        at += k
+    for i, row in enumerate(rows):
+        for name, value in row.items():
+            a, k = start[name]
+            out[i, a:a + k] = torch.as_tensor(value, dtype=torch.float32)
+    return out
+
+
+def test_grasp_kinds_read_the_push_direction_field():
+    t = teacher_rows(dict(push_dir=1.0), dict(push_dir=-1.0), dict(push_dir=0.0, is_task=1.0, goal_support=0.3))
+    assert grasp_kinds(t) == ["push", "push", "direct"]
+
+
+def test_goal_kinds_by_hand():
+    # half height 0.02; a goal at z 0.02 on the table, at 0.06 on a 0.04 top, at 0.2 over the table, a lift
+    t = teacher_rows(dict(half_height=0.02, goal=[0, 0, 0.02]), dict(half_height=0.02, goal=[0, 0, 0.06], goal_support=0.04),
+                     dict(half_height=0.02, goal=[0, 0, 0.2]), dict(is_task=1.0, goal=[0, 0, 0.2]))
+    assert goal_kinds(t, support_gap=0.01) == ["table", "stack", "air", "lift"]
+
+
+def test_summary_counts_every_option_once_per_grouping():
+    records = [dict(mode="stack", goal="stack", grasp="push", result="reached", steps=40),
+               dict(mode="stack", goal="table", grasp="direct", result="timeout", steps=100),
+               dict(mode="random", goal="table", grasp="push", result="displaced", steps=20)]
+    s = summarize_options(records)
+    assert s["overall"]["options"] == 3 and abs(s["overall"]["reached_rate"] - 1 / 3) < 1e-12
+    assert s["by_grasp"]["push"]["options"] == 2 and s["by_grasp"]["push"]["reached_rate"] == 0.5
+    assert s["by_grasp"]["direct"]["timeout_rate"] == 1.0 and s["by_mode"]["stack"]["mean_steps"] == 70
