@@ -53,9 +53,12 @@ def resolve_mode(train_cfg: dict, agent: dict) -> str:
     if mode == "distill" and given:
         raise ValueError("train.mode=distill trains the executor from the scripted teacher: drop "
                          "train.executor_checkpoint and train.executor=scripted")
-    if train_cfg.get("planner_checkpoint") and mode not in ("planner", "joint", "sequential"):
-        raise ValueError(f"train.planner_checkpoint starts a planner from a trained one: mode planner, joint or "
-                         f"sequential (its planner stage), not {mode!r}")
+    if train_cfg.get("planner_checkpoint"):
+        trains_planner = {"planner", "joint"} & {n for n, _ in resolve_stages(agent, mode)}
+        if mode not in ("planner", "joint", "sequential") or not trains_planner:
+            raise ValueError(f"train.planner_checkpoint starts a planner from a trained one: mode planner, joint or "
+                             f"sequential with a planner or joint stage, not {mode!r}"
+                             + (f" with stages {agent.get('stages')}" if mode == "sequential" else ""))
     if executor == "scripted" and mode not in ("planner", "sequential"):
         raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {mode!r}")
     if train_cfg.get("distributed") and kind == "vpg":

@@ -403,11 +403,11 @@ class O3FRunner(PPORunner):
             state["distill"] = dict(optimizer_state_dict=self.distill.alg.optimizer.state_dict())
         return state
 
-    def load_state_dict(self, state: dict, path: Path, policies=("executor", "planner")) -> None:
+    def load_state_dict(self, state: dict, path: Path, policies=("executor", "planner"), optimizer: bool = True) -> None:
         for name in policies:
             saved = state[name]
             # a shipped policy (scripts/export_pretrained.py) has no optimiser state: a fresh one then
-            what = dict(actor=True, critic=True, optimizer="optimizer_state_dict" in saved, iteration=False)
+            what = dict(actor=True, critic=True, optimizer=optimizer and "optimizer_state_dict" in saved, iteration=False)
             (self.executor if name == "executor" else self.planner).load(saved, what, strict=True)
         if self.distill is not None and "distill" in state and "executor" in policies:
             self.distill.alg.optimizer.load_state_dict(state["distill"]["optimizer_state_dict"])
@@ -442,14 +442,19 @@ class O3FRunner(PPORunner):
         return state
 
     def load_planner(self, path: str | Path) -> dict:
-        """Only the planner of checkpoint `path` (a run folder: its newest), to train on from: e.g. a
-        trained planner over a new executor. A planner belongs to its task: the env id, its
-        observations and its model must match this run's."""
+        """Only the planner's networks of checkpoint `path` (a run folder: its newest), to train on
+        from: e.g. a trained planner over a new executor. A planner belongs to its task: the env id,
+        its observations and its model must match this run's, and it must have trained. Its
+        optimiser starts afresh at this run's learning rate (the file's moments and adapted rate
+        belong to another run, over another executor)."""
         path = _checkpoint_file(path, "train.planner_checkpoint")
         state = load_checkpoint(path, self.device)
         check_signature(path, self.comparable(state["signature"]), self.signature,
                         ["env_id", "option_dim", "planner_obs", "planner_model"])
-        self.load_state_dict(state, Path(path), policies=("planner",))
+        if not state.get("counters", {}).get("planner_updates"):
+            raise CheckpointError(f"train.planner_checkpoint={str(path)!r}: its planner never trained (no planner "
+                                  "updates: an executor's run?)")
+        self.load_state_dict(state, Path(path), policies=("planner",), optimizer=False)
         return state
 
     def summary_fields(self, elapsed: float, steps: int) -> dict:

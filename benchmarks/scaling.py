@@ -95,7 +95,7 @@ def _measure(num_envs: int, backend: str, seconds: float, agent: str, queue) -> 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
         env = make_vec_env("O3FGrasp-v0", num_envs, backend=backend, level="hard")
-        venv = ExecutorVecEnv(env, seed=0)
+        venv = ExecutorVecEnv(env, seed=0, teacher_state=False)  # as a learned executor trains (PPO)
         proposer = SampledOptions.for_env(venv)
         start_options(venv, proposer)
 

@@ -2,9 +2,10 @@
 bookkeeping and rewards: ExecutorVecEnv.step) against the same task's plain ManiSkill step, and
 ManiSkill's PickCube-v1, in one run on one backend. JSON out (stdout and --out).
 
-The layer as a learned executor runs it (eval, planner training, PPO: no teacher group), and,
-as `layer_share_with_teacher`, with the scripted teacher's privileged group that distillation
-adds (states.TEACHER), each in its own process.
+The layer as a learned executor runs it (no teacher group: eval, training over a learned
+executor, PPO without the behaviour term), and, as `layer_share_with_teacher`, with the scripted
+teacher's privileged group (states.TEACHER) that distillation and the scripted executor add: its
+own rounds, alternating with the others in the same process (--no-teacher skips them).
 
 The two are timed on the same env, in alternating rounds (median over rounds), so that machine
 noise hits both alike; each env runs in its own process (one GPU PhysX scene per process).
@@ -46,6 +47,7 @@ def _raw_round(env, steps: int) -> float:
 
 def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, kwargs: dict, teacher: bool,
              queue) -> None:
+    """`teacher`: also time rounds with the teacher group on."""
     import gymnasium as gym
     import mani_skill.envs  # noqa: F401  (PickCube-v1)
 
@@ -57,7 +59,7 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
         gpu = backend == "physx_cuda"
         if env_id.startswith("O3F"):
             env = make_vec_env(env_id, num_envs, backend="gpu" if gpu else "cpu", in_process=True, **kwargs)
-            venv = ExecutorVecEnv(env, seed=0, teacher_state=teacher)
+            venv = ExecutorVecEnv(env, seed=0, teacher_state=False)
             proposer = SampledOptions.for_env(venv)
             start_options(venv, proposer)
             maniskill = env._env.env  # under the SceneObservation wrapper: the plain ManiSkill env
@@ -70,7 +72,8 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
         high = torch.as_tensor(maniskill.unwrapped.single_action_space.high)
         device = maniskill.unwrapped.device
 
-        def o3f_round() -> float:
+        def o3f_round(with_teacher: bool = False) -> float:
+            venv.set_teacher_state(with_teacher)
             start = time.perf_counter()
             for _ in range(steps):
                 _, _, over, extras = venv.step((low + torch.rand(num_envs, len(low)) * (high - low)).to(device))
@@ -80,15 +83,23 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
         _raw_round(maniskill, 5)  # warm-up
         if venv is not None:
             o3f_round()
-        raw, o3f = [], []
+            if teacher:
+                o3f_round(with_teacher=True)
+        raw, o3f, o3f_teacher = [], [], []
         for _ in range(rounds):
             raw.append(_raw_round(maniskill, steps))
             if venv is not None:
                 o3f.append(o3f_round())
+                if teacher:
+                    o3f_teacher.append(o3f_round(with_teacher=True))
         row = dict(env_id=env_id, kwargs=kwargs, raw_env_steps_per_s=steps * num_envs / statistics.median(raw))
         if o3f:
             t_raw, t_o3f = statistics.median(raw), statistics.median(o3f)
             row.update(o3f_env_steps_per_s=steps * num_envs / t_o3f, layer_share_of_step=(t_o3f - t_raw) / t_o3f)
+        if o3f_teacher:
+            t_teacher = statistics.median(o3f_teacher)
+            row.update(o3f_env_steps_per_s_with_teacher=steps * num_envs / t_teacher,
+                       layer_share_with_teacher=(t_teacher - t_raw) / t_teacher)
         maniskill.close()
         queue.put(row)
     except Exception as err:  # reported by the parent, which names the env
@@ -116,7 +127,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=100, help="steps per round")
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
-    p.add_argument("--no-teacher", action="store_true", help="skip the with-teacher-group runs")
+    p.add_argument("--no-teacher", action="store_true", help="skip the rounds with the teacher group")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/sim_throughput.json"))
     args = p.parse_args()
     num_envs = args.num_envs or (1 if args.backend == "physx_cpu" else 1024)
@@ -126,11 +137,8 @@ def main() -> None:
     ref = measure("PickCube-v1", args.backend, num_envs, args.steps, args.rounds, {})
     tasks = {}
     for env_id in args.tasks:
-        row = measure(env_id, args.backend, num_envs, args.steps, args.rounds, TASKS[env_id])
+        row = measure(env_id, args.backend, num_envs, args.steps, args.rounds, TASKS[env_id], not args.no_teacher)
         row["o3f_over_pickcube"] = row["o3f_env_steps_per_s"] / ref["raw_env_steps_per_s"]
-        if not args.no_teacher:
-            row["layer_share_with_teacher"] = measure(env_id, args.backend, num_envs, args.steps, args.rounds,
-                                                      TASKS[env_id], teacher=True)["layer_share_of_step"]
         row["layer_target_met"] = row["layer_share_of_step"] <= LAYER_TARGET
         tasks[env_id] = row
     result = dict(

@@ -66,9 +66,6 @@ class ExecutorVecEnv(VecEnv):
                                                     device=self.device,
                                                     free_goals=FreeGoals.from_config(opt.get("free_goals")))
         self.states = StateBuilder.from_config(self.cfg, task, env.joint_limits, env.link_names, self.device)
-        if not isinstance(teacher_state, bool):
-            raise ValueError(f"ExecutorVecEnv: teacher_state={teacher_state!r}; allowed: True, False")
-        self.states.teacher_state = self.teacher_state = teacher_state
         self.reward_cfg = self.cfg["rewards"]
         # r_task (paper IV-C) is the task's progress at the option's end (grasping: the target is
         # grasped) or, for tasks that say `task_reward: change`, its change over the option (collecting)
@@ -80,6 +77,7 @@ class ExecutorVecEnv(VecEnv):
         self._state: _OptionState | None = None
         self._obs: TensorDict | None = None
         self._pending = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        self.set_teacher_state(teacher_state)
 
     # ------------------------------------------------------------------ what callers read
     def scene(self) -> dict:
@@ -89,6 +87,15 @@ class ExecutorVecEnv(VecEnv):
     def planner_observations(self) -> TensorDict:
         """The planner's observations of the current scene (OET with the task's marks, joints, task)."""
         return self.states.planner_obs(self._scene)
+
+    def set_teacher_state(self, on: bool) -> None:
+        """From now on the executor observations carry the teacher group (True) or not; the current
+        ones are rebuilt to match (every env's group set stays the same)."""
+        if not isinstance(on, bool):
+            raise ValueError(f"ExecutorVecEnv: teacher_state={on!r}; allowed: True, False")
+        self.teacher_state = self.states.teacher_state = on
+        if self._state is not None:
+            self._obs = self.states.executor_obs(self._scene, self._state.option)
 
     def current_options(self) -> Option | None:
         """Every env's current option (None before the first `restart`)."""

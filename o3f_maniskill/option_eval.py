@@ -7,8 +7,10 @@ seed), and the executor acts deterministically; each env's first ceil(N / envs) 
 N rounded up to a multiple of the env count: counting the first N to end anywhere would favour
 the quick ones). Reported,
 overall, per sampler mode, per goal kind (table spot, stack top, in the air, the task's own
-lift) and per grasp kind (`push`: a neighbour stood in a finger's column when the option began, so
-a top-down grasp could not take the object as it stood, states.push_direction; `direct`: the rest): option success (beta reached), failures by reason (another object displaced, an object
+lift) and per grasp kind (`push`: when the option began, a neighbour stood in a finger's column, so
+a top-down grasp could not take the object as it stood, and a side to push it from was free: the
+teacher's push_dir, states.push_direction; `direct`: the rest, including blocked objects with no free
+side and the task's own lift): option success (beta reached), failures by reason (another object displaced, an object
 dropped off the table, the robot hitting the table), time-outs (T_max steps), options cut short by
 their episode ending for another reason (the task completing mid-option), and steps per option.
 `checkpoint=scripted` evaluates the scripted teacher (agents/scripted.py) on the same options.
@@ -56,7 +58,7 @@ def goal_kinds(teacher: torch.Tensor, support_gap: float) -> list[str]:
 
 def grasp_kinds(teacher: torch.Tensor) -> list[str]:
     """Per env, `push` where the teacher group's push_dir is set (a top-down grasp cannot take the
-    option's object as it stands), else `direct`."""
+    option's object as it stands, and a side to push it from is free), else `direct`."""
     names = [n for n, _ in TEACHER]
     push = teacher[:, sum(k for _, k in TEACHER[:names.index("push_dir")])]
     return ["push" if p != 0 else "direct" for p in push.tolist()]
@@ -64,8 +66,8 @@ def grasp_kinds(teacher: torch.Tensor) -> list[str]:
 
 def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=None) -> list[dict]:
     """Step `venv` with `act(obs) -> actions` on `proposer`'s options until every env has ended
-    `per_env` options; one record per option (env, sampler mode, goal kind, result, steps), each
-    env's first `per_env`."""
+    `per_env` options; one record per option (env, sampler mode, goal kind, grasp kind, result,
+    steps), each env's first `per_env`."""
     from o3f_maniskill.agents.proposers import give_options, start_options
     from o3f_maniskill.sampling import SAMPLER_MODES
 
@@ -96,7 +98,7 @@ def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=
 
 
 def summarize_options(records: list[dict]) -> dict:
-    """Rates of each result overall, per sampler mode and per goal kind."""
+    """Rates of each result overall, per sampler mode, per goal kind and per grasp kind."""
     def rates(rows):
         n = len(rows)
         counts = Counter(r["result"] for r in rows)

@@ -46,8 +46,8 @@ class StateBuilder:
     velocity_scale: float = 0.5
     gripper_state: bool = True
     finger_clearance: tuple | None = None  # sampler.finger_clearance: the fingers' reach beside an object [x, y] (m)
-    teacher_state: bool = True  # the executor obs' privileged "teacher" group (off where no teacher reads it: it was
-    # ~40 % of the O3F layer's cost of a one-env step, benchmarks/sim_throughput.py)
+    teacher_state: bool = True  # the executor obs' privileged "teacher" group (off where no teacher reads it: its
+    # cost every step is sim_throughput.py's layer_share_with_teacher against layer_share_of_step)
 
     def __post_init__(self):
         # the robot links' codes never change: made once, not every step

@@ -116,8 +116,8 @@ export PYTHONPATH=$SITE
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/nvidia_smi.csv" 2>&1 || true
 
 step tests 90 "$PY" -m pytest -q -m gpu tests/test_gpu.py --junitxml "$OUT/gpu_tests.xml"
-step sim_1024 40 "$PY" benchmarks/sim_throughput.py --backend physx_cuda --num-envs 1024 --steps 30 --rounds 3 --out "$OUT/sim_1024.json"
-step sim_4096 40 "$PY" benchmarks/sim_throughput.py --backend physx_cuda --num-envs 4096 --steps 20 --rounds 3 --tasks O3FGrasp-v0 --out "$OUT/sim_4096.json"
+step sim_1024 40 "$PY" benchmarks/sim_throughput.py --backend physx_cuda --num-envs 1024 --steps 30 --rounds 3 --no-teacher --out "$OUT/sim_1024.json"
+step sim_4096 40 "$PY" benchmarks/sim_throughput.py --backend physx_cuda --num-envs 4096 --steps 20 --rounds 3 --tasks O3FGrasp-v0 --no-teacher --out "$OUT/sim_4096.json"
 step oet 25 "$PY" benchmarks/oet_throughput.py --device cuda --batches 64 1024 4096 --out "$OUT/oet.json"
 step train_bench 75 "$PY" benchmarks/train_throughput.py --num-envs 1024 --seconds 20 --agents o3f ppo --out "$OUT/train_throughput.json"
 step scaling 50 "$PY" benchmarks/scaling.py --num-envs 64 1024 4096 --seconds 5 --out "$OUT/scaling.json"

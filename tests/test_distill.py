@@ -107,6 +107,12 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
                  f"train.executor_checkpoint={shipped}")
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
+    # and that planner trained on over it (train.planner_checkpoint), its networks the file's
+    proc = train("train.mode=planner", "train.total_steps=8", f"run_dir={tmp_path / 'planner_on'}",
+                 f"train.executor_checkpoint={shipped}", f"train.planner_checkpoint={tmp_path / 'over_shipped'}")
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert f"planner starts from {tmp_path / 'over_shipped'}" in out
     res = _eval(f"checkpoint={shipped}", "eval.options=3", f"eval.out_dir={tmp_path / 'student'}")
     assert res.returncode == 0, res.stderr[-3000:]
     _check_options(tmp_path / "student" / "options.json", 3)

@@ -51,6 +51,9 @@ def test_a_planner_checkpoint_only_where_a_planner_trains():
     for mode in ("executor", "distill"):
         with pytest.raises(ValueError, match=f"train.planner_checkpoint .* not '{mode}'"):
             resolve_mode(train(mode, planner_checkpoint="y"), O3F)
+    no_planner = dict(O3F, stages=[["distill", 0.5], ["executor", 0.5]])
+    with pytest.raises(ValueError, match="not 'sequential' with stages"):
+        resolve_mode(train("sequential", planner_checkpoint="y"), no_planner)
 
 
 def test_distill_learns_from_the_teacher_alone():

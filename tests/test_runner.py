@@ -429,16 +429,26 @@ def test_training_survives_a_dead_sim_worker_and_logs_the_restart(tmp_path, capf
         env.close()
 
 
-def test_load_planner_takes_only_the_planner_and_refuses_another_model(env, tmp_path):
+def test_load_planner_takes_only_the_trained_planners_networks_and_refuses_others(env, tmp_path):
     trained = make_runner(env, "planner", tmp_path / "a")
-    saved = trained.save(tmp_path / "a" / "model_0.pt")
+    untrained = trained.save(tmp_path / "a" / "model_0.pt")
+    with pytest.raises(CheckpointError, match="its planner never trained"):
+        make_runner(env, "planner", tmp_path / "u").load_planner(untrained)
+    for _ in range(6):  # until the planner has updated (2 decisions an update)
+        trained.iteration(10 ** 6)
+        if trained.counters["planner_updates"]:
+            break
+    assert trained.counters["planner_updates"] > 0 and len(trained.planner.optimizer.state) > 0
+    saved = trained.save(tmp_path / "a" / "model_9.pt")
     torch.manual_seed(123)  # another init: equal weights below come from the file
     fresh = make_runner(env, "planner", tmp_path / "b")
-    executor_before = params(fresh.executor)
+    executor_before, lr = params(fresh.executor), fresh.planner.learning_rate
     assert not torch.equal(params(fresh.planner), params(trained.planner))
     fresh.load_planner(tmp_path / "a")  # a run folder stands for its newest checkpoint
     assert torch.equal(params(fresh.planner), params(trained.planner))
     assert torch.equal(params(fresh.executor), executor_before)  # the executor is not the file's
+    # the optimiser afresh, at this run's rate: the file's moments belong to another run
+    assert len(fresh.planner.optimizer.state) == 0 and fresh.planner.learning_rate == lr
     other = make_runner(env, "planner", tmp_path / "c", channels=(2, 2, 4))
     with pytest.raises(CheckpointError, match="planner_model"):
         other.load_planner(saved)
