@@ -34,7 +34,7 @@ import torch
 
 from tensordict import TensorDict
 
-from o3f_maniskill.states import TEACHER
+from o3f_maniskill.states import teacher_fields
 
 OPEN, CLOSE = 1.0, -1.0  # pd_ee_delta_pos gripper command
 
@@ -70,7 +70,7 @@ class ScriptedExecutor:
 
     def __call__(self, obs: TensorDict) -> torch.Tensor:
         c = self.cfg
-        s = dict(zip([name for name, _ in TEACHER], obs["teacher"].split([n for _, n in TEACHER], dim=1)))
+        s = teacher_fields(obs["teacher"])
         tcp, obj, goal = s["tcp"], s["object"], s["goal"]
         half, width = s["half_height"][:, 0], s["finger_width"][:, 0]  # Panda fingers: ~0.08 m open
         is_task, clear_top, support = s["is_task"][:, 0].bool(), s["clear_top"][:, 0], s["goal_support"][:, 0]

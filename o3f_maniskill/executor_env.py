@@ -93,9 +93,14 @@ class ExecutorVecEnv(VecEnv):
         ones are rebuilt to match (every env's group set stays the same)."""
         if not isinstance(on, bool):
             raise ValueError(f"ExecutorVecEnv: teacher_state={on!r}; allowed: True, False")
-        self.teacher_state = self.states.teacher_state = on
+        self.states.teacher_state = on
         if self._state is not None:
             self._obs = self.states.executor_obs(self._scene, self._state.option)
+
+    @property
+    def teacher_state(self) -> bool:
+        """Whether the executor observations carry the teacher group (set_teacher_state)."""
+        return self.states.teacher_state
 
     def current_options(self) -> Option | None:
         """Every env's current option (None before the first `restart`)."""

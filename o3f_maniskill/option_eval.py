@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from o3f_maniskill.states import TEACHER
+from o3f_maniskill.states import teacher_fields
 
 RESULTS = ("reached", "displaced", "dropped", "table_collision", "timeout", "cut")
 
@@ -47,7 +47,7 @@ def goal_kinds(teacher: torch.Tensor, support_gap: float) -> list[str]:
     """Per env, the kind of its option's goal from the executor observation's teacher group: lift
     (the task's own move), air (more than `support_gap` above what is under it), stack (resting on
     another object's top) or table."""
-    s = dict(zip([n for n, _ in TEACHER], teacher.split([k for _, k in TEACHER], dim=1)))
+    s = teacher_fields(teacher)
     lift = s["is_task"][:, 0] > 0.5
     bottom, support = s["goal"][:, 2] - s["half_height"][:, 0], s["goal_support"][:, 0]
     air = bottom > support + support_gap
@@ -59,9 +59,7 @@ def goal_kinds(teacher: torch.Tensor, support_gap: float) -> list[str]:
 def grasp_kinds(teacher: torch.Tensor) -> list[str]:
     """Per env, `push` where the teacher group's push_dir is set (a top-down grasp cannot take the
     option's object as it stands, and a side to push it from is free), else `direct`."""
-    names = [n for n, _ in TEACHER]
-    push = teacher[:, sum(k for _, k in TEACHER[:names.index("push_dir")])]
-    return ["push" if p != 0 else "direct" for p in push.tolist()]
+    return ["push" if p != 0 else "direct" for p in teacher_fields(teacher)["push_dir"][:, 0].tolist()]
 
 
 def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=None) -> list[dict]:

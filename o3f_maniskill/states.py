@@ -34,6 +34,11 @@ TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_
            ("clear_top", 1), ("goal_support", 1), ("push_dir", 1))
 
 
+def teacher_fields(teacher: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The (B, 15) teacher group as its named TEACHER fields, each (B, size)."""
+    return dict(zip([name for name, _ in TEACHER], teacher.split([size for _, size in TEACHER], dim=1)))
+
+
 @dataclass
 class StateBuilder:
     grid: OETGrid
