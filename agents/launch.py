@@ -25,7 +25,7 @@ from o3f_maniskill.agents.flat_runner import FlatRunner
 from o3f_maniskill.agents.modes import resolve_mode, resolve_stages
 from o3f_maniskill.agents.o3f_runner import O3FRunner
 from o3f_maniskill.agents.run_lock import RunLock
-from o3f_maniskill.agents.scripted import ScriptedExecutor
+from o3f_maniskill.agents.scripted import scripted_executor_for
 from o3f_maniskill.batched_env import make_vec_env
 from o3f_maniskill.config import deep_update, load_o3f_config
 from o3f_maniskill.executor_env import ExecutorVecEnv
@@ -199,7 +199,7 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
                       _fine_tunes(train_cfg, setup["resume_ckpt"]))
             uses_teacher = executor_kind == "scripted" or teaches or guides
             venv = ExecutorVecEnv(env, o3f_cfg, seed=seed, teacher_state=uses_teacher)
-            scripted = ScriptedExecutor(agent["scripted_executor"]).check(venv) if uses_teacher else None
+            scripted = scripted_executor_for(agent, venv) if uses_teacher else None
             runner = O3FRunner(venv, agent, log_dir=log_dir, device=device, env_id=env_id, scripted_executor=scripted,
                                ranks=ranks, seed=seed)
         resume_ckpt = setup["resume_ckpt"]

@@ -69,8 +69,20 @@ class ScriptedExecutor:
         return self
 
     def __call__(self, obs: TensorDict) -> torch.Tensor:
-        c = self.cfg
         s = teacher_fields(obs["teacher"])
+        target, grip, held = self.plan(s)
+        return self.action(s, target, grip, held)
+
+    def action(self, s: dict, target: torch.Tensor, grip: torch.Tensor, held: torch.Tensor) -> torch.Tensor:
+        """The Panda's (B, 4) pd_ee_delta_pos action towards the world `target` of the tcp."""
+        c = self.cfg
+        limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]
+        move = ((target - s["tcp"]) * c["gain"] / c["action_scale"]).clamp(-limit, limit)
+        return torch.cat([move, grip[:, None]], dim=1)
+
+    def plan(self, s: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """-> (B, 3) where the tcp should head (world), (B,) the gripper command, (B,) holding the object."""
+        c = self.cfg
         tcp, obj, goal = s["tcp"], s["object"], s["goal"]
         half, width = s["half_height"][:, 0], s["finger_width"][:, 0]  # Panda fingers: ~0.08 m open
         is_task, clear_top, support = s["is_task"][:, 0].bool(), s["clear_top"][:, 0], s["goal_support"][:, 0]
@@ -78,19 +90,22 @@ class ScriptedExecutor:
         # its option and gripper groups the object and the tcp): a switch on a hidden quantity (say,
         # fingers pre-shaped to the object's yaw) labels states the student cannot tell apart
         # differently, and the student hovers between them.
-        near = (tcp - obj).norm(dim=1) < c["grasp_radius"]
+        grasp = self.grasp_point(obj, half)
+        near = (tcp - grasp).norm(dim=1) < c["grasp_radius"]
         # closed on it: the object between the fingertips (a grasp a little off its centre, say a
         # student's, holds it too), and the fingers came together from fully open, not all the way
-        enclosed = ((tcp[:, :2] - obj[:, :2]).norm(dim=1) < c["hold_xy"]) & ((tcp[:, 2] - obj[:, 2]).abs() < c["hold_dz"])
+        enclosed = ((tcp[:, :2] - grasp[:, :2]).norm(dim=1) < c["hold_xy"]) & ((tcp[:, 2] - grasp[:, 2]).abs() < c["hold_dz"])
         held = enclosed & (width < c["open_width"] - c["closing"]) & (width > c["width_empty"])
-        opened = width > 2 * half + c["width_slack"]
+        # open enough to go down around it (a cube: its half height is its half width), or fully open
+        opened = width > torch.clamp(2 * s.get("half_width", s["half_height"])[:, 0] + c["width_slack"],
+                                     max=c["open_width"] - c["closing"])
         in_air = is_task | (goal[:, 2] - half > support + c["support_gap"])
         at_goal = ((obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_xy"]) & (obj[:, 2] - goal[:, 2] < c["release_dz"])
         placed = ~held & ~in_air & at_goal
 
         # not holding: a funnel down onto the object, travelling above everything else
         travel = torch.maximum(clear_top, obj[:, 2] + half) + c["clearance"]
-        reach = self._funnel(tcp, obj, travel - obj[:, 2])
+        reach = self._funnel(tcp, grasp, travel - grasp[:, 2])
         reach = torch.where((~opened & ~near)[:, None], _above(tcp, tcp[:, 2] + c["hover"]), reach)
         grip = torch.where(near & ~placed, CLOSE, OPEN)
 
@@ -107,9 +122,11 @@ class ScriptedExecutor:
         target = torch.where((placed | release)[:, None], _above(tcp, tcp[:, 2] + c["hover"]), target)
         if c.get("push", False):  # configs from before the push have no push keys: eval.py drives them as they trained
             target, grip = self._push(s, tcp, obj, half, travel, held | placed, target, grip)
-        limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]
-        move = ((target - tcp) * c["gain"] / c["action_scale"]).clamp(-limit, limit)
-        return torch.cat([move, grip[:, None]], dim=1)
+        return target, grip, held
+
+    def grasp_point(self, obj: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
+        """Where the tcp closes on the object: the Panda's at its centre."""
+        return obj
 
     def _push(self, s, tcp, obj, half, travel, busy, target, grip):
         """Where the object cannot be grasped top-down (states.push_direction: a finger's column beside
@@ -154,6 +171,21 @@ class ScriptedExecutor:
         keep = (low * aside)[:, None]  # 1: hold the xy and only rise
         xy_to = point[:, :2] + (1 - keep) * (dest[:, :2] - point[:, :2])
         return torch.cat([xy_to, (dest[:, 2] + height)[:, None]], dim=1)
+
+
+def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
+    """The scripted executor for `venv`'s robot, checked against it: the Panda's from the agent config's
+    `scripted_executor` block, the Fetch's (agents/scripted_fetch.py) from that block updated with
+    `scripted_executor_fetch`."""
+    robot = venv.env.task_cfg.get("robot_uids")
+    if robot == "fetch":
+        from o3f_maniskill.agents.scripted_fetch import FetchScriptedExecutor
+
+        if "scripted_executor_fetch" not in agent_cfg:
+            raise ValueError("the agent config has no scripted_executor_fetch block (an older run's config.yaml?): "
+                             "the Fetch's teacher keys are in configs/agent/o3f.yaml")
+        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **agent_cfg["scripted_executor_fetch"]}).check(venv)
+    return ScriptedExecutor(agent_cfg["scripted_executor"]).check(venv)
 
 
 def _above(xy_from: torch.Tensor, z: torch.Tensor) -> torch.Tensor:

@@ -148,7 +148,9 @@ class BatchedEnv:
             backend = "gpu" if torch.cuda.is_available() else "cpu"
         if backend == "gpu" and not torch.cuda.is_available():
             raise ValueError("backend='gpu' needs CUDA, which torch does not see; use backend='cpu'")
-        env_kwargs.setdefault("obs_mode", "state")
+        # ManiSkill's own observation is dropped (SceneObservation returns the O3F dict instead):
+        # "none" spares computing it, ~1 ms of a one-env physx_cpu step (benchmarks/sim_throughput.py)
+        env_kwargs.setdefault("obs_mode", "none")
         env_kwargs.setdefault("render_backend", "none")
         if in_process and backend == "cpu" and num_envs != 1:
             raise ValueError(f"in_process=True on physx_cpu runs one env in this process, not num_envs={num_envs}")

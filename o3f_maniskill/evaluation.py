@@ -270,14 +270,14 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
 
 def make_agent(run: Run, venv, ev: dict, env_id: str):
     from o3f_maniskill.agents.policy import OptionPolicy
-    from o3f_maniskill.agents.scripted import ScriptedExecutor
+    from o3f_maniskill.agents.scripted import scripted_executor_for
     from o3f_maniskill.agents.vpg import VPGAgent
 
     if run.agent["mode"] == "vpg":
         return VPGAgent.load(run.path, venv, run.agent, env_id)
 
     policy = OptionPolicy.load(run.path, venv)  # venv: make_venv's
-    scripted = ScriptedExecutor(run.agent["scripted_executor"]).check(venv) if run.executor == "scripted" else None
+    scripted = scripted_executor_for(run.agent, venv) if run.executor == "scripted" else None
     return O3FAgent(policy, scripted, bool(ev["stochastic"]))
 
 

@@ -134,7 +134,7 @@ def evaluate_options(cfg: dict) -> dict:
 
     from o3f_maniskill.agents.launch import resolve_backend
     from o3f_maniskill.agents.proposers import SampledOptions
-    from o3f_maniskill.agents.scripted import ScriptedExecutor
+    from o3f_maniskill.agents.scripted import scripted_executor_for
     from o3f_maniskill.batched_env import make_vec_env
     from o3f_maniskill.config import load_o3f_config, load_agent_config
     from o3f_maniskill.evaluation import TEST_SEED_BASE, SET_STRIDE, env_kwargs, load_run, resolve_checkpoints
@@ -177,7 +177,7 @@ def evaluate_options(cfg: dict) -> dict:
         held_out = TEST_SEED_BASE + seed * SET_STRIDE  # the test set's seed range: no training seed
         venv = ExecutorVecEnv(env, o3f, seed=held_out, deploy=tolerance == "deploy")
         if scripted:
-            act = ScriptedExecutor(agent["scripted_executor"]).check(venv)
+            act = scripted_executor_for(agent, venv)
         else:
             from o3f_maniskill.agents.policy import OptionPolicy
             act = OptionPolicy.load(path, venv).act

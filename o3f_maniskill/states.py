@@ -32,11 +32,19 @@ OPTION_INFO_DIM = 7
 # and the side to push the object from when a top-down grasp cannot take it (push_direction; 0: none)
 TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_width", 1), ("is_task", 1),
            ("clear_top", 1), ("goal_support", 1), ("push_dir", 1))
+# appended on a mobile robot (a scene state with `base_pose`): the base's world x, y, yaw, and the option
+# object's half size along world y, the axis the fingers close along facing +x (its boxes are not cubes)
+TEACHER_BASE = (("base", 3), ("half_width", 1))
 
 
 def teacher_fields(teacher: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The (B, 15) teacher group as its named TEACHER fields, each (B, size)."""
-    return dict(zip([name for name, _ in TEACHER], teacher.split([size for _, size in TEACHER], dim=1)))
+    """The (B, 15) teacher group (B, 19 on a mobile robot) as its named TEACHER (+ TEACHER_BASE) fields,
+    each (B, size)."""
+    fields = TEACHER + (TEACHER_BASE if teacher.shape[1] > sum(k for _, k in TEACHER) else ())
+    if teacher.shape[1] != sum(k for _, k in fields):
+        raise ValueError(f"a teacher group of {teacher.shape[1]} columns; allowed: {sum(k for _, k in TEACHER)} "
+                         f"(states.TEACHER) or {sum(k for _, k in TEACHER + TEACHER_BASE)} (+ TEACHER_BASE)")
+    return dict(zip([name for name, _ in fields], teacher.split([size for _, size in fields], dim=1)))
 
 
 @dataclass
@@ -126,7 +134,7 @@ class StateBuilder:
     @staticmethod
     def teacher(obs: dict, option: Option, centre: torch.Tensor, finger_clearance) -> torch.Tensor:
         """(B, 15) the privileged state a scripted teacher executor reads and no learned executor is
-        given (in no obs_groups): the TEACHER fields in order.
+        given (in no obs_groups): the TEACHER fields in order, then TEACHER_BASE on a mobile robot (B, 19).
 
         clear_top = max over the other active objects j of (z_j + h_j), 0 if none;
         goal_support = the same max over those whose bounding circle (radius sqrt(2) * max half
@@ -142,8 +150,11 @@ class StateBuilder:
         under = (obs["object_centers"][..., :2] - option.goal[:, None, :2]).norm(dim=-1) < radius
         support = torch.where(under, tops, torch.zeros_like(tops))
         push = push_direction(obs, option, centre, finger_clearance)
-        return torch.cat([obs["tcp_pos"], centre, half_z, option.goal, width, option.is_task[:, None].float(),
-                          tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True), push[:, None]], dim=1)
+        fields = [obs["tcp_pos"], centre, half_z, option.goal, width, option.is_task[:, None].float(),
+                  tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True), push[:, None]]
+        if "base_pose" in obs:  # a mobile robot: where its base stands (TEACHER_BASE)
+            fields += [obs["base_pose"], gather_slot(obs["object_half_sizes"], option.object_index)[:, 1:2]]
+        return torch.cat(fields, dim=1)
 
     def planner_obs(self, obs: dict) -> TensorDict:
         """Planner (paper IV-C): OET with the task's target and goal marked, joints, task info."""

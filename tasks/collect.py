@@ -112,7 +112,7 @@ class O3FCollectEnv(ClutterTableEnv):
         return inside & self.object_active
 
     def evaluate(self):
-        centers, _ = self.object_poses()
+        centers, quats = self.object_poses()
         inside = self.objects_inside(centers)
         still = self.object_velocities().norm(dim=-1) <= self.cfg["rest_speed"]
         collected = inside & still
@@ -120,7 +120,8 @@ class O3FCollectEnv(ClutterTableEnv):
             collected = collected & ~self.object_grasps()
         info = self._failure_checks(centers)
         all_in = (collected | ~self.object_active).all(dim=1) & self.object_active.any(dim=1)
-        info.update(success=all_in & ~info["fail"], inside_count=inside.sum(dim=1), level=self.level.clone())
+        info.update(success=all_in & ~info["fail"], inside_count=inside.sum(dim=1), level=self.level.clone(),
+                    object_centers=centers, object_quats=quats)  # read once a step: get_scene_state takes them from here
         return info
 
     # ------------------------------------------------------------------ O3F task hooks
@@ -148,7 +149,7 @@ class O3FCollectEnv(ClutterTableEnv):
     def _get_obs_extra(self, info: dict):
         obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
         if self.obs_mode_struct.use_state:
-            p, q = self.object_poses()
+            p, q = self._poses(info)
             obs.update(object_poses=torch.cat([p, q], dim=-1).flatten(1), object_active=self.object_active.float(),
                        area=torch.cat([self.area_center, 2 * self.area_half]).expand(self.num_envs, 4),
                        inside=self.objects_inside(p).float())

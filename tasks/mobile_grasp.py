@@ -118,6 +118,15 @@ class O3FMobileGraspEnv(LiftTargetEnv):
     def fixture_boxes(self):
         return self._fixture_c, self._fixture_h
 
+    def get_scene_state(self, info: dict | None = None) -> dict[str, torch.Tensor]:
+        """The table tasks' scene state and `base_pose` (B, 3): the base's world x, y and yaw (what a
+        scripted teacher drives; the learned executor sees the base's joints instead)."""
+        scene = super().get_scene_state(info)
+        base = self.agent.base_link.pose
+        yaw = 2 * torch.atan2(base.q[:, 3], base.q[:, 0])  # the base only turns about z
+        scene["base_pose"] = torch.cat([base.p[:, :2], yaw[:, None]], dim=1)
+        return scene
+
     def o3f_joint_limits(self):
         return self._joint_limits
 
@@ -219,11 +228,10 @@ class O3FMobileGraspEnv(LiftTargetEnv):
         centers = scene["object_centers"]
         bottle = centers[:, 0]
         grasped = info["grasped"].float()  # evaluate()'s, this step's
-        base = self.agent.base_link.pose
-        yaw = 2 * torch.atan2(base.q[:, 3], base.q[:, 0])
+        base = scene["base_pose"]  # get_scene_state's, this step's
         return torch.cat([bottle, (bottle[:, 2] - self.target_start_z)[:, None],
                           self.object_active.float().mean(dim=1, keepdim=True), grasped[:, None],
-                          base.p[:, :2], torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]], dim=1)
+                          base[:, :2], torch.cos(base[:, 2:3]), torch.sin(base[:, 2:3])], dim=1)
 
     def compute_dense_reward(self, obs, action, info: dict):
         # Reach, grasp, lift (ours, for flat baselines): up to 4, 5 on success, -1 on failure.

@@ -318,6 +318,13 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         raw = self._slots_view.pose.raw_pose.view(self.num_slots, -1, 7).transpose(0, 1)  # merged: slot-major
         return raw[..., :3], raw[..., 3:]
 
+    def _poses(self, info: dict | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The object poses evaluate() read into `info` this step (`object_centers`, `object_quats`), or
+        read now where there is no such info: each physx_cpu pose read walks every slot's actor."""
+        if info is not None and "object_centers" in info:
+            return info["object_centers"], info["object_quats"]
+        return self.object_poses()
+
     def link_boxes(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Robot links as oriented boxes: centres (B, L, 3), quats (B, L, 4), half sizes (B, L, 3)."""
         raw = self._box_links_view.pose.raw_pose.view(len(self.box_links), -1, 7).transpose(0, 1)  # merged: link-major
@@ -342,10 +349,12 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         """(B, N, 3) linear velocities of all slots."""
         return self._slots_view.linear_velocity.view(self.num_slots, -1, 3).transpose(0, 1)
 
-    def get_scene_state(self) -> dict[str, torch.Tensor]:
+    def get_scene_state(self, info: dict | None = None) -> dict[str, torch.Tensor]:
         """Batched scene state for the O3F layer (voxelisation, options, rewards): no voxels here.
-        Read-only: some entries are views of tensors the env keeps (the table box, the half sizes)."""
-        centers, quats = self.object_poses()
+        Read-only: some entries are views of tensors the env keeps (the table box, the half sizes).
+        `info`: this step's evaluate(), whose object poses are reused (read once a step; without it,
+        read here)."""
+        centers, quats = self._poses(info)
         link_c, link_q, link_h = self.link_boxes()
         table_c, table_h = self.table_box()
         fix_c, fix_h = self.fixture_boxes()
@@ -392,7 +401,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     def o3f_observation(self, info: dict) -> dict[str, torch.Tensor]:
         """Everything the O3F layer reads each step, as one flat dict of batched tensors.
         `object_grasped` (B, N) only with report_object_grasps (it costs a contact query per slot)."""
-        obs = self.get_scene_state()
+        obs = self.get_scene_state(info)
         obs.update(task_info=self.o3f_task_info(info, obs), task_goal=self.o3f_task_goal(obs),
                    task_progress=self.o3f_task_progress(info))
         if self.cfg["report_object_grasps"]:
@@ -452,13 +461,14 @@ class LiftTargetEnv(ClutterTableEnv):
         self.target_start_z[env_idx] = self.target.pose.p[env_idx, 2]
 
     def evaluate(self):
-        centers, _ = self.object_poses()
+        centers, quats = self.object_poses()
         target_z = centers[:, 0, 2]
         grasped = self.agent.is_grasping(self.target) & self.fresh_contacts()
         lifted = ((target_z - self.object_half_sizes[0, 2] >= self.cfg["lift_height"])
                   & (target_z - self.target_start_z >= self.cfg["lift_min_rise"]))
         info = self._failure_checks(centers)
-        info.update(success=grasped & lifted & ~info["fail"], grasped=grasped, lifted=lifted, level=self.level.clone())
+        info.update(success=grasped & lifted & ~info["fail"], grasped=grasped, lifted=lifted, level=self.level.clone(),
+                    object_centers=centers, object_quats=quats)  # read once a step: get_scene_state takes them from here
         return info
 
     def o3f_task_goal(self, scene: dict) -> torch.Tensor:
@@ -474,7 +484,7 @@ class LiftTargetEnv(ClutterTableEnv):
     def _get_obs_extra(self, info: dict):
         obs = dict(tcp_pose=self.agent.tcp.pose.raw_pose)
         if self.obs_mode_struct.use_state:
-            p, q = self.object_poses()
+            p, q = self._poses(info)
             obs.update(
                 target_pose=self.target.pose.raw_pose,
                 tcp_to_target=self.target.pose.p - self.agent.tcp.pose.p,

@@ -100,3 +100,25 @@ def test_bad_config_values_raise_clear_errors(kwargs, match):
 def test_episode_limit_is_options_times_executor_steps():
     spec = gym.spec("O3FGrasp-v0")
     assert spec.max_episode_steps == 16 * 100
+
+
+@pytest.mark.parametrize("env_id", ["O3FGrasp-v0", "O3FCollect-v0"])
+def test_a_step_reads_the_object_poses_once_and_the_o3f_obs_holds_them(env_id, monkeypatch):
+    """evaluate() reads the poses; the O3F observation (get_scene_state) and the state obs take them
+    from its info instead of reading every slot's actor again."""
+    env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", obs_mode="state", render_backend="none")
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        reads = []
+        real = type(u).object_poses
+        monkeypatch.setattr(type(u), "object_poses", lambda self: reads.append(1) or real(self))
+        obs, _, _, _, info = env.step(torch.as_tensor(env.action_space.sample()))
+        scene = u.o3f_observation(info)
+        assert len(reads) == 1  # evaluate's only: the state obs and the O3F obs reused it
+        centers, quats = real(u)  # a fresh read after the step: the same poses
+        assert torch.equal(scene["object_centers"], centers) and torch.equal(scene["object_quats"], quats)
+        assert len(u.get_scene_state()["object_centers"][0]) == u.num_slots  # without info: reads them itself
+        assert len(reads) == 2
+    finally:
+        env.close()
