@@ -151,6 +151,10 @@ class BatchedEnv:
         # ManiSkill's own observation is dropped (SceneObservation returns the O3F dict instead):
         # "none" spares computing it, ~1 ms of a one-env physx_cpu step (benchmarks/sim_throughput.py)
         env_kwargs.setdefault("obs_mode", "none")
+        # and ManiSkill's dense reward (the O3F layer computes its own; ~0.5 ms of a Grasp step): only
+        # flat PPO's `flat_reward: dense` asks for it, with reward_mode="normalized_dense"
+        env_kwargs.setdefault("reward_mode", "none")
+        self.reward_mode = env_kwargs["reward_mode"]
         env_kwargs.setdefault("render_backend", "none")
         if in_process and backend == "cpu" and num_envs != 1:
             raise ValueError(f"in_process=True on physx_cpu runs one env in this process, not num_envs={num_envs}")

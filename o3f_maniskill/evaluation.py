@@ -300,6 +300,8 @@ def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
     kwargs = dict(env_cfg["task"], report_object_grasps=report_grasps)
     if run.agent.get("control_mode"):
         kwargs["control_mode"] = run.agent["control_mode"]
+    if run.agent["mode"] == "flat" and run.agent.get("flat_reward") == "dense":
+        kwargs["reward_mode"] = "normalized_dense"  # FlatVecEnv reads it (its episode returns)
     return kwargs
 
 

@@ -52,6 +52,19 @@ def test_the_dense_option_pays_maniskills_dense_reward():
         env.close()
 
 
+def test_without_a_reward_mode_the_env_computes_no_maniskill_reward_and_dense_is_refused():
+    env = make_vec_env("O3FGrasp-v0", 1, backend="cpu", level="easy")  # BatchedEnv's default: reward_mode none
+    try:
+        assert env.reward_mode == "none"
+        env.reset(seed=0)
+        _, r, _, _, _, _ = env.step(torch.zeros(1, env.action_dim))
+        assert float(r[0]) == 0.0  # nothing computed: the O3F layer pays its own rewards
+        with pytest.raises(ValueError, match="reward_mode='normalized_dense'"):
+            FlatVecEnv(env, load_o3f_config("cpu"), seed=0, reward="dense")
+    finally:
+        env.close()
+
+
 def test_flat_ppo_trains_two_iterations_and_evaluates_beside_o3f(tmp_path):
     from o3f_maniskill.agents.checkpoint import load_checkpoint
     from o3f_maniskill.agents.launch import train
