@@ -7,10 +7,10 @@ a base that drives and an arm whose commands turn with it.
   nearer the table than `base_max_x`, and steers its yaw back to 0 (facing the table). The base
   cannot move sideways: the arm covers the y offset.
 - **Arm** (`pd_ee_delta_pos`, in the torso's frame, which turns with the base: world deltas are
-  rotated by -yaw): while the base is more than `base_tol` from where it should stand, the arm holds
-  the tcp `arm_ready` straight ahead of the base at the Panda plan's height (behind the objects: at
-  its start pose the tcp is ~0.88 m ahead, and riding along it would run into them); then it follows
-  the plan.
+  rotated by -yaw): while the base is more than `base_tol` from where it should stand, the arm
+  first rises where it is to the Panda plan's height, then holds the tcp `arm_ready` straight ahead
+  of the base (behind the objects: at its start pose the tcp is ~0.88 m ahead, and riding along it
+  would run into them); then it follows the plan.
 - **Grasp height**: `pd_ee_delta_pos` holds no orientation, and below ~0.11 m the Fetch's gripper
   turns from pointing down towards horizontal and the arm meets the table
   (scripts/probe_fetch_reach.py). So the fingers close `grasp_below_top` under the object's top, or
@@ -68,12 +68,19 @@ class FetchScriptedExecutor(ScriptedExecutor):
         work = torch.where(held[:, None], s["goal"], s["object"])  # where the arm has to work
         stand = (work[:, 0] - c["base_reach"]).clamp(max=c["base_max_x"])
         gap = stand - base[:, 0]
+        # one tolerance throughout: a larger one once the fingers are near the object (so that a push
+        # or a nudge, which moves the stand, does not pull them away) reached 5.0 % of 40 options
+        # against 20.0 % (docs/results.md): the arm then works from a stand it reaches badly
         driving = gap.abs() > c["base_tol"]
         forward = (c["base_gain"] * gap).clamp(-1, 1)
         turn = (-c["yaw_gain"] * yaw).clamp(-1, 1)
         cos, sin = torch.cos(yaw), torch.sin(yaw)
-        # driving: the tcp `arm_ready` straight ahead of the base at the plan's height, clear of the objects
+        # driving: the tcp `arm_ready` straight ahead of the base at the plan's height, clear of the
+        # objects; below that height it first rises where it is (as the funnel does), so it never drags
+        # open fingers or a held object sideways through the neighbours
         ready = torch.stack([base[:, 0] + c["arm_ready"] * cos, base[:, 1] + c["arm_ready"] * sin, target[:, 2]], 1)
+        low = tcp[:, 2] < target[:, 2] - c["below"]
+        ready = torch.where(low[:, None], torch.cat([tcp[:, :2], target[:, 2:]], dim=1), ready)
         world = torch.where(driving[:, None], ready, target) - tcp
         local = torch.stack([cos * world[:, 0] + sin * world[:, 1], -sin * world[:, 0] + cos * world[:, 1], world[:, 2]], 1)
         limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]

@@ -60,7 +60,7 @@ def measure(run_dir: Path, checkpoint: str, steps: int, options: str, scripted: 
     the checkpoint's (its mean action, or sampled with `stochastic`) or the scripted one."""
     from o3f_maniskill.agents.policy import OptionPolicy
     from o3f_maniskill.agents.proposers import RandomOptions, SampledOptions, give_options, start_options
-    from o3f_maniskill.agents.scripted import ScriptedExecutor
+    from o3f_maniskill.agents.scripted import scripted_executor_for
     from o3f_maniskill.rewards import decision_reward
     from o3f_maniskill.batched_env import make_vec_env
     from o3f_maniskill.executor_env import ExecutorVecEnv
@@ -77,7 +77,7 @@ def measure(run_dir: Path, checkpoint: str, steps: int, options: str, scripted: 
                     else SampledOptions.for_env(venv, seed=EVAL_SEED))
         obs = start_options(venv, proposer)
         if scripted:
-            act = ScriptedExecutor(cfg["agent"]["scripted_executor"])
+            act = scripted_executor_for(cfg["agent"], venv)
         else:
             torch.manual_seed(EVAL_SEED)  # the sampled actions, too, are the same every run
             act = lambda obs: policy.act(obs, stochastic=stochastic)  # noqa: E731

@@ -39,6 +39,7 @@ _WORKER_GONE = (EOFError, BrokenPipeError, ConnectionResetError)  # what a pipe 
 class WorkerDied(RuntimeError):
     """A physx_cpu worker process died and no restart is left (BatchedEnv max_worker_restarts)."""
 _BOOL_KEYS = ("object_active",)
+POSE_INFO_KEYS = ("object_centers", "object_quats")  # what evaluate() reads into info for get_scene_state
 
 
 class SceneObservation(gym.Wrapper):
@@ -46,11 +47,17 @@ class SceneObservation(gym.Wrapper):
 
     def reset(self, **kwargs):
         _, info = self.env.reset(**kwargs)
-        return self.env.unwrapped.o3f_observation(info), info
+        return self._observe(info), info
 
     def step(self, action):
         _, reward, terminated_, truncated, info = self.env.step(action)
-        return self.env.unwrapped.o3f_observation(info), reward, terminated_, truncated, info
+        return self._observe(info), reward, terminated_, truncated, info
+
+    def _observe(self, info: dict) -> dict:
+        obs = self.env.unwrapped.o3f_observation(info)
+        for key in POSE_INFO_KEYS:  # evaluate()'s poses, now in obs: not sent through the worker pipes again
+            info.pop(key, None)
+        return obs
 
     def o3f_static(self) -> dict:
         """What never changes during a run: joint limits, robot link names, the task's config."""

@@ -34,9 +34,10 @@ class FlatVecEnv(VecEnv):
     def __init__(self, env: BatchedEnv, o3f_cfg: dict | None = None, seed: int = 0, reward: str = "planner"):
         if reward not in REWARDS:
             raise ValueError(f"flat reward={reward!r}; allowed: {REWARDS}")
-        if reward == "dense" and getattr(env, "reward_mode", None) == "none":
-            raise ValueError("flat reward='dense' reads the task's ManiSkill reward, but the env was made with "
-                             "reward_mode='none': make it with reward_mode='normalized_dense'")
+        made_with = getattr(env, "reward_mode", "normalized_dense")
+        if reward == "dense" and made_with not in ("dense", "normalized_dense"):
+            raise ValueError(f"flat reward='dense' reads the task's ManiSkill dense reward, but the env was made with "
+                             f"reward_mode={made_with!r}: make it with reward_mode='normalized_dense'")
         self.env, self.reward, self.seed = env, reward, seed
         self.cfg = o3f_cfg or load_o3f_config("cpu" if env.backend == "cpu" else "default")
         task = env.task_cfg

@@ -33,7 +33,8 @@ OPTION_INFO_DIM = 7
 TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_width", 1), ("is_task", 1),
            ("clear_top", 1), ("goal_support", 1), ("push_dir", 1))
 # appended on a mobile robot (a scene state with `base_pose`): the base's world x, y, yaw, and the option
-# object's half size along world y, the axis the fingers close along facing +x (its boxes are not cubes)
+# object's half size along its own y, which is world y (the axis the fingers close along facing +x) while it
+# stands unturned as the task places it (its boxes are not cubes)
 TEACHER_BASE = (("base", 3), ("half_width", 1))
 
 

@@ -123,7 +123,8 @@ class O3FMobileGraspEnv(LiftTargetEnv):
         scripted teacher drives; the learned executor sees the base's joints instead)."""
         scene = super().get_scene_state(info)
         base = self.agent.base_link.pose
-        yaw = 2 * torch.atan2(base.q[:, 3], base.q[:, 0])  # the base only turns about z
+        yaw = 2 * torch.atan2(base.q[:, 3], base.q[:, 0])  # the base only turns about z; in (-2 pi, 2 pi] ...
+        yaw = torch.atan2(torch.sin(yaw), torch.cos(yaw))  # ... wrapped to (-pi, pi]: a teacher steering it turns the short way
         scene["base_pose"] = torch.cat([base.p[:, :2], yaw[:, None]], dim=1)
         return scene
 

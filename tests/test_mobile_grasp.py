@@ -204,7 +204,7 @@ def test_train_and_eval_run_unchanged_on_it(tmp_path):
     assert {s: v["episodes"] for s, v in suites.items()} == {"random": 2, "scene1": 2, "scene2": 2, "scene3": 2}
 
 
-def test_the_scripted_executor_refuses_the_fetch():
+def test_the_panda_scripted_executor_refuses_the_fetch():
     from o3f_maniskill.agents.scripted import ScriptedExecutor
     from o3f_maniskill.config import load_agent_config
 

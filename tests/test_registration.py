@@ -102,7 +102,7 @@ def test_episode_limit_is_options_times_executor_steps():
     assert spec.max_episode_steps == 16 * 100
 
 
-@pytest.mark.parametrize("env_id", ["O3FGrasp-v0", "O3FCollect-v0"])
+@pytest.mark.parametrize("env_id", ["O3FGrasp-v0", "O3FCollect-v0", "O3FMobileGrasp-v0"])
 def test_a_step_reads_the_object_poses_once_and_the_o3f_obs_holds_them(env_id, monkeypatch):
     """evaluate() reads the poses; the O3F observation (get_scene_state) and the state obs take them
     from its info instead of reading every slot's actor again."""

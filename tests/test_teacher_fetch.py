@@ -50,16 +50,24 @@ def test_at_its_stand_the_base_stops_and_the_arm_follows_the_panda_plan_in_the_t
     obj = [-0.46, 0.0, HALF]
     stand = obj[0] - CFG["base_reach"]
     assert stand <= CFG["base_max_x"]
-    yaw = 0.3
-    obs = _obs([-0.5, 0.05, 0.25], obj, [stand + 0.01, 0.0, yaw])
+    # base turned a quarter to the left (facing +y): the torso frame's x is world +y, its y world -x
+    tcp = [-0.46 - 0.03, 0.02, 0.2]
+    obs = _obs(tcp, obj, [stand + 0.01, 0.0, math.pi / 2])
     a = ex(obs)
     assert abs(a[0, 7]) < 0.05  # within base_tol: a small correction only
     plan, grip, held = ex.plan(teacher_fields(obs["teacher"]))
-    world = plan[0] - torch.tensor([-0.5, 0.05, 0.25])
-    c, s = math.cos(yaw), math.sin(yaw)
-    local = torch.tensor([c * world[0] + s * world[1], -s * world[0] + c * world[1], world[2]])
-    assert torch.allclose(a[0, :3], (local * CFG["gain"] / CFG["action_scale"]).clamp(-0.6, 0.6), atol=1e-6)
+    world = plan[0] - torch.tensor(tcp)  # hand-turned: local = (world y, -world x, world z)
+    expect = torch.stack([world[1], -world[0], world[2]]) * CFG["gain"] / CFG["action_scale"]
+    assert torch.allclose(a[0, :3], expect.clamp(-0.6, 0.6), atol=1e-5)
     assert a[0, 3] == grip[0]
+
+
+def test_driving_with_the_tcp_below_the_plan_height_it_first_rises_where_it_is():
+    ex = FetchScriptedExecutor(CFG)
+    low = [-0.95, -0.1, 0.08]  # far below the travel height over the objects
+    a = ex(_obs(low, [-0.46, 0.0, HALF], [-1.6, 0.0, 0.0]))
+    assert a[0, 7] == 1.0  # driving
+    assert a[0, 0] == 0.0 and a[0, 1] == 0.0 and a[0, 2] > 0  # no sideways drag: straight up
 
 
 def test_the_base_never_stands_nearer_the_table_than_base_max_x():
@@ -107,6 +115,6 @@ def test_on_the_simulator_the_fetch_teacher_drives_to_the_table_with_the_tcp_abo
         s = teacher_fields(obs["teacher"])
         assert s["base"][0, 0].item() > start + 0.2  # it drove towards the table
         assert abs(s["base"][0, 2].item()) < 0.05  # facing it
-        assert min(tops) > 0.05  # the tcp never came down to the table while driving
+        assert min(tops) > 0.10  # the tcp stayed up while driving (an arm_ready of 0.55 m dipped it to 7 cm)
     finally:
         env.close()

@@ -193,7 +193,8 @@ def _kill_worker(env, i):
 
 
 def test_a_dead_worker_is_restarted_then_the_env_stops_with_a_clear_error():
-    env = make_vec_env("O3FGrasp-v0", 2, backend="cpu", max_worker_restarts=1)
+    # with ManiSkill's reward on (BatchedEnv's default is reward_mode none), so that "nothing gained" can fail
+    env = make_vec_env("O3FGrasp-v0", 2, backend="cpu", max_worker_restarts=1, reward_mode="normalized_dense")
     try:
         env.reset(seed=0)
         zero = torch.zeros(2, env.action_dim)
@@ -212,3 +213,19 @@ def test_a_dead_worker_is_restarted_then_the_env_stops_with_a_clear_error():
             env.step(zero)
     finally:
         env.close()  # the rest is taken down, whatever state the pool is in
+
+
+def test_evaluates_poses_reach_the_scene_state_but_leave_the_info():
+    """evaluate() reads the object poses into info for get_scene_state; BatchedEnv's info no longer
+    carries them (they would go through every worker pipe again, and after an autoreset they would
+    be the final step's beside the post-reset observation)."""
+    from o3f_maniskill.batched_env import POSE_INFO_KEYS
+
+    env = make_vec_env("O3FGrasp-v0", 1, backend="cpu", in_process=True)
+    try:
+        env.reset(seed=0)
+        obs, _, _, _, info, _ = env.step(torch.zeros(1, env.action_dim))
+        assert not set(POSE_INFO_KEYS) & set(info)
+        assert torch.equal(obs["object_centers"], env._env.unwrapped.object_poses()[0])
+    finally:
+        env.close()

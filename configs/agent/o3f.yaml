@@ -162,10 +162,10 @@ scripted_executor_fetch:
   open_width: 0.10          # Fetch's fingers fully open: 0.05 m a finger
   hold_dz: 0.03             # closed fingers hold the object within this of the grasp point in z
   grasp_below_top: 0.03     # the fingers close this far under the object's top (or at its centre, if higher)
-  push_height: 0.09         # fingertips this far above the table while pushing (the Fetch reaches no lower, pointing down)
+  push_height: 0.09         # fingertips this far above the object's bottom while pushing (on the table: the Fetch reaches no lower, pointing down)
   base_reach: 0.65          # the base stands this far behind (in x) where the arm works
   base_max_x: -1.08         # and never further forward (world x; the table's edge at -0.74, the base ~0.3 m in radius)
-  base_tol: 0.03            # further than this from where it should stand: drive, the tcp held at arm_ready
+  base_tol: 0.03            # further than this from where it should stand: drive (the tcp rises, then waits at arm_ready)
   arm_ready: 0.65           # the tcp this far straight ahead of the base while it drives (m): right over the objects when it stops; 0.55 dipped it to 7 cm while retracting
   base_gain: 3.0            # forward command per m of that gap (1 = full speed)
   yaw_gain: 2.0             # turning command per rad of yaw (back to facing the table, +x)
