@@ -156,8 +156,8 @@ scripted_executor:
   push_close: 0.05          # close the fingers within this of that point in xy (not before: they may be around the last option's object)
 
 # The scripted executor on O3FMobileGrasp-v0's Fetch (agents/scripted_fetch.py): the block above with
-# these keys over it. Ours; heights from scripts/probe_fetch_reach.py (below ~0.11 m the gripper,
-# whose orientation pd_ee_delta_pos does not hold, turns towards horizontal).
+# these keys over it. Ours; heights from scripts/probe_fetch_reach.py (below ~0.11-0.13 m over the table
+# the arm cannot keep the gripper pointing down: it turns towards horizontal, with pd_ee_delta_pose too).
 scripted_executor_fetch:
   open_width: 0.10          # Fetch's fingers fully open: 0.05 m a finger
   hold_dz: 0.03             # closed fingers hold the object within this of the grasp point in z
