@@ -35,15 +35,19 @@ class OptionPolicy:
     """Deterministic planner and executor actors from one checkpoint."""
 
     def __init__(self, executor: nn.Module, planner: nn.Module | None, cfg: dict, device):
-        self.executor, self.cfg, self.device = executor.eval(), cfg, torch.device(device)
+        # executor None: a planner loaded alone (planner_only), over a scripted executor
+        self.executor = executor.eval() if executor is not None else None
+        self.cfg, self.device = cfg, torch.device(device)
         self.planner = planner.eval() if planner is not None else None  # None: a flat policy (agent=ppo)
         self._proposer = None  # begin() makes it for its venv
 
     @classmethod
-    def load(cls, path: str | Path, venv: ExecutorVecEnv, device=None) -> "OptionPolicy":
+    def load(cls, path: str | Path, venv: ExecutorVecEnv, device=None, planner_only: bool = False) -> "OptionPolicy":
         """Both policies of checkpoint `path` (a model_<i>.pt, or a run folder: its newest) (a flat
         policy's one), built for `venv`'s observations (checked against it): an ExecutorVecEnv, or a
-        FlatVecEnv for a flat policy."""
+        FlatVecEnv for a flat policy. `planner_only`: the planner alone, for a scripted executor to
+        carry out its options (eval.executor=scripted): the saved executor, unused, is not checked
+        against `venv`, whose actions may differ from those it was trained with."""
         device = device or venv.device
         if Path(path).is_dir():
             newest = newest_checkpoint(path)
@@ -61,9 +65,14 @@ class OptionPolicy:
         saved = dict(state["signature"], executor_obs=used_groups(state["signature"].get("executor_obs"), cfg["executor"]))
         if not flat:
             saved["planner_obs"] = used_groups(saved.get("planner_obs"), cfg["planner"])
-        check_signature(path, saved, shapes, sorted(shapes))
-        executor = _build_actor(cfg["executor"], exec_obs, venv.num_actions).to(device)
-        executor.load_state_dict(state["executor"]["actor_state_dict"])
+        if planner_only and flat:
+            raise ValueError(f"planner_only: checkpoint {str(path)!r} is a flat policy, with no planner")
+        checked = sorted(set(shapes) - ({"num_actions", "executor_obs"} if planner_only else set()))
+        check_signature(path, saved, shapes, checked)
+        executor = None
+        if not planner_only:
+            executor = _build_actor(cfg["executor"], exec_obs, venv.num_actions).to(device)
+            executor.load_state_dict(state["executor"]["actor_state_dict"])
         planner = None
         if not flat:
             planner = _build_actor(cfg["planner"], p_obs, OPTION_DIM).to(device)
@@ -98,6 +107,8 @@ class OptionPolicy:
     @torch.inference_mode()
     def act(self, obs: TensorDict, stochastic: bool = False) -> torch.Tensor:
         """Executor actions for executor observations: the Gaussian's mean, or a sample from it."""
+        if self.executor is None:
+            raise RuntimeError("this OptionPolicy was loaded planner_only: it has no executor to act with")
         return self.executor(obs.to(self.device), stochastic_output=stochastic)
 
     def export(self, out_dir: str | Path, venv: ExecutorVecEnv, opset: int = 18) -> dict[str, Path]:

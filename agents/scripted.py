@@ -23,8 +23,18 @@ then, for a goal resting on something (the table, a stack top), open once the ob
 own move (lift) are held there. (Release: within `release_xy` of the goal in xy and at most
 `release_dz` above it.)
 
-The commands are continuous in the state except at the grasp / release switches, so a student's
-small errors change its behaviour only a little. `train.executor=scripted` selects it as the
+With `pd_ee_delta_pose` (7-D actions; ours, the paper's executor turns every joint), the teacher
+also turns the gripper: it keeps it pointing down, and, not holding anything, turns the fingers to
+close along world x where a grasp along y is blocked and one along x is not (the teacher group's
+grasp_turn, states.grasp_turn: a cube touching the target on the y axis is taken from its free x
+faces), else back along y (`closing_angles`); while more than `turn_tol` is left to turn it rises
+towards travel height (all the way from twice that). Holding the object, or releasing it on a
+resting goal, it keeps the turn it has; it closes only once turned. Where it can turn, it pushes only what neither grasp takes
+(with the fingers along y, as the 4-D teacher).
+
+The commands are continuous in the state except at the grasp / release switches and, turning, at
+grasp_turn's switch (where a neighbour enters a finger's column), so a student's small errors
+change its behaviour only a little. `train.executor=scripted` selects it as the
 planner's executor; `train.mode=distill` distils it. Not part of the paper's method.
 """
 
@@ -34,34 +44,45 @@ import torch
 
 from tensordict import TensorDict
 
+from o3f_maniskill.config import load_agent_config
+from o3f_maniskill.primitives import closing_angle, top_down_quat, turn_towards, wrap_angle
 from o3f_maniskill.states import teacher_fields
 
-OPEN, CLOSE = 1.0, -1.0  # pd_ee_delta_pos gripper command
+OPEN, CLOSE = 1.0, -1.0  # the gripper command (pd_ee_delta_pos and pd_ee_delta_pose)
+ACTION_DIMS = {4: "pd_ee_delta_pos", 7: "pd_ee_delta_pose"}  # the Panda's action sizes the teacher writes
 
 
 class ScriptedExecutor:
-    """`actions = ScriptedExecutor(cfg)(obs)`: (B, 4) pd_ee_delta_pos actions from executor observations."""
+    """`actions = ScriptedExecutor(cfg, action_dim)(obs)`: (B, 4) pd_ee_delta_pos or (B, 7)
+    pd_ee_delta_pose actions from executor observations."""
 
     KEYS = ("grasp_radius", "hold_xy", "hold_dz", "open_width", "closing", "width_slack", "width_empty",
             "release_xy", "release_dz", "support_gap", "align", "funnel_slope", "below", "side_rise", "side",
             "clearance", "hover", "task_overshoot", "gain", "max_action", "max_action_held", "action_scale")
 
     PUSH_KEYS = ("push_gap", "push_height", "push_radius", "push_ahead", "push_close")
+    TURN_KEYS = ("closing_angles", "turn_tol", "rot_scale")  # pd_ee_delta_pose only
 
-    def __init__(self, cfg: dict):
-        missing = [k for k in self.KEYS if k not in cfg] + [k for k in self.PUSH_KEYS if cfg.get("push") and k not in cfg]
+    def __init__(self, cfg: dict, action_dim: int = 4):
+        if action_dim not in ACTION_DIMS:
+            raise ValueError(f"the scripted executor writes {list(ACTION_DIMS)}-D Panda actions "
+                             f"({', '.join(ACTION_DIMS.values())}); asked for {action_dim}-D")
+        missing = ([k for k in self.KEYS if k not in cfg] + [k for k in self.PUSH_KEYS if cfg.get("push") and k not in cfg]
+                   + [k for k in self.TURN_KEYS if action_dim == 7 and k not in cfg])
         if missing:
             raise ValueError(f"scripted_executor config lacks {missing} (an older run's config.yaml?); the keys are "
                              "in configs/agent/o3f.yaml: evaluate that run with eval.executor=learned, or retrain")
-        self.cfg = cfg
+        self.cfg, self.turns = cfg, action_dim == 7
 
     def check(self, venv) -> "ScriptedExecutor":
-        """Refuse envs it cannot drive: it writes a Panda's 4-D pd_ee_delta_pos actions."""
+        """Refuse envs it cannot drive: it writes a Panda's 4-D pd_ee_delta_pos or 7-D pd_ee_delta_pose
+        actions, the size it was made for."""
         robot = venv.env.task_cfg.get("robot_uids")
-        if robot != "panda" or venv.num_actions != 4:
+        size = 7 if self.turns else 4
+        if robot != "panda" or venv.num_actions != size:
             raise ValueError(f"the scripted executor (the planner's oracle, train.mode=distill's teacher, PPO fine-tuning's "
-                             f"behaviour term) drives a Panda with pd_ee_delta_pos (4-D actions); {venv.env.env_id} has "
-                             f"{robot!r} with {venv.num_actions}-D actions (fine-tune without it: "
+                             f"behaviour term) was made for a Panda with {ACTION_DIMS[size]} ({size}-D actions); "
+                             f"{venv.env.env_id} has {robot!r} with {venv.num_actions}-D actions (fine-tune without it: "
                              "agent.finetune.behavior_weight=[0,0])")
         if not venv.teacher_state:
             raise ValueError("the scripted executor reads the executor observations' privileged \"teacher\" group: "
@@ -74,33 +95,68 @@ class ScriptedExecutor:
         return self.action(s, target, grip, held)
 
     def action(self, s: dict, target: torch.Tensor, grip: torch.Tensor, held: torch.Tensor) -> torch.Tensor:
-        """The Panda's (B, 4) pd_ee_delta_pos action towards the world `target` of the tcp."""
+        """The Panda's (B, 4) pd_ee_delta_pos action towards the world `target` of the tcp; (B, 7)
+        pd_ee_delta_pose with the turn (`_turn`) between."""
         c = self.cfg
         limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]
         move = ((target - s["tcp"]) * c["gain"] / c["action_scale"]).clamp(-limit, limit)
-        return torch.cat([move, grip[:, None]], dim=1)
+        if not self.turns:
+            return torch.cat([move, grip[:, None]], dim=1)
+        return torch.cat([move, self._turn(s), grip[:, None]], dim=1)
+
+    def closing_goal(self, s: dict) -> torch.Tensor:
+        """(B,) the world angle the fingers should close along: `closing_angles` [along y, along x] by
+        the teacher group's grasp_turn (a push goes along y: it happens only where grasp_turn is 0),
+        except that holding the object, or releasing it at a resting goal, they keep the one they have."""
+        c = self.cfg
+        along_y, along_x = (torch.full_like(s["grasp_turn"][:, 0], a) for a in c["closing_angles"])
+        want = torch.where(s["grasp_turn"][:, 0] > 0.5, along_x, along_y)
+        in_air, at_goal = self._goal_state(s)
+        keep = self._held(s) | (~in_air & at_goal)
+        return torch.where(keep, closing_angle(s["tcp_quat"]), want)
+
+    def _turn(self, s: dict) -> torch.Tensor:
+        """(B, 3) pd_ee_delta_pose's rotation: towards the tcp pointing down with its fingers closing
+        along `closing_goal` (primitives.turn_towards)."""
+        return turn_towards(s["tcp_quat"], top_down_quat(self.closing_goal(s)), self.cfg["rot_scale"])
+
+    def _held(self, s: dict) -> torch.Tensor:
+        """(B,) bool: closed on the object: it is between the fingertips (a grasp a little off its
+        centre, say a student's, holds it too), and the fingers came together from fully open, not all
+        the way."""
+        c = self.cfg
+        tcp, width = s["tcp"], s["finger_width"][:, 0]
+        grasp = self.grasp_point(s["object"], s["half_height"][:, 0])
+        enclosed = ((tcp[:, :2] - grasp[:, :2]).norm(dim=1) < c["hold_xy"]) & ((tcp[:, 2] - grasp[:, 2]).abs() < c["hold_dz"])
+        return enclosed & (width < c["open_width"] - c["closing"]) & (width > c["width_empty"])
+
+    def _goal_state(self, s: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B,) bool twice: the goal is in the air (the task's own move, or more than `support_gap`
+        above what is under it), the object is at it (within `release_xy` in xy, at most
+        `release_dz` above)."""
+        c = self.cfg
+        obj, goal, half = s["object"], s["goal"], s["half_height"][:, 0]
+        in_air = s["is_task"][:, 0].bool() | (goal[:, 2] - half > s["goal_support"][:, 0] + c["support_gap"])
+        at_goal = ((obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_xy"]) & (obj[:, 2] - goal[:, 2] < c["release_dz"])
+        return in_air, at_goal
 
     def plan(self, s: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """-> (B, 3) where the tcp should head (world), (B,) the gripper command, (B,) holding the object."""
         c = self.cfg
         tcp, obj, goal = s["tcp"], s["object"], s["goal"]
         half, width = s["half_height"][:, 0], s["finger_width"][:, 0]  # Panda fingers: ~0.08 m open
-        is_task, clear_top, support = s["is_task"][:, 0].bool(), s["clear_top"][:, 0], s["goal_support"][:, 0]
+        is_task, clear_top = s["is_task"][:, 0].bool(), s["clear_top"][:, 0]
         # Every switch below reads only what the student sees too (its joints give the finger opening,
         # its option and gripper groups the object and the tcp): a switch on a hidden quantity (say,
         # fingers pre-shaped to the object's yaw) labels states the student cannot tell apart
         # differently, and the student hovers between them.
         grasp = self.grasp_point(obj, half)
         near = (tcp - grasp).norm(dim=1) < c["grasp_radius"]
-        # closed on it: the object between the fingertips (a grasp a little off its centre, say a
-        # student's, holds it too), and the fingers came together from fully open, not all the way
-        enclosed = ((tcp[:, :2] - grasp[:, :2]).norm(dim=1) < c["hold_xy"]) & ((tcp[:, 2] - grasp[:, 2]).abs() < c["hold_dz"])
-        held = enclosed & (width < c["open_width"] - c["closing"]) & (width > c["width_empty"])
+        held = self._held(s)
         # open enough to go down around it (a cube: its half height is its half width), or fully open
         opened = width > torch.clamp(2 * s.get("half_width", s["half_height"])[:, 0] + c["width_slack"],
                                      max=c["open_width"] - c["closing"])
-        in_air = is_task | (goal[:, 2] - half > support + c["support_gap"])
-        at_goal = ((obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_xy"]) & (obj[:, 2] - goal[:, 2] < c["release_dz"])
+        in_air, at_goal = self._goal_state(s)
         placed = ~held & ~in_air & at_goal
 
         # not holding: a funnel down onto the object, travelling above everything else
@@ -122,7 +178,22 @@ class ScriptedExecutor:
         target = torch.where((placed | release)[:, None], _above(tcp, tcp[:, 2] + c["hover"]), target)
         if c.get("push", False):  # configs from before the push have no push keys: eval.py drives them as they trained
             target, grip = self._push(s, tcp, obj, half, travel, held | placed, target, grip)
+        if self.turns:  # reaching (a grasp or a push): up towards travel height, open, while the fingers still turn
+            reaching = ~(held | placed | release)
+            left = wrap_angle(self.closing_goal(s) - closing_angle(s["tcp_quat"])).abs()
+            target = torch.where(reaching[:, None], self._up_while_turning(left, target, travel), target)
+            grip = torch.where(reaching & (left > c["turn_tol"]), OPEN, grip)
         return target, grip, held
+
+    def _up_while_turning(self, left: torch.Tensor, target: torch.Tensor, travel: torch.Tensor) -> torch.Tensor:
+        """`target` raised towards `travel` height by up = clamp((left - turn_tol) / turn_tol, 0, 1)
+        (`left`: how far the fingers are from their closing goal, rad): all the way from twice
+        turn_tol, not at all within turn_tol, so open fingers never turn low among the cubes and the
+        command stays continuous in the turn."""
+        tol = self.cfg["turn_tol"]
+        up = ((left - tol) / tol).clamp(0, 1)
+        z = target[:, 2] + up * (travel - target[:, 2]).clamp(min=0)
+        return _above(target, z)
 
     def grasp_point(self, obj: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
         """Where the tcp closes on the object: the Panda's at its centre."""
@@ -138,6 +209,8 @@ class ScriptedExecutor:
         push_dir turns 0 and the grasp above takes over."""
         c = self.cfg
         side = s["push_dir"][:, 0]
+        if self.turns:  # what a grasp along x takes is not pushed
+            side = torch.where(s["grasp_turn"][:, 0] > 0.5, 0.0, side)
         pushing = (side != 0) & ~busy
         behind = obj.clone()
         behind[:, 0] = obj[:, 0] - side * (half + c["push_gap"])
@@ -176,7 +249,8 @@ class ScriptedExecutor:
 def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
     """The scripted executor for `venv`'s robot, checked against it: the Panda's from the agent config's
     `scripted_executor` block, the Fetch's (agents/scripted_fetch.py) from that block updated with
-    `scripted_executor_fetch`."""
+    `scripted_executor_fetch`; the Panda's for its 4-D or 7-D actions (pd_ee_delta_pos or _pose) as
+    the env has them (7-D with an older block that has no turn keys: configs/agent/o3f.yaml's)."""
     robot = venv.env.task_cfg.get("robot_uids")
     if robot == "fetch":
         from o3f_maniskill.agents.scripted_fetch import FetchScriptedExecutor
@@ -185,7 +259,11 @@ def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
             raise ValueError("the agent config has no scripted_executor_fetch block (an older run's config.yaml?): "
                              "the Fetch's teacher keys are in configs/agent/o3f.yaml")
         return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **agent_cfg["scripted_executor_fetch"]}).check(venv)
-    return ScriptedExecutor(agent_cfg["scripted_executor"]).check(venv)
+    cfg = agent_cfg["scripted_executor"]
+    if venv.num_actions == 7:  # a run from before the turn never turned: today's turn keys, the only ones there are
+        today = load_agent_config("o3f")["scripted_executor"]
+        cfg = {**{k: today[k] for k in ScriptedExecutor.TURN_KEYS}, **cfg}
+    return ScriptedExecutor(cfg, venv.num_actions).check(venv)
 
 
 def _above(xy_from: torch.Tensor, z: torch.Tensor) -> torch.Tensor:

@@ -208,6 +208,7 @@ class Run:
     o3f: dict
     executor: str  # learned | scripted
     agent: dict
+    control_mode: str | None = None  # the env's control mode the run trained with (its config.yaml)
 
 
 def newest_run_checkpoint(env_id: str, root: str | Path = "runs") -> Path:
@@ -265,7 +266,7 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
         method = agent.get("method", agent["name"])
         if executor == "scripted":  # its planner's numbers say nothing about a learned executor
             method += " (scripted executor)"
-    return Run(path, method, cfg["o3f"], executor, agent)
+    return Run(path, method, cfg["o3f"], executor, agent, cfg["env"].get("task", {}).get("control_mode"))
 
 
 def make_agent(run: Run, venv, ev: dict, env_id: str):
@@ -276,8 +277,14 @@ def make_agent(run: Run, venv, ev: dict, env_id: str):
     if run.agent["mode"] == "vpg":
         return VPGAgent.load(run.path, venv, run.agent, env_id)
 
-    policy = OptionPolicy.load(run.path, venv)  # venv: make_venv's
     scripted = scripted_executor_for(run.agent, venv) if run.executor == "scripted" else None
+    if scripted is not None:
+        mode = venv.env.task_cfg.get("control_mode")
+        if run.control_mode and mode != run.control_mode:  # said, not silent: another teacher than in training
+            print(f"[o3f] {run.path}: the scripted executor drives {mode} ({venv.num_actions}-D actions, env.task."
+                  f"control_mode); the run trained with {run.control_mode}", flush=True)
+    # over the scripted executor the planner alone, whatever actions the run's executor had
+    policy = OptionPolicy.load(run.path, venv, planner_only=scripted is not None)  # venv: make_venv's
     return O3FAgent(policy, scripted, bool(ev["stochastic"]))
 
 

@@ -7,10 +7,12 @@ seed), and the executor acts deterministically; each env's first ceil(N / envs) 
 N rounded up to a multiple of the env count: counting the first N to end anywhere would favour
 the quick ones). Reported,
 overall, per sampler mode, per goal kind (table spot, stack top, in the air, the task's own
-lift) and per grasp kind (`push`: when the option began, a neighbour stood in a finger's column, so
-a top-down grasp could not take the object as it stood, and a side to push it from was free: the
-teacher's push_dir, states.push_direction; `direct`: the rest, including blocked objects with no free
-side and the task's own lift): option success (beta reached), failures by reason (another object displaced, an object
+lift) and per grasp kind (when the option began, `turn`, for an executor that turns its gripper
+(a Panda on pd_ee_delta_pose): a neighbour stood in a finger's column of the grasp closing along
+y, and none in those of the grasp along x: states.grasp_turn; `push`: the grasp along y (and, for
+a turning executor, the one along x) could not take it, and a side to push it from was free: the
+teacher's push_dir, states.push_direction; `direct`: the rest, including blocked objects with no free side and the
+task's own lift): option success (beta reached), failures by reason (another object displaced, an object
 dropped off the table, the robot hitting the table), time-outs (T_max steps), options cut short by
 their episode ending for another reason (the task completing mid-option), and steps per option.
 `checkpoint=scripted` evaluates the scripted teacher (agents/scripted.py) on the same options.
@@ -56,10 +58,19 @@ def goal_kinds(teacher: torch.Tensor, support_gap: float) -> list[str]:
             for li, a, st in zip(lift.tolist(), air.tolist(), stack.tolist())]
 
 
-def grasp_kinds(teacher: torch.Tensor) -> list[str]:
-    """Per env, `push` where the teacher group's push_dir is set (a top-down grasp cannot take the
-    option's object as it stands, and a side to push it from is free), else `direct`."""
-    return ["push" if p != 0 else "direct" for p in teacher_fields(teacher)["push_dir"][:, 0].tolist()]
+def grasp_kinds(teacher: torch.Tensor, turns: bool) -> list[str]:
+    """Per env, from the teacher group: for an executor that can turn its gripper (`turns`: a Panda
+    with 7-D pd_ee_delta_pose actions) `turn` where a grasp closing along x takes the option's object
+    and one along y cannot (grasp_turn); else `push` where push_dir is set (the y grasp cannot take it
+    as it stands, and a side to push it from is free); else `direct`."""
+    s = teacher_fields(teacher)
+    return ["turn" if turns and t > 0.5 else "push" if p != 0 else "direct"
+            for t, p in zip(s["grasp_turn"][:, 0].tolist(), s["push_dir"][:, 0].tolist())]
+
+
+def can_turn(venv) -> bool:
+    """Whether `venv`'s executor can turn its gripper: a Panda with 7-D (pd_ee_delta_pose) actions."""
+    return venv.env.task_cfg.get("robot_uids") == "panda" and venv.num_actions == 7
 
 
 def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=None) -> list[dict]:
@@ -69,9 +80,11 @@ def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=
     from o3f_maniskill.agents.proposers import give_options, start_options
     from o3f_maniskill.sampling import SAMPLER_MODES
 
+    turns = can_turn(venv)
+
     def labels(obs):
         modes = [SAMPLER_MODES[int(m)] for m in proposer.sampler.episode_mode]
-        return list(zip(modes, goal_kinds(obs["teacher"], support_gap), grasp_kinds(obs["teacher"])))
+        return list(zip(modes, goal_kinds(obs["teacher"], support_gap), grasp_kinds(obs["teacher"], turns)))
 
     records: list[dict] = []
     counted = [0] * venv.num_envs
@@ -182,6 +195,7 @@ def evaluate_options(cfg: dict) -> dict:
             from o3f_maniskill.agents.policy import OptionPolicy
             act = OptionPolicy.load(path, venv).act
         proposer = SampledOptions.for_env(venv, seed=held_out)
+        title += f", {venv.env.task_cfg.get('control_mode')} ({venv.num_actions}-D actions)"
         print(f"[o3f] executor on sampled options, {env_id}: {title}, {per_env * num_envs} options ({per_env} per "
               f"env), modes {o3f['sampler']['modes']}, {tolerance} tolerance ({venv.tolerance} m), {num_envs} envs; "
               f"out {out_dir}")

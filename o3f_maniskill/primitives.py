@@ -86,6 +86,16 @@ def top_down_quat(angle: torch.Tensor) -> torch.Tensor:
     return matrix_to_quaternion(torch.stack([x_axis, y_axis, z_axis], dim=2))
 
 
+def turn_towards(quat: torch.Tensor, goal: torch.Tensor, rot_scale: float) -> torch.Tensor:
+    """(B, 3) pd_ee_delta_pose's rotation command taking the TCP from `quat` towards `goal` (wxyz): the
+    shortest rotation between them as a world-frame axis-angle (the controller's root-aligned
+    rotation, the Panda's root unturned), over `rot_scale` rad per action unit, at most one unit.
+    ManiSkill reads the command as XYZ Euler angles; at <= 0.1 rad a step the two agree to second order."""
+    err = quaternion_multiply(goal, _conjugate(quat))
+    turn = quaternion_to_axis_angle(torch.where(err[:, :1] < 0, -err, err)) / rot_scale
+    return turn / turn.norm(dim=1, keepdim=True).clamp(min=1.0)
+
+
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     """Angles into [-pi, pi)."""
     return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
@@ -223,9 +233,7 @@ class PrimitiveVecEnv:
         move = ((goal - tcp) * c["gain"] / c["action_scale"]).clamp(-c["max_action"], c["max_action"])
         # orientation: the rotation taking the TCP to top-down at the planned yaw (world frame, as the
         # controller's root-aligned rotation), at most one action unit a step
-        err = quaternion_multiply(plan["orientation"], _conjugate(obs["tcp_quat"]))
-        turn = quaternion_to_axis_angle(torch.where(err[:, :1] < 0, -err, err)) / self.rot_scale
-        turn = turn / turn.norm(dim=1, keepdim=True).clamp(min=1.0)
+        turn = turn_towards(obs["tcp_quat"], plan["orientation"], self.rot_scale)
         # grasp: open on the way down, closed from the grasp through the lift, open again to settle;
         # push: the fingers stay closed
         grip_grasp = CLOSE if phase in ("act", "lift") else OPEN

@@ -29,9 +29,11 @@ OPTION_INFO_DIM = 7
 # its half height, the option's goal, the finger opening, whether it is the task's own move, the highest
 # top of the other active objects (what a carried object must clear; 0 = the table top), the height
 # of the surface under the goal (a stacking goal: the top it rests on; 0: the table; above it: in the air),
-# and the side to push the object from when a top-down grasp cannot take it (push_direction; 0: none)
+# the side to push the object from when a top-down grasp cannot take it (push_direction; 0: none), the
+# gripper's orientation (wxyz), and 1 where a grasp with the fingers closing along x takes the object
+# and one closing along y cannot (grasp_turn: what a teacher that turns the gripper reads; 0: as is)
 TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_width", 1), ("is_task", 1),
-           ("clear_top", 1), ("goal_support", 1), ("push_dir", 1))
+           ("clear_top", 1), ("goal_support", 1), ("push_dir", 1), ("tcp_quat", 4), ("grasp_turn", 1))
 # appended on a mobile robot (a scene state with `base_pose`): the base's world x, y, yaw, and the option
 # object's half size along its own y, which is world y (the axis the fingers close along facing +x) while it
 # stands unturned as the task places it (its boxes are not cubes)
@@ -39,7 +41,7 @@ TEACHER_BASE = (("base", 3), ("half_width", 1))
 
 
 def teacher_fields(teacher: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The (B, 15) teacher group (B, 19 on a mobile robot) as its named TEACHER (+ TEACHER_BASE) fields,
+    """The (B, 20) teacher group (B, 24 on a mobile robot) as its named TEACHER (+ TEACHER_BASE) fields,
     each (B, size)."""
     fields = TEACHER + (TEACHER_BASE if teacher.shape[1] > sum(k for _, k in TEACHER) else ())
     if teacher.shape[1] != sum(k for _, k in fields):
@@ -134,13 +136,13 @@ class StateBuilder:
 
     @staticmethod
     def teacher(obs: dict, option: Option, centre: torch.Tensor, finger_clearance) -> torch.Tensor:
-        """(B, 15) the privileged state a scripted teacher executor reads and no learned executor is
-        given (in no obs_groups): the TEACHER fields in order, then TEACHER_BASE on a mobile robot (B, 19).
+        """(B, 20) the privileged state a scripted teacher executor reads and no learned executor is
+        given (in no obs_groups): the TEACHER fields in order, then TEACHER_BASE on a mobile robot (B, 24).
 
         clear_top = max over the other active objects j of (z_j + h_j), 0 if none;
         goal_support = the same max over those whose bounding circle (radius sqrt(2) * max half
-        size) holds the goal's xy: what an object put at the goal would rest on; push_dir: see
-        `push_direction`."""
+        size) holds the goal's xy: what an object put at the goal would rest on; push_dir and
+        grasp_turn: see `push_direction` and `grasp_turn`."""
         half_z = gather_slot(obs["object_half_sizes"], option.object_index)[:, 2:3]
         width = obs["qpos"][:, -2:].sum(dim=1, keepdim=True)  # the two finger joints (m apart, summed)
         n = obs["object_active"].shape[1]
@@ -150,9 +152,11 @@ class StateBuilder:
         radius = obs["object_half_sizes"][..., :2].amax(dim=-1) * 2 ** 0.5
         under = (obs["object_centers"][..., :2] - option.goal[:, None, :2]).norm(dim=-1) < radius
         support = torch.where(under, tops, torch.zeros_like(tops))
-        push = push_direction(obs, option, centre, finger_clearance)
+        blocked_y = _finger_blocked(obs, option, centre, finger_clearance, axis=1)
+        push = push_direction(obs, option, centre, finger_clearance, blocked_y)
         fields = [obs["tcp_pos"], centre, half_z, option.goal, width, option.is_task[:, None].float(),
-                  tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True), push[:, None]]
+                  tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True), push[:, None], obs["tcp_quat"],
+                  grasp_turn(obs, option, centre, finger_clearance, blocked_y)[:, None].float()]
         if "base_pose" in obs:  # a mobile robot: where its base stands (TEACHER_BASE)
             fields += [obs["base_pose"], gather_slot(obs["object_half_sizes"], option.object_index)[:, 1:2]]
         return torch.cat(fields, dim=1)
@@ -174,31 +178,58 @@ def _identity(b: int, n: int, device) -> torch.Tensor:
     return q
 
 
-def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clearance) -> torch.Tensor:
+def _finger_blocked(obs: dict, option: Option, centre: torch.Tensor, finger_clearance, axis: int) -> torch.Tensor:
+    """(B,) bool: a top-down grasp whose fingers close along world `axis` (0: x, 1: y) cannot take the
+    option object: another active object j stands in a finger's column, |d_across| < h_j + reach_x,
+    |d_along| < h_i + h_j + reach_y (d = c_j - c_i, along = `axis`, across = the other one), and their
+    heights overlap (|dz| < h_i + h_j) (the sampler's finger test, with a plain height overlap in place
+    of its resting rules; half sizes along the world axes, as the sampler takes them)."""
+    if finger_clearance is None:
+        raise ValueError("the finger test needs finger_clearance [x, y] (m): StateBuilder.from_config reads it "
+                         "from the O3F config's sampler.finger_clearance")
+    reach_x, reach_y = finger_clearance
+    c, h, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
+    b, n = active.shape
+    h_i = h[torch.arange(b, device=c.device), option.object_index]  # (B, 3)
+    others = active & (torch.arange(n, device=c.device)[None] != option.object_index[:, None])
+    d = c - centre[:, None]  # (B, N, 3)
+    across = 1 - axis
+    return ((d[..., across].abs() < h[..., across] + reach_x)
+            & (d[..., axis].abs() < h_i[:, None, axis] + h[..., axis] + reach_y)
+            & (d[..., 2].abs() < h_i[:, None, 2] + h[..., 2]) & others).any(dim=1)
+
+
+def grasp_turn(obs: dict, option: Option, centre: torch.Tensor, finger_clearance,
+               blocked_y: torch.Tensor | None = None) -> torch.Tensor:
+    """(B,) bool: the fingers should close along world x for this option's object: a grasp closing along
+    y (the Panda's as ManiSkill resets it) is blocked and one along x is not (`_finger_blocked`;
+    `blocked_y`: the former, if already known). For the task's own move too: the target is grasped
+    along whichever axis the planner cleared."""
+    if blocked_y is None:
+        blocked_y = _finger_blocked(obs, option, centre, finger_clearance, axis=1)
+    return blocked_y & ~_finger_blocked(obs, option, centre, finger_clearance, axis=0)
+
+
+def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clearance,
+                   blocked_y: torch.Tensor | None = None) -> torch.Tensor:
     """(B,) +1 / -1: push the option object along world +x / -x before grasping it; 0: grasp it as it is.
 
-    The fingers close along world y, so a top-down grasp needs a finger's column free on both y faces:
-    another active object j is in the way when |dx| < h_j + reach_x, |dy| < h_i + h_j + reach_y and
-    their heights overlap (|dz| < h_i + h_j) (the sampler's finger test, with a plain height overlap
-    in place of its resting rules). Then a push along x moves the object out of the way
+    The fingers close along world y, so a top-down grasp needs a finger's column free on both y faces
+    (`_finger_blocked` along y). Then a push along x moves the object out of the way
     (scripts/probe_side_push.py), from the side whose finger column just behind the object (at
     h_i + reach_x behind the object's centre) is clear of every other object's bounding circle
     (+ reach_x), and whose path ahead (the object's y band, 4 h_i + reach_x) holds no other object.
     +x first where both sides would do: a fixed preference, because one read off the moving object
     (say, toward the goal's side) can flip in mid-push and undo it. Never for the task's own move
-    (the target is not pushed: the planner clears what blocks it)."""
-    if finger_clearance is None:
-        raise ValueError("push_direction needs finger_clearance [x, y] (m): StateBuilder.from_config reads it "
-                         "from the O3F config's sampler.finger_clearance")
-    reach_x, reach_y = finger_clearance
+    (the target is not pushed: the planner clears what blocks it). `blocked_y`: the finger test, if
+    already known."""
+    blocked = _finger_blocked(obs, option, centre, finger_clearance, axis=1) if blocked_y is None else blocked_y
+    reach_x = finger_clearance[0]
     c, h, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
     b, n = active.shape
-    rows = torch.arange(b, device=c.device)
-    h_i = h[rows, option.object_index]  # (B, 3)
+    h_i = h[torch.arange(b, device=c.device), option.object_index]  # (B, 3)
     others = active & (torch.arange(n, device=c.device)[None] != option.object_index[:, None])
     d = c - centre[:, None]  # (B, N, 3)
-    blocked = ((d[..., 0].abs() < h[..., 0] + reach_x) & (d[..., 1].abs() < h_i[:, None, 1] + h[..., 1] + reach_y)
-               & (d[..., 2].abs() < h_i[:, None, 2] + h[..., 2]) & others).any(dim=1)
     radius = h[..., :2].norm(dim=-1)  # (B, N) bounding circles
     result = torch.zeros(b, device=c.device)
     for sign in (-1.0, 1.0):  # +x last: it overwrites where both sides are fine

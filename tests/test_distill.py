@@ -35,7 +35,7 @@ def _check_options(path, n):
     total = sum(overall[f"{k}_rate"] for k in ("reached", "displaced", "dropped", "table_collision", "timeout", "cut"))
     assert abs(total - 1) < 1e-9  # every option ended one way
     assert sum(v["options"] for v in summary["by_mode"].values()) == n
-    assert sum(v["options"] for v in summary["by_grasp"].values()) == n and set(summary["by_grasp"]) <= {"push", "direct"}
+    assert sum(v["options"] for v in summary["by_grasp"].values()) == n and set(summary["by_grasp"]) <= {"turn", "push", "direct"}
     return summary
 
 

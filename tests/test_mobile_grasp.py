@@ -211,7 +211,7 @@ def test_the_panda_scripted_executor_refuses_the_fetch():
     env = make_vec_env("O3FMobileGrasp-v0", 1, backend="cpu")
     try:
         venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
-        with pytest.raises(ValueError, match="drives a Panda.*'fetch' with 9-D actions"):
+        with pytest.raises(ValueError, match="made for a Panda with pd_ee_delta_pos.*'fetch' with 9-D actions"):
             ScriptedExecutor(load_agent_config("o3f")["scripted_executor"]).check(venv)
     finally:
         env.close()

@@ -7,7 +7,7 @@ from o3f_maniskill.states import TEACHER
 
 
 def teacher_rows(*rows: dict) -> torch.Tensor:
-    """(B, 15) teacher groups: each row's named fields set, the rest 0."""
+    """(B, 20) teacher groups: each row's named fields set, the rest 0."""
     out = torch.zeros(len(rows), sum(k for _, k in TEACHER))
     start = {}
     at = 0
@@ -21,9 +21,11 @@ def teacher_rows(*rows: dict) -> torch.Tensor:
     return out
 
 
-def test_grasp_kinds_read_the_push_direction_field():
-    t = teacher_rows(dict(push_dir=1.0), dict(push_dir=-1.0), dict(push_dir=0.0, is_task=1.0, goal_support=0.3))
-    assert grasp_kinds(t) == ["push", "push", "direct"]
+def test_grasp_kinds_read_the_turn_and_push_direction_fields():
+    t = teacher_rows(dict(push_dir=1.0), dict(push_dir=-1.0), dict(push_dir=0.0, is_task=1.0, goal_support=0.3),
+                     dict(push_dir=1.0, grasp_turn=1.0), dict(grasp_turn=1.0))
+    assert grasp_kinds(t, turns=True) == ["push", "push", "direct", "turn", "turn"]  # a turn takes it: not pushed
+    assert grasp_kinds(t, turns=False) == ["push", "push", "direct", "push", "direct"]  # an executor that cannot turn
 
 
 def test_goal_kinds_by_hand():

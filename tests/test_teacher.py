@@ -12,10 +12,12 @@ from o3f_maniskill.agents.distill import (ExecutorDistillation, ScriptedTeacher,
 from o3f_maniskill.agents.scripted import CLOSE, OPEN, ScriptedExecutor
 from o3f_maniskill.config import load_agent_config, load_o3f_config
 from o3f_maniskill.options import Option, OptionSpace
+from o3f_maniskill.primitives import closing_angle, top_down_quat
 from o3f_maniskill.sampling import OptionSampler
 from o3f_maniskill.states import TEACHER, StateBuilder
 
 CFG = load_agent_config("o3f")["scripted_executor"]
+ALONG_Y, ALONG_X = CFG["closing_angles"]
 FINGERS = tuple(load_o3f_config()["sampler"]["finger_clearance"])
 H = 0.025  # the grasp task's cubes: 5 cm
 
@@ -31,7 +33,8 @@ def _scene(centers, yaws=None, active=None, tcp=(0.0, 0.0, 0.3), fingers=0.04):
                 object_quats=torch.tensor([[_quat_z(y) for y in yaws]]),
                 object_half_sizes=torch.full((1, n, 3), H),
                 object_active=torch.tensor([active or [True] * n]),
-                tcp_pos=torch.tensor([tcp]), qpos=torch.tensor([[0.0] * 7 + [fingers, fingers]]),
+                tcp_pos=torch.tensor([tcp]), tcp_quat=top_down_quat(torch.tensor([ALONG_Y])),
+                qpos=torch.tensor([[0.0] * 7 + [fingers, fingers]]),
                 target_index=torch.tensor([0]), task_goal=torch.tensor([[centers[0][0], centers[0][1], 0.135]]))
 
 
@@ -53,8 +56,11 @@ def test_teacher_fields_heights_around_the_object_and_under_the_goal():
     assert t["goal_support"].item() == 0.0 and t["clear_top"].item() == pytest.approx(2 * H)  # slot 0's top
 
 
-def _teacher_obs(tcp, obj, goal, width, clear_top=0.05, support=0.0, is_task=0.0, push_dir=0.0):
-    vec = torch.tensor([[*tcp, *obj, H, *goal, width, is_task, clear_top, support, push_dir]])
+def _teacher_obs(tcp, obj, goal, width, clear_top=0.05, support=0.0, is_task=0.0, push_dir=0.0, closing=None,
+                 grasp_turn=0.0):
+    """`closing`: the world angle the fingers close along (default: along y, as ManiSkill resets the Panda)."""
+    quat = top_down_quat(torch.tensor([ALONG_Y if closing is None else closing]))[0].tolist()
+    vec = torch.tensor([[*tcp, *obj, H, *goal, width, is_task, clear_top, support, push_dir, *quat, grasp_turn]])
     return TensorDict(teacher=vec, batch_size=[1])
 
 
@@ -353,3 +359,91 @@ def test_the_teacher_pushes_with_closed_fingers_from_behind_and_grasps_once_the_
     old = ScriptedExecutor({k: v for k, v in CFG.items() if not k.startswith("push")})
     a = old(_teacher_obs([behind_x, 0.0, low], obj, [0.2, 0.0, H], 0.0, push_dir=1.0))
     assert _target(a, [behind_x, 0.0, low])[0] != pytest.approx(behind_x + CFG["push_ahead"], abs=1e-3)
+
+
+def test_grasp_turn_where_a_finger_column_along_y_is_taken_and_none_along_x():
+    # the option cube (slot 1) touches the target (slot 0) on the y axis: along y a finger would go
+    # between them, along x both faces are free
+    on_y = _scene([[0.0, 0.0, H], [0.0, -0.052, H], [0.3, 0.3, H]])
+    opt = Option(torch.tensor([1]), torch.tensor([[0.2, -0.2, H]]), torch.tensor([False]))
+    assert _fields(StateBuilder.teacher(on_y, opt, on_y["object_centers"][:, 1], FINGERS))["grasp_turn"].item() == 1.0
+    # touching on the x axis: the y grasp takes it as it is
+    on_x = _scene([[0.0, 0.0, H], [0.052, 0.0, H], [0.3, 0.3, H]])
+    assert _fields(StateBuilder.teacher(on_x, opt, on_x["object_centers"][:, 1], FINGERS))["grasp_turn"].item() == 0.0
+    # touching on both axes (a neighbour on its y side and one on its x side): neither grasp, no turn
+    both = _scene([[0.0, 0.0, H], [0.0, -0.052, H], [0.052, -0.052, H]])
+    assert _fields(StateBuilder.teacher(both, opt, both["object_centers"][:, 1], FINGERS))["grasp_turn"].item() == 0.0
+    # 10 cm apart on y: the finger fits (h_i + h_j + reach_y = 8 cm), no turn
+    apart = _scene([[0.0, 0.0, H], [0.0, -0.10, H], [0.3, 0.3, H]])
+    assert _fields(StateBuilder.teacher(apart, opt, apart["object_centers"][:, 1], FINGERS))["grasp_turn"].item() == 0.0
+    # the task's own move turns too: the target with a cube on its y side and none on x
+    task = Option(torch.tensor([0]), torch.tensor([[0.0, 0.0, 0.135]]), torch.tensor([True]))
+    assert _fields(StateBuilder.teacher(on_y, task, on_y["object_centers"][:, 0], FINGERS))["grasp_turn"].item() == 1.0
+
+
+def test_the_turning_teacher_turns_high_keeps_its_turn_while_holding_and_pushes_only_what_no_grasp_takes():
+    teacher = ScriptedExecutor(CFG, action_dim=7)
+    obj, goal, travel = [0.0, 0.0, H], [0.2, 0.0, H], 0.05 + CFG["clearance"]
+    # centred 6 cm above the cube, fingers along y, grasp_turn: stays at the travel height (no descent)
+    # and turns about z towards closing along x (pd_ee_delta_pose: rotation = action x rot_scale)
+    a = teacher(_teacher_obs([0.0, 0.0, 0.11], obj, goal, 0.08, grasp_turn=1.0))
+    assert a.shape == (1, 7) and a[0, 6].item() == OPEN
+    assert _target(a, [0.0, 0.0, 0.11])[2] == pytest.approx(travel, abs=1e-5)
+    turn = a[0, 3:6] * CFG["rot_scale"]  # rad about world x, y, z
+    assert turn[2].item() > 0.09 and turn[:2].abs().max().item() < 1e-4  # ALONG_Y -> ALONG_X is +pi/2 about z
+    # turned (within turn_tol): down the funnel, no more turning
+    a = teacher(_teacher_obs([0.0, 0.0, 0.11], obj, goal, 0.08, closing=ALONG_X, grasp_turn=1.0))
+    assert a[0, 2].item() < 0 and a[0, 3:6].abs().max().item() < 1e-3
+    # in between the height blends: 0.2 rad left (turn_tol 0.15) raises the funnel's target a third of the way
+    tol = CFG["turn_tol"]
+    z = {left: _target(teacher(_teacher_obs([0.0, 0.0, H + 0.01], obj, goal, 0.08, closing=ALONG_X - left,
+                                           grasp_turn=1.0)), [0.0, 0.0, H + 0.01])[2].item()
+         for left in (0.0, tol + 0.05, 2 * tol + 0.01)}
+    assert z[2 * tol + 0.01] == pytest.approx(travel, abs=1e-5)
+    assert z[tol + 0.05] == pytest.approx(z[0.0] + (travel - z[0.0]) / 3, abs=1e-3)
+    # no grasp_turn, fingers along x (the last option's turn): back along y on the way
+    a = teacher(_teacher_obs([0.1, 0.1, 0.15], obj, goal, 0.08, closing=ALONG_X))
+    assert (a[0, 5] * CFG["rot_scale"]).item() < -0.09
+    # come down around the cube with the fingers half turned, open: goes on turning, rises at full speed
+    # (open fingers do not turn among the cubes) and stays open (at the grasp point it would close),
+    # the same label at its centre and beyond its edge
+    half = (ALONG_Y + ALONG_X) / 2
+    for x in (0.0, 0.03):
+        a = teacher(_teacher_obs([x, 0.0, H], obj, goal, 0.08, closing=half, grasp_turn=1.0))
+        assert (a[0, 5] * CFG["rot_scale"]).item() > 0.09 and a[0, 2].item() == pytest.approx(CFG["max_action"])
+        assert a[0, 6].item() == OPEN
+    # holding it (closed on it, fingers along x) after the neighbours changed (grasp_turn 0): keeps the turn
+    a = teacher(_teacher_obs([0.0, 0.0, H], obj, goal, 2 * H, closing=ALONG_X, grasp_turn=0.0))
+    assert a[0, 6].item() == CLOSE and a[0, 3:6].abs().max().item() < 1e-3
+    # releasing it on its resting goal: keeps the turn too (no twist of open fingers around the cube)
+    a = teacher(_teacher_obs([0.2, 0.0, H + 0.006], [0.2, 0.0, H + 0.005], goal, 2 * H, closing=ALONG_X))
+    assert a[0, 6].item() == OPEN and a[0, 3:6].abs().max().item() < 1e-3
+    # push_dir set but a grasp along x takes it: the turn, not the push (the 4-D teacher pushes it from behind at -x)
+    behind = [-(H + CFG["push_gap"]), 0.0, CFG["push_height"]]
+    b = ScriptedExecutor(CFG)(_teacher_obs(behind, obj, goal, 0.0, push_dir=1.0, grasp_turn=1.0))
+    assert _target(b, behind)[0] == pytest.approx(behind[0] + CFG["push_ahead"], abs=1e-4)
+    a = teacher(_teacher_obs(behind, obj, goal, 0.0, push_dir=1.0, grasp_turn=1.0))
+    assert (a[0, 5] * CFG["rot_scale"]).item() > 0.09 and a[0, 2].item() == pytest.approx(CFG["max_action"])
+    # a push (neither grasp takes it) with the fingers still along x from the last option: turned back
+    # along y first, high, before it comes down behind the cube; along y it pushes as the 4-D teacher
+    a = teacher(_teacher_obs(behind, obj, goal, 0.0, push_dir=1.0, closing=ALONG_X))
+    assert (a[0, 5] * CFG["rot_scale"]).item() < -0.09 and a[0, 2].item() == pytest.approx(CFG["max_action"])
+    a = teacher(_teacher_obs(behind, obj, goal, 0.0, push_dir=1.0))
+    assert torch.allclose(a[0, [0, 1, 2, 6]], b[0], atol=1e-5)
+    # a tilted gripper is turned back to pointing down
+    tilt = _teacher_obs([0.1, 0.1, 0.15], obj, goal, 0.08)
+    at = sum(k for name, k in TEACHER[:TEACHER.index(("tcp_quat", 4))])
+    q = tilt["teacher"][0, at:at + 4]
+    tilted = torch.tensor([math.cos(0.1), math.sin(0.1), 0.0, 0.0])  # 0.2 rad about world x, before it
+    w1, v1, w2, v2 = tilted[0], tilted[1:], q[0], q[1:]
+    tilt["teacher"][0, at:at + 4] = torch.cat([(w1 * w2 - v1 @ v2)[None], w1 * v2 + w2 * v1 + torch.linalg.cross(v1, v2)])
+    assert (teacher(tilt)[0, 3] * CFG["rot_scale"]).item() < -0.09
+    with pytest.raises(ValueError, match="asked for 5-D"):
+        ScriptedExecutor(CFG, action_dim=5)
+    with pytest.raises(ValueError, match="lacks \\['closing_angles'"):
+        ScriptedExecutor({k: v for k, v in CFG.items() if k != "closing_angles"}, action_dim=7)
+
+
+def test_closing_angle_reads_top_down_quat_back():
+    for a in (ALONG_Y, ALONG_X, 0.7):
+        assert closing_angle(top_down_quat(torch.tensor([a]))).item() == pytest.approx(a, abs=1e-5)

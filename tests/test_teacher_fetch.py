@@ -21,7 +21,9 @@ HALF = 0.07  # the juice bottle: 14 cm high, 6 cm across
 
 def _obs(tcp, obj, base, width=0.1, goal=None, half=HALF, half_width=0.03, clear_top=0.14):
     goal = goal if goal is not None else [obj[0], obj[1] + 0.3, obj[2]]
-    vec = torch.tensor([[*tcp, *obj, half, *goal, width, 0.0, clear_top, 0.0, 0.0, *base, half_width]])
+    # push_dir 0, the tcp's orientation (unread on the Fetch), grasp_turn 0
+    vec = torch.tensor([[*tcp, *obj, half, *goal, width, 0.0, clear_top, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0,
+                         *base, half_width]])
     assert vec.shape[1] == sum(k for _, k in TEACHER + TEACHER_BASE)
     return TensorDict(teacher=vec, batch_size=[1])
 

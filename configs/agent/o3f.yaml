@@ -154,6 +154,11 @@ scripted_executor:
   push_radius: 0.015        # within this of that point (each axis): push
   push_ahead: 0.04          # aim this far past it while pushing
   push_close: 0.05          # close the fingers within this of that point in xy (not before: they may be around the last option's object)
+  # with env.task.control_mode=pd_ee_delta_pose (7-D actions; ours) the teacher also turns the fingers
+  # to close along x where a grasp along y is blocked and one along x is not (states.grasp_turn)
+  closing_angles: [-1.5708, 0.0]  # world angle of the closing axis: along y (ManiSkill's Panda as reset), along x (its wrist then nearer mid-range: q7 -0.6 against 0.8)
+  turn_tol: 0.15            # rad: fingers further than this from their closing angle stay at travel height
+  rot_scale: -0.1           # ManiSkill's Panda pd_ee_delta_pose: rotation = action x rot_lower (-0.1 rad), as agent/vpg.yaml
 
 # The scripted executor on O3FMobileGrasp-v0's Fetch (agents/scripted_fetch.py): the block above with
 # these keys over it. Ours; heights from scripts/probe_fetch_reach.py (below ~0.11-0.13 m over the table
