@@ -28,9 +28,9 @@ also turns the gripper: it keeps it pointing down, and, not holding anything, tu
 close along world x where a grasp along y is blocked and one along x is not (the teacher group's
 grasp_turn, states.grasp_turn: a cube touching the target on the y axis is taken from its free x
 faces), else back along y (`closing_angles`); while more than `turn_tol` is left to turn it rises
-towards travel height (all the way from twice that). Holding the object, or releasing it on a
-resting goal, it keeps the turn it has; it closes only once turned. Where it can turn, it pushes only what neither grasp takes
-(with the fingers along y, as the 4-D teacher).
+towards travel height (all the way from twice that) with open fingers: it closes only once
+turned. Holding the object, or releasing it on a resting goal, it keeps the turn it has. Where it
+can turn, it pushes only what neither grasp takes (with the fingers along y, as the 4-D teacher).
 
 The commands are continuous in the state except at the grasp / release switches and, turning, at
 grasp_turn's switch (where a neighbour enters a finger's column), so a student's small errors
