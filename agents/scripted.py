@@ -117,7 +117,9 @@ class ScriptedExecutor:
 
     def _turn(self, s: dict) -> torch.Tensor:
         """(B, 3) pd_ee_delta_pose's rotation: towards the tcp pointing down with its fingers closing
-        along `closing_goal` (primitives.turn_towards)."""
+        along `closing_goal` (primitives.turn_towards). The goal angles are absolute, not taken mod pi
+        (the grasp's symmetry): a student's state far off them is turned the short way back, without
+        regard to the wrist's range (VPG's primitives weigh it; the teacher itself never goes there)."""
         return turn_towards(s["tcp_quat"], top_down_quat(self.closing_goal(s)), self.cfg["rot_scale"])
 
     def _held(self, s: dict) -> torch.Tensor:
