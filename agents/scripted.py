@@ -104,43 +104,22 @@ class ScriptedExecutor:
             return torch.cat([move, grip[:, None]], dim=1)
         return torch.cat([move, self._turn(s), grip[:, None]], dim=1)
 
-    def closing_goal(self, s: dict) -> torch.Tensor:
+    def closing_goal(self, s: dict, keep: torch.Tensor) -> torch.Tensor:
         """(B,) the world angle the fingers should close along: `closing_angles` [along y, along x] by
         the teacher group's grasp_turn (a push goes along y: it happens only where grasp_turn is 0),
-        except that holding the object, or releasing it at a resting goal, they keep the one they have."""
-        c = self.cfg
-        along_y, along_x = (torch.full_like(s["grasp_turn"][:, 0], a) for a in c["closing_angles"])
+        except where `keep` (holding the object, or releasing it at a resting goal: `plan`'s) they
+        keep the one they have."""
+        along_y, along_x = (torch.full_like(s["grasp_turn"][:, 0], a) for a in self.cfg["closing_angles"])
         want = torch.where(s["grasp_turn"][:, 0] > 0.5, along_x, along_y)
-        in_air, at_goal = self._goal_state(s)
-        keep = self._held(s) | (~in_air & at_goal)
         return torch.where(keep, closing_angle(s["tcp_quat"]), want)
 
     def _turn(self, s: dict) -> torch.Tensor:
         """(B, 3) pd_ee_delta_pose's rotation: towards the tcp pointing down with its fingers closing
-        along `closing_goal` (primitives.turn_towards). The goal angles are absolute, not taken mod pi
-        (the grasp's symmetry): a student's state far off them is turned the short way back, without
-        regard to the wrist's range (VPG's primitives weigh it; the teacher itself never goes there)."""
-        return turn_towards(s["tcp_quat"], top_down_quat(self.closing_goal(s)), self.cfg["rot_scale"])
-
-    def _held(self, s: dict) -> torch.Tensor:
-        """(B,) bool: closed on the object: it is between the fingertips (a grasp a little off its
-        centre, say a student's, holds it too), and the fingers came together from fully open, not all
-        the way."""
-        c = self.cfg
-        tcp, width = s["tcp"], s["finger_width"][:, 0]
-        grasp = self.grasp_point(s["object"], s["half_height"][:, 0])
-        enclosed = ((tcp[:, :2] - grasp[:, :2]).norm(dim=1) < c["hold_xy"]) & ((tcp[:, 2] - grasp[:, 2]).abs() < c["hold_dz"])
-        return enclosed & (width < c["open_width"] - c["closing"]) & (width > c["width_empty"])
-
-    def _goal_state(self, s: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B,) bool twice: the goal is in the air (the task's own move, or more than `support_gap`
-        above what is under it), the object is at it (within `release_xy` in xy, at most
-        `release_dz` above)."""
-        c = self.cfg
-        obj, goal, half = s["object"], s["goal"], s["half_height"][:, 0]
-        in_air = s["is_task"][:, 0].bool() | (goal[:, 2] - half > s["goal_support"][:, 0] + c["support_gap"])
-        at_goal = ((obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_xy"]) & (obj[:, 2] - goal[:, 2] < c["release_dz"])
-        return in_air, at_goal
+        along the closing goal `plan` left in s (primitives.turn_towards: computed once a step). The
+        goal angles are absolute, not taken mod pi (the grasp's symmetry): a student's state far off
+        them is turned the short way back, without regard to the wrist's range (VPG's primitives
+        weigh it; the teacher itself never goes there)."""
+        return turn_towards(s["tcp_quat"], top_down_quat(s["closing_goal"]), self.cfg["rot_scale"])
 
     def plan(self, s: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """-> (B, 3) where the tcp should head (world), (B,) the gripper command, (B,) holding the object."""
@@ -154,11 +133,15 @@ class ScriptedExecutor:
         # differently, and the student hovers between them.
         grasp = self.grasp_point(obj, half)
         near = (tcp - grasp).norm(dim=1) < c["grasp_radius"]
-        held = self._held(s)
+        # closed on it: the object between the fingertips (a grasp a little off its centre, say a
+        # student's, holds it too), and the fingers came together from fully open, not all the way
+        enclosed = ((tcp[:, :2] - grasp[:, :2]).norm(dim=1) < c["hold_xy"]) & ((tcp[:, 2] - grasp[:, 2]).abs() < c["hold_dz"])
+        held = enclosed & (width < c["open_width"] - c["closing"]) & (width > c["width_empty"])
         # open enough to go down around it (a cube: its half height is its half width), or fully open
         opened = width > torch.clamp(2 * s.get("half_width", s["half_height"])[:, 0] + c["width_slack"],
                                      max=c["open_width"] - c["closing"])
-        in_air, at_goal = self._goal_state(s)
+        in_air = is_task | (goal[:, 2] - half > s["goal_support"][:, 0] + c["support_gap"])
+        at_goal = ((obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_xy"]) & (obj[:, 2] - goal[:, 2] < c["release_dz"])
         placed = ~held & ~in_air & at_goal
 
         # not holding: a funnel down onto the object, travelling above everything else
@@ -181,8 +164,9 @@ class ScriptedExecutor:
         if c.get("push", False):  # configs from before the push have no push keys: eval.py drives them as they trained
             target, grip = self._push(s, tcp, obj, half, travel, held | placed, target, grip)
         if self.turns:  # reaching (a grasp or a push): up towards travel height, open, while the fingers still turn
-            reaching = ~(held | placed | release)
-            left = wrap_angle(self.closing_goal(s) - closing_angle(s["tcp_quat"])).abs()
+            reaching = ~(held | placed)  # release is held at a resting goal
+            s["closing_goal"] = self.closing_goal(s, ~reaching)  # for `action`'s turn
+            left = wrap_angle(s["closing_goal"] - closing_angle(s["tcp_quat"])).abs()
             target = torch.where(reaching[:, None], self._up_while_turning(left, target, travel), target)
             grip = torch.where(reaching & (left > c["turn_tol"]), OPEN, grip)
         return target, grip, held
