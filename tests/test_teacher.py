@@ -188,6 +188,7 @@ class _Fixed:
 def _distill(share=(1.0, 0.0), until=0.5, num_envs=4, num_steps=8):
     from rsl_rl.models import MLPModel
 
+    torch.manual_seed(0)  # the states, the student's initial weights and its samples: the same on every run
     obs = TensorDict(policy=torch.randn(num_envs, 5), teacher=torch.zeros(num_envs, 1), batch_size=[num_envs])
     student = MLPModel(obs, {"actor": ["policy"]}, "actor", 4, hidden_dims=[32],
                        distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0})
