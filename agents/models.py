@@ -4,7 +4,10 @@ Each 5-D observation group (B, 1, X, Y, Z) of voxel codes is turned into floats 
 codes / 6 as the authors' code, or one-hot channels), encoded by a Conv3d stack, and concatenated
 with the 1-D groups (normalised and, as the authors did, passed through their own linear layer)
 before rsl-rl's MLP head. Default sizes: the authors' networks (docs/sources.md "Networks");
-`latent_dropout` (ours, default 0) drops voxel-latent features in training.
+`latent_dropout` (ours, default 0) drops voxel-latent features in training. `group_encoder_cfg`
+(ours): a group's own encoder settings over `encoder_cfg`, e.g. a small unstrided stack for the few
+voxels of the executor's `oet_local` window (states.py), which the whole OET's strides would shrink to one
+voxel (o3f_cpu's encoder) or to nothing (the authors').
 """
 
 from __future__ import annotations
@@ -90,11 +93,16 @@ class VoxelMLPModel(MLPModel):
     def __init__(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str, output_dim: int,
                  hidden_dims=(64, 64), activation: str = "tanh", obs_normalization: bool = False,
                  distribution_cfg: dict | None = None, encoder_cfg: dict | None = None, vector_latent_dim: int = 64,
-                 latent_dropout: float = 0.0):
+                 latent_dropout: float = 0.0, group_encoder_cfg: dict | None = None):
         check_dropout(latent_dropout, "latent_dropout")
         self._get_obs_dim(obs, obs_groups, obs_set)  # sets the 5-D group attributes first
-        encoder_cfg = dict(encoder_cfg or {})
-        encoders = {g: VoxelEncoder(shape, **encoder_cfg) for g, shape in zip(self.obs_groups_3d, self.grid_shapes)}
+        encoder_cfg, own = dict(encoder_cfg or {}), dict(group_encoder_cfg or {})
+        unknown = sorted(set(own) - set(self.obs_groups_3d))
+        if unknown:
+            raise ValueError(f"group_encoder_cfg names {unknown}, which are not voxel groups of {obs_set!r}; "
+                             f"allowed: {self.obs_groups_3d}")
+        encoders = {g: VoxelEncoder(shape, **{**encoder_cfg, **dict(own.get(g) or {})})
+                    for g, shape in zip(self.obs_groups_3d, self.grid_shapes)}
         self._voxel_latent = sum(e.latent_dim for e in encoders.values())
         self._vector_latent = vector_latent_dim
         super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,

@@ -37,6 +37,11 @@ def build_ppo(obs: TensorDict, num_envs: int, num_actions: int, policy_cfg: dict
     cfg = dict(obs_groups=dict(policy_cfg["obs_groups"]), algorithm=dict(policy_cfg["algorithm"]),
                actor=dict(policy_cfg["actor"]), critic=dict(policy_cfg["critic"]), num_steps_per_env=num_steps,
                multi_gpu=multi_gpu)
+    missing = sorted({g for groups in cfg["obs_groups"].values() for g in groups} - set(obs.keys()))
+    if missing:
+        raise ValueError(f"obs_groups name {missing}, which the env does not observe (it has {sorted(obs.keys())})"
+                         + ("; oet_local needs the O3F layer's oet.local_crop, e.g. ++o3f.oet.local_crop=[7,7,7] (14 cm at 2 cm voxels)"
+                            if "oet_local" in missing else ""))
     samples = num_envs * num_steps
     mini_batch = cfg["algorithm"].pop("mini_batch_size", None)
     if mini_batch:  # the authors' configs give a mini-batch size; rsl-rl wants a count
@@ -53,8 +58,11 @@ def model_signature(policy_cfg: dict) -> dict:
     """What fixes the networks' shapes: a checkpoint only loads into the same."""
     actor, critic = policy_cfg["actor"], policy_cfg["critic"]
     keep = ("class_name", "hidden_dims", "activation", "encoder_cfg", "vector_latent_dim", "obs_normalization")
-    return json.loads(json.dumps({"actor": {k: actor.get(k) for k in keep},
-                                  "critic": {k: critic.get(k) for k in keep},
+
+    def model(m):  # group_encoder_cfg only where set: checkpoints from before it keep their signature
+        return {k: m.get(k) for k in keep + (("group_encoder_cfg",) if m.get("group_encoder_cfg") else ())}
+
+    return json.loads(json.dumps({"actor": model(actor), "critic": model(critic),
                                   "obs_groups": policy_cfg["obs_groups"],
                                   "distribution": actor.get("distribution_cfg")}))
 

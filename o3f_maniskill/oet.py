@@ -132,6 +132,27 @@ def voxelize(centers: torch.Tensor, quats: torch.Tensor, half_sizes: torch.Tenso
     return torch.from_numpy(_voxelize(_NUMPY, *arrays, grid))
 
 
+def crop(oet: torch.Tensor, grid: OETGrid, centres: torch.Tensor, size) -> torch.Tensor:
+    """(B, 1, X, Y, Z) OETs -> (B, 1, sx, sy, sz): the window of `size` voxels (odd, per axis) around
+    the voxel that contains each env's `centres` (B, 3) (world; a centre off the grid clamps to its
+    edge voxel), AIR where the window leaves the grid. Voxel (i, j, k) of the window is voxel
+    (c + i - sx // 2, ...) of the grid, c the centre's voxel: one gather, no Python loop over envs."""
+    size = tuple(int(s) for s in size)
+    if len(size) != 3 or any(s < 1 or s % 2 == 0 for s in size):
+        raise ValueError(f"crop size={list(size)}: three odd voxel counts (x, y, z), e.g. [7, 7, 7]")
+    b, dims = oet.shape[0], grid.shape
+    lower = torch.tensor(grid.lower, device=centres.device, dtype=centres.dtype)
+    limit = torch.tensor(dims, device=centres.device) - 1
+    centre = torch.minimum(torch.floor((centres - lower) / grid.voxel_size).long().clamp(min=0), limit)  # (B, 3)
+    axes = [centre[:, a:a + 1] + torch.arange(s, device=centres.device) - s // 2 for a, s in enumerate(size)]  # (B, s)
+    inside = [(ix >= 0) & (ix < n) for ix, n in zip(axes, dims)]
+    ix, iy, iz = (ax.clamp(0, n - 1) for ax, n in zip(axes, dims))
+    rows = torch.arange(b, device=oet.device)[:, None, None, None]
+    window = oet[rows, 0, ix[:, :, None, None], iy[:, None, :, None], iz[:, None, None, :]]  # (B, sx, sy, sz)
+    keep = inside[0][:, :, None, None] & inside[1][:, None, :, None] & inside[2][:, None, None, :]
+    return torch.where(keep, window, torch.zeros((), dtype=oet.dtype, device=oet.device))[:, None]
+
+
 C_KERNEL_ABI = 1  # _oet_kernel.c's oet_kernel_abi(): the argument list below
 
 

@@ -7,6 +7,10 @@ From one O3F observation dict (`ClutterTableEnv.o3f_observation`, batched tensor
 - option info: the option object's centre, its goal, and the gripper-object distance;
 - gripper (executor only, `states.gripper_state`): the gripper's position and the option object's
   offset from it, as the authors' executor state had (their 25-D executor state holds both);
+- oet_local (executor only, with `oet.local_crop`; ours, off by default): the executor's OET around
+  the option object, a window of local_crop voxels centred on its voxel (oet.crop): no new
+  information, the same voxels at a place fixed to the object, so a model reads how its neighbours
+  stand the same way wherever it is (docs/design.md);
 - teacher (executor only, in no model's obs_groups, only with `teacher_state`): the privileged state
   a scripted teacher reads (`TEACHER`), so a teacher acts on the same observations as the student.
 
@@ -21,7 +25,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 
-from o3f_maniskill.oet import Code, OETGrid, voxelize
+from o3f_maniskill.oet import Code, OETGrid, crop, voxelize
 from o3f_maniskill.options import Option, gather_slot
 
 OPTION_INFO_DIM = 7
@@ -38,6 +42,17 @@ TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_
 # object's half size along its own y, which is world y (the axis the fingers close along facing +x) while it
 # stands unturned as the task places it (its boxes are not cubes)
 TEACHER_BASE = (("base", 3), ("half_width", 1))
+
+
+def _local_crop(size) -> tuple | None:
+    """o3f.oet.local_crop, checked: null, or three odd voxel counts."""
+    if size is None:
+        return None
+    ok = isinstance(size, (list, tuple)) and len(size) == 3 and all(isinstance(s, int) and s > 0 and s % 2 for s in size)
+    if not ok:
+        raise ValueError(f"o3f.oet.local_crop={size!r}: null (no oet_local window) or three odd voxel counts "
+                         "(x, y, z), e.g. [7, 7, 7]")
+    return tuple(size)
 
 
 def teacher_fields(teacher: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -64,6 +79,7 @@ class StateBuilder:
     finger_clearance: tuple | None = None  # sampler.finger_clearance: the fingers' reach beside an object [x, y] (m)
     teacher_state: bool = True  # the executor obs' privileged "teacher" group (off where no teacher reads it: its
     # cost every step is sim_throughput.py's layer_share_with_teacher against layer_share_of_step)
+    local_crop: tuple | None = None  # oet.local_crop: the executor's "oet_local" group, voxels (x, y, z); None: none
 
     def __post_init__(self):
         # the robot links' codes never change: made once, not every step
@@ -78,7 +94,8 @@ class StateBuilder:
         st = o3f_cfg["states"]
         return cls(grid, limits[:, 0], limits[:, 1], fingers, oet["include_robot"], oet["include_table"],
                    st["joint_velocities"], st["velocity_scale"], st.get("gripper_state", True),
-                   tuple(o3f_cfg["sampler"]["finger_clearance"]))
+                   tuple(o3f_cfg["sampler"]["finger_clearance"]),
+                   local_crop=_local_crop(oet.get("local_crop")))
 
     # ------------------------------------------------------------------ the four processed states
     def oet(self, obs: dict, marked_object: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -128,6 +145,8 @@ class StateBuilder:
         groups = dict(oet=self.oet(obs, option.object_index, option.goal), joints=self.joints(obs),
                       option=self.option_info(obs, option))
         centre = gather_slot(obs["object_centers"], option.object_index)
+        if self.local_crop is not None:
+            groups["oet_local"] = crop(groups["oet"], self.grid, centre, self.local_crop)
         if self.gripper_state:
             groups["gripper"] = torch.cat([obs["tcp_pos"], centre - obs["tcp_pos"]], dim=1)
         if self.teacher_state:

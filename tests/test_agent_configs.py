@@ -34,3 +34,27 @@ def test_agent_config_builds_both_levels(name):
         assert ex.num_learning_epochs == 10 and ex.entropy_coef == 0.0 and ex.normalize_advantage_per_mini_batch
     if name == "o3f_cpu":
         assert pl.actor.encoders["oet"].conv[0].stride == (2, 2, 2)
+
+
+def test_the_local_window_agent_reads_the_window_and_says_when_the_env_lacks_it():
+    cfg = load_agent_config("o3f_cpu_local")
+    obs = executor_obs(2)
+    with pytest.raises(ValueError, match=r"obs_groups name \['oet_local'\].*\+\+o3f.oet.local_crop=\[7,7,7\]"):
+        build_ppo(obs, 2, 7, cfg["executor"], cfg["num_steps_per_env"], "cpu")
+    obs["oet_local"] = torch.zeros((2, 1, 7, 7, 7), dtype=torch.uint8)
+    ex = build_ppo(obs, 2, 7, cfg["executor"], cfg["num_steps_per_env"], "cpu")
+    for model in (ex.actor, ex.critic):
+        assert model.encoders["oet"].conv[0].stride == (2, 2, 2)  # o3f_cpu's strided encoder for the whole OET
+        assert model.encoders["oet_local"].encoding == "onehot" and model.encoders["oet_local"].conv[0].stride == (1, 1, 1)
+    assert ex.actor(obs).shape == (2, 7)
+
+
+def test_model_signatures_name_the_window_encoder_only_where_it_is_set():
+    from o3f_maniskill.agents.checkpoint import load_checkpoint
+    from o3f_maniskill.agents.ppo_runner import model_signature
+
+    plain, local = (model_signature(load_agent_config(n)["executor"]) for n in ("o3f_cpu", "o3f_cpu_local"))
+    assert "group_encoder_cfg" not in plain["actor"] and "group_encoder_cfg" not in plain["critic"]
+    assert local["actor"]["group_encoder_cfg"]["oet_local"]["encoding"] == "onehot" and local != plain
+    shipped = load_checkpoint("pretrained/O3FGrasp-v0/model_979.pt")  # trained before the window existed
+    assert model_signature(shipped["cfg"]["executor"]) == shipped["signature"]["executor_model"]

@@ -151,3 +151,23 @@ def test_a_pool_of_one_is_skipped_with_the_same_outputs_and_checkpoint_keys():
     assert [k for k in ref.state_dict()] == [k for k in enc.conv.state_dict()]  # old checkpoints still load
     x = voxel_codes_to_float(obs(2)["oet"], "scalar")
     assert torch.equal(enc.conv(x), ref(x))
+
+
+def test_a_voxel_group_can_have_its_own_encoder_and_unknown_groups_are_named():
+    local = obs()
+    local["oet_local"] = torch.randint(0, 7, (3, 1, 7, 7, 7), dtype=torch.uint8)
+    groups = {"actor": ["oet", "oet_local", "joints", "option"]}
+    strided = dict(channels=[8, 16, 16], kernels=[3, 3, 3], pools=[1, 1, 2], strides=[2, 2, 1], batch_norm=False)
+    own = {"oet_local": dict(encoding="onehot", channels=[16, 16], kernels=[3, 3], strides=[1, 1], pools=[1, 2])}
+    model = VoxelMLPModel(local, groups, "actor", 4, encoder_cfg=strided, group_encoder_cfg=own)
+    big, small = model.encoders["oet"], model.encoders["oet_local"]
+    assert big.encoding == "scalar" and big.conv[0].stride == (2, 2, 2) and big.conv[0].in_channels == 1
+    assert small.encoding == "onehot" and small.conv[0].stride == (1, 1, 1) and small.conv[0].in_channels == 7
+    assert small.conv[0].out_channels == 16 and small.head[0].in_features == 16 * 3 * 3 * 3  # 7 -> pooled to 3
+    assert not any(isinstance(m, torch.nn.BatchNorm3d) for m in small.conv)  # batch_norm: false, shared
+    model.eval()
+    other = local.clone()
+    other["oet_local"] = torch.zeros_like(other["oet_local"])
+    assert not torch.allclose(model(local), model(other))  # the window is read
+    with pytest.raises(ValueError, match=r"group_encoder_cfg names \['oet_locale'\].*allowed: \['oet', 'oet_local'\]"):
+        VoxelMLPModel(local, groups, "actor", 4, group_encoder_cfg={"oet_locale": {}})

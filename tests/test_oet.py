@@ -212,3 +212,48 @@ def test_the_c_kernel_names_non_finite_boxes_and_a_missing_build(monkeypatch, im
             voxelize(c, q, h, k, TABLE)
     finally:
         oet._c_kernel.cache_clear()
+
+
+def _crop_brute_force(oet, grid, centre, size):
+    """The window by loops: voxel (i, j, k) of it is grid voxel c + (i, j, k) - size // 2, c the centre's
+    voxel (clamped onto the grid), AIR outside."""
+    dims = grid.shape
+    c = [min(max(int(math.floor((float(centre[a]) - grid.lower[a]) / grid.voxel_size)), 0), dims[a] - 1) for a in range(3)]
+    out = torch.zeros(size, dtype=oet.dtype)
+    for i in range(size[0]):
+        for j in range(size[1]):
+            for k in range(size[2]):
+                v = (c[0] + i - size[0] // 2, c[1] + j - size[1] // 2, c[2] + k - size[2] // 2)
+                if all(0 <= v[a] < dims[a] for a in range(3)):
+                    out[i, j, k] = oet[v]
+    return out
+
+
+@pytest.mark.parametrize("size", [(7, 7, 7), (3, 5, 1)])
+def test_crop_matches_brute_force_inside_at_the_edges_and_off_the_grid(size):
+    from o3f_maniskill.oet import crop
+
+    grid = OETGrid((-0.1, -0.2, 0.0), (0.1, 0.2, 0.1), 0.02)  # 10 x 20 x 5
+    g = torch.Generator().manual_seed(0)
+    oets = torch.randint(0, 7, (6, 1, *grid.shape), generator=g, dtype=torch.uint8)
+    centres = torch.tensor([[0.001, 0.001, 0.05], [-0.099, 0.199, 0.001], [0.3, -0.5, -0.2],  # inside, a corner, off it
+                            [0.05, -0.13, 0.09], [-0.021, 0.001, 0.021], [0.019, 0.039, 0.099]])  # off voxel faces
+    windows = crop(oets, grid, centres, size)
+    assert windows.shape == (6, 1, *size) and windows.dtype == torch.uint8
+    for b in range(6):
+        assert torch.equal(windows[b, 0], _crop_brute_force(oets[b, 0], grid, centres[b], size)), b
+
+
+def test_crop_by_hand_and_bad_sizes_named():
+    from o3f_maniskill.oet import crop
+
+    grid = OETGrid((0.0, 0.0, 0.0), (0.1, 0.12, 0.06), 0.02)  # 5 x 6 x 3: voxel (i, j, k) holds 18 i + 3 j + k
+    oet = torch.arange(90).reshape(1, 1, 5, 6, 3).to(torch.uint8)
+    window = crop(oet, grid, torch.tensor([[0.05, 0.05, 0.03]]), (3, 3, 3))[0, 0]  # centre voxel (2, 2, 1)
+    assert window[1, 1, 1] == 18 * 2 + 3 * 2 + 1 and window[0, 0, 0] == 18 + 3 + 0 and window[2, 2, 2] == 18 * 3 + 3 * 3 + 2
+    corner = crop(oet, grid, torch.tensor([[0.001, 0.119, 0.0]]), (3, 3, 3))[0, 0]  # voxel (0, 5, 0)
+    assert corner[0].eq(0).all() and corner[:, 2].eq(0).all() and corner[:, :, 0].eq(0).all()  # off the grid: air
+    assert corner[1, 1, 1] == 3 * 5 and corner[2, 0, 2] == 18 + 3 * 4 + 1
+    for bad in ((4, 3, 3), (3, 3), (0, 1, 1)):
+        with pytest.raises(ValueError, match=r"crop size=.*three odd voxel counts"):
+            crop(oet, grid, torch.zeros(1, 3), bad)

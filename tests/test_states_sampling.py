@@ -47,6 +47,32 @@ def test_executor_oet_marks_the_option_object_and_goal():
         env.close()
 
 
+def test_the_executor_window_is_the_oet_around_the_option_object_only_when_asked_for():
+    env, u, states = _env_and_builder(layout=1)  # the target (slot 0) with one cube on top
+    try:
+        obs = u.o3f_observation(u.evaluate())
+        opt = Option(torch.tensor([0]), torch.tensor([[0.05, 0.25, 0.025]]), torch.tensor([False]))
+        assert "oet_local" not in states.executor_obs(obs, opt).keys()  # default: off (oet.local_crop null)
+        cfg = dict(CFG, oet=dict(CFG["oet"], local_crop=[7, 7, 7]))
+        states = StateBuilder.from_config(cfg, u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+        td = states.executor_obs(obs, opt)
+        i, j, k = _voxel_of(states, obs["object_centers"][0, 0])
+        window, oet = td["oet_local"][0, 0], td["oet"][0, 0]
+        assert td["oet_local"].shape == (1, 1, 7, 7, 7) and window[3, 3, 3] == Code.OPTION_OBJECT
+        for z in range(7):  # below the table top: off the grid, air; else the OET's own voxels
+            if k + z - 3 < 0:
+                assert window[:, :, z].eq(Code.AIR).all()
+            else:
+                assert torch.equal(window[:, :, z], oet[i - 3:i + 4, j - 3:j + 4, k + z - 3])
+        assert (window[3, 3, 4:] == Code.OTHER_OBJECT).any()  # the cube on top of it
+        for bad in (7, [7, 7], [6, 7, 7], [7, 7, 7.0]):
+            with pytest.raises(ValueError, match=r"o3f.oet.local_crop=.*three odd voxel counts"):
+                StateBuilder.from_config(dict(CFG, oet=dict(CFG["oet"], local_crop=bad)), u.cfg,
+                                         u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+    finally:
+        env.close()
+
+
 def test_planner_oet_marks_the_task_target_and_goal_and_robot_switch():
     env, u, states = _env_and_builder(layout=1)  # one cube on the target: the lift goal is clear above it
     try:

@@ -5,6 +5,10 @@ oet:
   height: 0.34            # authors' code: the grid covers 34 cm above the table top
   include_robot: true     # paper IV-B lists robot joints as an item type; the authors' code left them out
   include_table: false    # the grid starts at the table top, so the table fills no voxel centre; kept as a switch
+  # ours, off (null): the executor's "oet_local" group, the OET's window of this many voxels (x, y, z; odd)
+  # around the option object (states.py, docs/design.md); a model reads it only where its obs_groups name it,
+  # e.g. configs/agent/o3f_cpu_local.yaml
+  local_crop: null
 
 states:
   joint_velocities: false # paper IV-B: "higher-order information ... can also be involved" (optional)
