@@ -304,9 +304,18 @@ def make_venv(run: Run, env, seed: int):
 
 
 def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
+    """The task's settings for evaluating `run`: env.task, with the controller the run's policy needs.
+    A learned policy (a learned executor, flat PPO) acts in the control mode it trained with, whatever
+    env.task.control_mode says (its action size is fixed; a line says so where they differ); a
+    scripted executor drives the one asked for (make_agent says where that is not the run's); VPG's
+    primitives their own (agent control_mode)."""
     kwargs = dict(env_cfg["task"], report_object_grasps=report_grasps)
     if run.agent.get("control_mode"):
         kwargs["control_mode"] = run.agent["control_mode"]
+    elif run.executor != "scripted" and run.control_mode and kwargs.get("control_mode") != run.control_mode:
+        print(f"[o3f] {run.path}: its learned policy acts with {run.control_mode}, the control mode it trained with "
+              f"(not env.task.control_mode={kwargs.get('control_mode')})", flush=True)
+        kwargs["control_mode"] = run.control_mode
     if run.agent["mode"] == "flat" and run.agent.get("flat_reward") == "dense":
         kwargs["reward_mode"] = "normalized_dense"  # FlatVecEnv reads it (its episode returns)
     return kwargs

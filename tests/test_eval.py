@@ -94,6 +94,24 @@ def _records(suite, successes, length=10):
                  options_timed_out=0, options_ended=2) for i, s in enumerate(successes)]
 
 
+def test_a_learned_policy_is_evaluated_in_the_control_mode_it_trained_with(capsys):
+    from o3f_maniskill.evaluation import Run, env_kwargs
+
+    env_cfg = dict(task=dict(level="hard", control_mode="pd_ee_delta_pos"))  # env/O3FGrasp-v0.yaml's default
+    run = lambda executor, mode, agent=None: Run(Path("r/model_1.pt"), "O3F", {}, executor,  # noqa: E731
+                                                 dict(mode="joint", **(agent or {})), mode)
+    turned = env_kwargs(env_cfg, run("learned", "pd_ee_delta_pose"), False)
+    assert turned["control_mode"] == "pd_ee_delta_pose" and turned["level"] == "hard"
+    assert "r/model_1.pt: its learned policy acts with pd_ee_delta_pose" in capsys.readouterr().out
+    assert env_kwargs(env_cfg, run("learned", "pd_ee_delta_pos"), False)["control_mode"] == "pd_ee_delta_pos"
+    assert capsys.readouterr().out == ""  # the same mode: nothing to say
+    # a scripted executor drives what it is asked to (eval's own line says where that is not the run's)
+    assert env_kwargs(env_cfg, run("scripted", "pd_ee_delta_pose"), False)["control_mode"] == "pd_ee_delta_pos"
+    assert env_kwargs(env_cfg, run("learned", None), False)["control_mode"] == "pd_ee_delta_pos"  # older runs
+    vpg = run("learned", "pd_ee_delta_pos", dict(control_mode="pd_ee_delta_pose"))  # VPG's primitives' own
+    assert env_kwargs(env_cfg, vpg, False)["control_mode"] == "pd_ee_delta_pose"
+
+
 def test_summary_mean_std_and_the_papers_average():
     runs = []
     for easy, hard in (([1, 1, 1, 0], [0, 0, 0, 1]), ([1, 1, 0, 0], [0, 0, 0, 0])):
