@@ -22,7 +22,7 @@ from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import CheckpointError, load_checkpoint, newest_checkpoint
 from o3f_maniskill.agents.distill import check_behavior
 from o3f_maniskill.agents.flat_runner import FlatRunner
-from o3f_maniskill.agents.modes import resolve_mode, resolve_stages
+from o3f_maniskill.agents.modes import distill_options, resolve_mode, resolve_stages
 from o3f_maniskill.agents.o3f_runner import O3FRunner
 from o3f_maniskill.agents.run_lock import RunLock
 from o3f_maniskill.agents.scripted import scripted_executor_for
@@ -150,6 +150,11 @@ def train(cfg: dict) -> dict:
     if train_cfg.get("distributed"):
         ranks = distributed.init(gpu=resolve_backend(train_cfg)[0] == "gpu")
     setup = _prepare(cfg, env_id, ranks)
+    stage_names = [name for name, _ in resolve_stages(agent, mode)]
+    if "distill" in stage_names and distill_options(agent) == "planner" and setup["resume_ckpt"] is None \
+            and not train_cfg.get("planner_checkpoint"):
+        raise ValueError("agent.distill.options=planner: a trained planner proposes the distill stage's options; "
+                         "give it with train.planner_checkpoint=<run folder or model_<i>.pt>")
     backend, num_envs, device, o3f_cfg = setup["backend"], setup["num_envs"], setup["device"], setup["o3f_cfg"]
     run_dir = setup["run_dir"]
 
@@ -211,12 +216,17 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
             runner.load_executor(train_cfg["executor_checkpoint"])
             if setup["main"]:
                 role = {"executor": "PPO fine-tunes it, the critic warming up first" +
-                        (", with the teacher's behaviour term" if scripted is not None else ""), "joint": "it learns on"}
+                        (", with the teacher's behaviour term" if scripted is not None else ""), "joint": "it learns on",
+                        "distill": "the student starts from it"}
                 print(f"[o3f] executor from {train_cfg['executor_checkpoint']} ({role.get(mode, 'frozen')})")
         if resume_ckpt is None and train_cfg.get("planner_checkpoint"):
             runner.load_planner(train_cfg["planner_checkpoint"])
             if setup["main"]:
-                print(f"[o3f] planner starts from {train_cfg['planner_checkpoint']}")
+                stage_names = [name for name, _ in resolve_stages(agent, mode)]
+                proposes = "distill" in stage_names and distill_options(agent) == "planner"
+                learns = bool({"planner", "joint"} & set(stage_names))
+                role = " (it proposes the distill stage's options, frozen there)" if proposes else ""
+                print(f"[o3f] planner {'starts' if learns else 'comes'} from {train_cfg['planner_checkpoint']}{role}")
         if setup["main"]:
             _write_config(cfg, setup, mode)
         summary = runner.learn(int(train_cfg["total_steps"]), progress=bool(train_cfg.get("progress", True)) and

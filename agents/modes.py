@@ -33,6 +33,18 @@ def resolve_stages(agent: dict, mode: str) -> list[tuple[str, float]]:
     return out
 
 
+DISTILL_OPTIONS = ("sampler", "planner")  # who proposes a distill stage's options
+
+
+def distill_options(agent: dict) -> str:
+    """Who proposes the distill stage's options (`agent.distill.options`, default sampler): the
+    option sampler's modes, or a trained planner, frozen (the student then meets what a planner asks)."""
+    who = (agent.get("distill") or {}).get("options", "sampler")
+    if who not in DISTILL_OPTIONS:
+        raise ValueError(f"agent.distill.options={who!r}; allowed: {', '.join(DISTILL_OPTIONS)}")
+    return who
+
+
 def resolve_mode(train_cfg: dict, agent: dict) -> str:
     """The mode a run trains in, after refusing combinations that cannot work (each named)."""
     mode, name = train_cfg["mode"], agent["name"]
@@ -50,14 +62,16 @@ def resolve_mode(train_cfg: dict, agent: dict) -> str:
     if given and kind != "o3f":
         raise ValueError(f"agent {name!r} has no option executor: train.executor_checkpoint and "
                          "train.executor=scripted belong to O3F's planner and executor")
-    if mode == "distill" and given:
+    if mode == "distill" and executor == "scripted":
         raise ValueError("train.mode=distill trains the executor from the scripted teacher: drop "
-                         "train.executor_checkpoint and train.executor=scripted")
+                         "train.executor=scripted (train.executor_checkpoint is the student's start)")
     if train_cfg.get("planner_checkpoint"):
-        trains_planner = {"planner", "joint"} & {n for n, _ in resolve_stages(agent, mode)}
-        if mode not in ("planner", "joint", "sequential") or not trains_planner:
+        stages = {n for n, _ in resolve_stages(agent, mode)}
+        proposes = "distill" in stages and distill_options(agent) == "planner"
+        if not ((mode in ("planner", "joint", "sequential") and {"planner", "joint"} & stages) or proposes):
             raise ValueError(f"train.planner_checkpoint starts a planner from a trained one: mode planner, joint or "
-                             f"sequential with a planner or joint stage, not {mode!r}"
+                             f"sequential with a planner or joint stage, or a distill stage with "
+                             f"agent.distill.options=planner, not {mode!r}"
                              + (f" with stages {agent.get('stages')}" if mode == "sequential" else ""))
     if executor == "scripted" and mode not in ("planner", "sequential"):
         raise ValueError(f"a scripted executor cannot learn: it needs train.mode=planner, not {mode!r}")

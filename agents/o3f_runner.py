@@ -12,8 +12,8 @@ alone, the planner otherwise). Both policies are rsl-rl PPO:
   decisions for rsl-rl's PPO.update.
 
 Modes (agents/modes.py): `executor` (sampled options, only the executor learns), `distill`
-(sampled options, the executor imitates the scripted teacher with rsl-rl's Distillation:
-agents/distill.py), `planner` (frozen deterministic executor, or the scripted one), `joint` (both
+(sampled options, or a trained planner's, frozen: `agent.distill.options`; the executor imitates
+the scripted teacher with rsl-rl's Distillation: agents/distill.py), `planner` (frozen deterministic executor, or the scripted one), `joint` (both
 learn from the same rollouts), `sequential` (the agent's `stages` in order over one step budget,
 each a share of it: the authors' executor then planner; the CPU recipe's distill, then
 planner).
@@ -35,7 +35,7 @@ from o3f_maniskill.agents.checkpoint import (CheckpointError, check_signature, l
                                              save_checkpoint)
 from o3f_maniskill.agents.distill import ExecutorDistillation, check_behavior, linear_decay, set_action_std
 from o3f_maniskill.agents.models import check_dropout
-from o3f_maniskill.agents.modes import resolve_stages
+from o3f_maniskill.agents.modes import distill_options, resolve_stages
 from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signature, obs_shapes
 from o3f_maniskill.agents.proposers import PlannerOptions, SampledOptions, give_options, start_options
 from o3f_maniskill.agents.runner import _fmt, _mean
@@ -74,8 +74,10 @@ class O3FRunner(PPORunner):
                 raise ValueError(f"agent planner.{key}={p_cfg[key]!r}: a positive int")
         self.scripted_executor = scripted_executor if self.mode == "planner" else None
         self.decisions_per_update, self.buffer_rows = int(p_cfg["decisions_per_update"]), int(p_cfg["buffer_rows_per_env"])
-        # distillation draws from its own sampler modes (the planner-like `unblock` among them)
+        # distillation draws from its own sampler modes (the planner-like `unblock` among them), or
+        # from a trained planner's options (agent.distill.options=planner)
         modes = cfg["distill"]["sampler_modes"] if teaches else None
+        self.distill_proposer = distill_options(cfg) if teaches else "sampler"
         self.sampled = SampledOptions.for_env(venv, venv.seed if seed is None else seed, modes=modes)
         # the envs begin with sampled options, whose observations the executor is built from; the first
         # iteration then begins the stage's own (the planner's, or the sampler's afresh)
@@ -100,8 +102,10 @@ class O3FRunner(PPORunner):
         self.planned = PlannerOptions.for_env(self.planner.actor, venv)
         self.proposer = None  # the stage's, from the first iteration on: sampled or planned
         planner_env = self._planner_env(env_id or venv.env.env_id)
-        # the planner stage's scenes and option ends; every other stage: the env's own, training tolerances
-        self.stage_envs = {name: planner_env if name == "planner" else ({}, False) for name, _ in self.stages}
+        # the planner stage's scenes and option ends, also for a distill stage whose options the planner
+        # proposes (the MDP the planner asks in); every other stage: the env's own, training tolerances
+        planned = {"planner"} | ({"distill"} if self.distill_proposer == "planner" else set())
+        self.stage_envs = {name: planner_env if name in planned else ({}, False) for name, _ in self.stages}
         self._env_setting = None  # the stage env setting the venv has now (None: its own, as built)
         self.stage_span, self._progress_at_start = (0, 1), 0.0  # the current stage's env steps (set by _stage)
         # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
@@ -259,9 +263,13 @@ class O3FRunner(PPORunner):
         learn_executor, learn_planner = self._stage(total_steps)
         self._use_stage_env()
         self._executor_dropout()
-        self.planned.stochastic = learn_planner  # before the switch: its first decisions count too
+        stage = self.counters["stage"]
+        proposer = self.sampled if stage == "executor" or (stage == "distill" and self.distill_proposer == "sampler") \
+            else self.planned
+        # before the switch: its first decisions count too. A planner proposing distill options samples
+        # them as in its own training, or acts as deployed (agent.distill.planner_stochastic)
+        self.planned.stochastic = learn_planner or (stage == "distill" and bool(self.cfg["distill"]["planner_stochastic"]))
         self.recording = learn_planner
-        proposer = self.sampled if self.counters["stage"] in ("executor", "distill") else self.planned
         first = self.proposer is not proposer
         self._use_proposer(proposer)
         if first and self.recording:  # the fresh options of a switch are decisions too

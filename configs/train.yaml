@@ -17,8 +17,8 @@ train:
   backend: auto             # auto (physx_cuda when torch sees CUDA) | gpu | cpu
   device: null              # policy device; null: the backend's (cuda or cpu)
   mode: ${agent.mode}       # executor | distill | planner | joint | sequential (O3F agents), flat (ppo*), vpg: agents/modes.py
-  executor_checkpoint: null # a trained executor (a model_<i>.pt or its run folder, e.g. from O3FGrasp-v0): the planner trains over it (mode planner), or PPO fine-tunes it (mode executor)
-  planner_checkpoint: null  # a trained planner (a model_<i>.pt or its run folder) to start from, mode planner, joint or sequential (with a planner or joint stage): e.g. a shipped planner over a new executor (train.executor_checkpoint); its env, observations and model must match
+  executor_checkpoint: null # a trained executor (a model_<i>.pt or its run folder, e.g. from O3FGrasp-v0): the planner trains over it (mode planner), PPO fine-tunes it (mode executor), or the student starts from it (mode distill)
+  planner_checkpoint: null  # a trained planner (a model_<i>.pt or its run folder) to start from, mode planner, joint or sequential (with a planner or joint stage), or to propose a distill stage's options (agent.distill.options=planner): e.g. a shipped planner over a new executor (train.executor_checkpoint); its env, observations and model must match
   executor: learned         # learned | scripted (a pick-and-place oracle, planner mode only: agents/scripted.py)
   torch_threads: null       # null: torch's default; CPU runs leave cores to the sim workers with 1
   update_threads: null      # torch threads inside policy updates; null: every core on CPU workers (idle then), unchanged on GPU

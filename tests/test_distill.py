@@ -113,6 +113,30 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     assert f"planner starts from {tmp_path / 'over_shipped'}" in out
+    # the student distilled on from the shipped executor, on the options that planner proposes (frozen), in
+    # the planner's scenes and option ends (agent.planner.train_scenes, option_ends: o3f_cpu's easy, deploy)
+    under = tmp_path / "under_planner"
+    proc = train("train.mode=distill", "train.total_steps=16", f"run_dir={under}", f"train.executor_checkpoint={shipped}",
+                 f"train.planner_checkpoint={tmp_path / 'over_shipped'}", "agent.distill.options=planner",
+                 "agent.distill.teacher_share=[0.5,0.5]", "agent.distill.algorithm.dataset_size=1000")
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert f"executor from {shipped} (the student starts from it)" in out
+    assert "(it proposes the distill stage's options, frozen there)" in out
+    assert "stage distill: episodes {'level': 'easy'}, options end at the deployment tolerance" in out
+    planner = load_checkpoint(json.loads((tmp_path / "over_shipped" / "summary.json").read_text())["checkpoint"], "cpu")
+    distilled = load_checkpoint(json.loads((under / "summary.json").read_text())["checkpoint"], "cpu")
+    for part in ("actor_state_dict", "critic_state_dict"):
+        for key, value in planner["planner"][part].items():
+            assert torch.equal(value, distilled["planner"][part][key]), key
+    assert any(not torch.equal(v, distilled["executor"]["actor_state_dict"][k])
+               for k, v in exported["executor"]["actor_state_dict"].items() if "normalizer" not in k)
+    assert "/option/no_free_spot" not in _tags(under) and "/option/no_free_spot" in _tags(run)  # the sampler's log
+    # without a trained planner to propose, it refuses before any env starts
+    proc = train("train.mode=distill", "train.total_steps=8", f"run_dir={tmp_path / 'no_planner'}",
+                 "agent.distill.options=planner")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and "agent.distill.options=planner: a trained planner proposes" in err, err[-3000:]
     res = _eval(f"checkpoint={shipped}", "eval.options=3", f"eval.out_dir={tmp_path / 'student'}")
     assert res.returncode == 0, res.stderr[-3000:]
     _check_options(tmp_path / "student" / "options.json", 3)

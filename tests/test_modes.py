@@ -2,7 +2,7 @@
 
 import pytest
 
-from o3f_maniskill.agents.modes import MODES, resolve_mode, resolve_stages
+from o3f_maniskill.agents.modes import MODES, distill_options, resolve_mode, resolve_stages
 
 O3F, FLAT, VPG = dict(name="o3f_cpu", mode="sequential", stages=[["distill", 0.2], ["executor", 0.3], ["planner", 0.5]]), dict(name="ppo_cpu", mode="flat"), dict(name="vpg", mode="vpg")
 
@@ -57,9 +57,22 @@ def test_a_planner_checkpoint_only_where_a_planner_trains():
 
 
 def test_distill_learns_from_the_teacher_alone():
-    for given in (dict(executor="scripted"), dict(executor_checkpoint="runs/x")):
-        with pytest.raises(ValueError, match="train.mode=distill trains the executor from the scripted teacher"):
-            resolve_mode(train("distill", **given), O3F)
+    with pytest.raises(ValueError, match="train.mode=distill trains the executor from the scripted teacher"):
+        resolve_mode(train("distill", executor="scripted"), O3F)
+    # a trained executor is the student's start
+    assert resolve_mode(train("distill", executor_checkpoint="runs/x"), O3F) == "distill"
+
+
+def test_a_planner_checkpoint_proposes_a_distill_stages_options_only_when_asked_to():
+    planned = dict(O3F, distill=dict(options="planner"))
+    assert resolve_mode(train("distill", planner_checkpoint="y"), planned) == "distill"
+    with pytest.raises(ValueError, match="or a distill stage with agent.distill.options=planner, not 'distill'"):
+        resolve_mode(train("distill", planner_checkpoint="y"), dict(O3F, distill=dict(options="sampler")))
+    with pytest.raises(ValueError, match="agent.distill.options='oracle'; allowed: sampler, planner"):
+        resolve_mode(train("distill", planner_checkpoint="y"), dict(O3F, distill=dict(options="oracle")))
+    assert distill_options(O3F) == "sampler"  # the default
+    from o3f_maniskill.config import load_agent_config
+    assert distill_options(load_agent_config("o3f_cpu")) == "sampler"
 
 
 def test_sequential_runs_the_agents_stages_and_refuses_malformed_ones():

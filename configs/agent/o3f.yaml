@@ -95,6 +95,11 @@ planner:
 # acts, the teacher labels every state). Ours throughout.
 distill:
   sampler_modes: [stack, dismantle, random, unblock]  # the sampler's modes with the planner-like unblock; a run with a distill stage samples them in its fine-tuning too
+  # who proposes the options (ours): sampler (the modes above) or planner, a trained planner, frozen
+  # (train.planner_checkpoint, or the run's own on resume), in its planner.train_scenes and option_ends:
+  # the student then meets the options a planner asks for, not only the sampler's
+  options: sampler
+  planner_stochastic: true  # options=planner: it samples its options as in its own training (false: its mean, as deployed)
   teacher_share: [1.0, 0.0] # share of options the teacher drives itself: at the stage's start, from teacher_share_until on
   teacher_share_until: 0.4  # that share falls linearly over this share of the distill stage's env steps
   student_std: 0.05         # the student's Gaussian action std while it acts (0.01 = 1 mm a step); PPO fine-tuning starts from it
