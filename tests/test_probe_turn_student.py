@@ -1,19 +1,14 @@
 """scripts/probe_turn_student.py: the agreement it reports, by hand (docs/results.md, "The turning teacher")."""
 
-import importlib.util
 import math
-from pathlib import Path
 
 import torch
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "probe_turn_student.py"
+from conftest import load_script
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("probe_turn_student", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("probe_turn_student")
 
 
 def _actions(yaws):

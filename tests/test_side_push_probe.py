@@ -1,21 +1,15 @@
 """scripts/probe_side_push.py on the real sim: a cube touching the target on the fingers' axis is
 lifted by the top-down grasp only after the push along the other axis (docs/results.md, "Free goals")."""
 
-import importlib.util
-from pathlib import Path
-
 import gymnasium as gym
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "probe_side_push.py"
+from conftest import load_script
 
 
 @pytest.fixture(scope="module")
 def probe_module():
-    spec = importlib.util.spec_from_file_location("probe_side_push", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("probe_side_push")
 
 
 def test_the_push_frees_a_cube_the_grasp_alone_cannot_take(probe_module):
