@@ -78,6 +78,9 @@ class O3FRunner(PPORunner):
         # from a trained planner's options (agent.distill.options=planner)
         modes = cfg["distill"]["sampler_modes"] if teaches else None
         self.distill_proposer = distill_options(cfg) if teaches else "sampler"
+        if teaches and not isinstance(cfg["distill"].get("planner_stochastic"), bool):
+            raise ValueError(f"agent.distill.planner_stochastic={cfg['distill'].get('planner_stochastic')!r}; "
+                             "allowed: true, false")
         self.sampled = SampledOptions.for_env(venv, venv.seed if seed is None else seed, modes=modes)
         # the envs begin with sampled options, whose observations the executor is built from; the first
         # iteration then begins the stage's own (the planner's, or the sampler's afresh)
@@ -266,15 +269,20 @@ class O3FRunner(PPORunner):
         stage = self.counters["stage"]
         proposer = self.sampled if stage == "executor" or (stage == "distill" and self.distill_proposer == "sampler") \
             else self.planned
+        if proposer is self.planned and stage == "distill" and not self._planner_trained(self.counters):
+            raise ValueError("agent.distill.options=planner: this run's planner never trained and none was loaded "
+                             "(train.planner_checkpoint); a random planner would propose the distill stage's options")
         # before the switch: its first decisions count too. A planner proposing distill options samples
         # them as in its own training, or acts as deployed (agent.distill.planner_stochastic)
         self.planned.stochastic = learn_planner or (stage == "distill" and bool(self.cfg["distill"]["planner_stochastic"]))
         self.recording = learn_planner
         first = self.proposer is not proposer
+        self.planner.eval_mode()  # before it proposes: BatchNorm's running statistics stay as trained
         self._use_proposer(proposer)
-        if first and self.recording:  # the fresh options of a switch are decisions too
+        # the fresh options of a switch are decisions too; a distill stage under the planner flows into a
+        # planner stage without one (the same proposer and scenes): its running options are not recorded
+        if first and self.recording:
             self._open_decisions()
-        self.planner.eval_mode()
         t0 = time.time()
         steps, losses, collect = self.rollout(learn_executor)
         if self.behavior_loss is not None:  # fine-tuning's behaviour term, after PPO's update (updating())
@@ -417,7 +425,7 @@ class O3FRunner(PPORunner):
             # a shipped policy (scripts/export_pretrained.py) has no optimiser state: a fresh one then
             what = dict(actor=True, critic=True, optimizer=optimizer and "optimizer_state_dict" in saved, iteration=False)
             (self.executor if name == "executor" else self.planner).load(saved, what, strict=True)
-        if self.distill is not None and "distill" in state and "executor" in policies:
+        if self.distill is not None and "distill" in state and "executor" in policies and optimizer:
             self.distill.alg.optimizer.load_state_dict(state["distill"]["optimizer_state_dict"])
 
     def save(self, path: str | Path | None = None) -> Path:
@@ -444,7 +452,11 @@ class O3FRunner(PPORunner):
         state = load_checkpoint(path, self.device)
         check_signature(path, self.comparable(state["signature"]), self.signature,
                         ["num_actions", "option_dim", "executor_obs", "executor_model"])
-        self.load_state_dict(state, Path(path), policies=("executor",))
+        # a student starting from it distils with this run's optimiser and action std, not the file's
+        distills = "distill" in [name for name, _ in self.stages]
+        self.load_state_dict(state, Path(path), policies=("executor",), optimizer=not distills)
+        if distills:
+            set_action_std(self.executor.actor, float(self.cfg["distill"]["student_std"]))
         if self.mode == "executor":  # PPO fine-tunes it: the critic warms up first
             self.begin_fine_tuning()
         return state
@@ -459,11 +471,18 @@ class O3FRunner(PPORunner):
         state = load_checkpoint(path, self.device)
         check_signature(path, self.comparable(state["signature"]), self.signature,
                         ["env_id", "option_dim", "planner_obs", "planner_model"])
-        if not state.get("counters", {}).get("planner_updates"):
+        if not self._planner_trained(state.get("counters", {})):
             raise CheckpointError(f"train.planner_checkpoint={str(path)!r}: its planner never trained (no planner "
                                   "updates: an executor's run?)")
         self.load_state_dict(state, Path(path), policies=("planner",), optimizer=False)
+        # a planner trained elsewhere: a distill run's checkpoints say so, to propose again on resume
+        self.counters["planner_from"] = str(path)
         return state
+
+    @staticmethod
+    def _planner_trained(counters: dict) -> bool:
+        """The planner of these counters' run trained, here or in the run it was loaded from."""
+        return bool(counters.get("planner_updates") or counters.get("planner_from"))
 
     def summary_fields(self, elapsed: float, steps: int) -> dict:
         c = self.counters

@@ -118,7 +118,8 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     under = tmp_path / "under_planner"
     proc = train("train.mode=distill", "train.total_steps=16", f"run_dir={under}", f"train.executor_checkpoint={shipped}",
                  f"train.planner_checkpoint={tmp_path / 'over_shipped'}", "agent.distill.options=planner",
-                 "agent.distill.teacher_share=[0.5,0.5]", "agent.distill.algorithm.dataset_size=1000")
+                 "agent.distill.teacher_share=[0.5,0.5]", "agent.distill.algorithm.dataset_size=1000",
+                 "agent.distill.student_std=0.07")
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     assert f"executor from {shipped} (the student starts from it)" in out
@@ -129,14 +130,26 @@ def test_distill_trains_resumes_fine_tunes_and_evaluates(tmp_path):
     for part in ("actor_state_dict", "critic_state_dict"):
         for key, value in planner["planner"][part].items():
             assert torch.equal(value, distilled["planner"][part][key]), key
+    # the student started from the shipped executor (its critic, which distillation never trains, is that
+    # file's) with this run's action std, and learned
+    for key, value in exported["executor"]["critic_state_dict"].items():
+        assert torch.equal(value, distilled["executor"]["critic_state_dict"][key]), key
+    student_std = distilled["executor"]["actor_state_dict"]["distribution.std_param"]
+    assert torch.allclose(student_std, torch.full_like(student_std, 0.07))
     assert any(not torch.equal(v, distilled["executor"]["actor_state_dict"][k])
-               for k, v in exported["executor"]["actor_state_dict"].items() if "normalizer" not in k)
+               for k, v in exported["executor"]["actor_state_dict"].items() if "normalizer" not in k and "std" not in k)
+    assert distilled["counters"]["planner_from"].startswith(str(tmp_path / "over_shipped"))  # a resume proposes with it again
     assert "/option/no_free_spot" not in _tags(under) and "/option/no_free_spot" in _tags(run)  # the sampler's log
     # without a trained planner to propose, it refuses before any env starts
     proc = train("train.mode=distill", "train.total_steps=8", f"run_dir={tmp_path / 'no_planner'}",
                  "agent.distill.options=planner")
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 2 and "agent.distill.options=planner: a trained planner proposes" in err, err[-3000:]
+    # nor on resuming a run whose planner never trained
+    proc = train("train.mode=distill", "train.total_steps=32", f"run_dir={run}", "resume=true",
+                 "agent.distill.options=planner")
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 2 and "this run's planner never trained and none was loaded" in err, err[-3000:]
     res = _eval(f"checkpoint={shipped}", "eval.options=3", f"eval.out_dir={tmp_path / 'student'}")
     assert res.returncode == 0, res.stderr[-3000:]
     _check_options(tmp_path / "student" / "options.json", 3)
