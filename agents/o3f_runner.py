@@ -13,8 +13,8 @@ alone, the planner otherwise). Both policies are rsl-rl PPO:
 
 Modes (agents/modes.py): `executor` (sampled options, only the executor learns), `distill`
 (sampled options, or a trained planner's, frozen: `agent.distill.options`; the executor imitates
-the scripted teacher with rsl-rl's Distillation: agents/distill.py), `planner` (frozen deterministic executor, or the scripted one), `joint` (both
-learn from the same rollouts), `sequential` (the agent's `stages` in order over one step budget,
+the scripted teacher with rsl-rl's Distillation: agents/distill.py), `planner` (frozen
+deterministic executor, or the scripted one), `joint` (both learn from the same rollouts), `sequential` (the agent's `stages` in order over one step budget,
 each a share of it: the authors' executor then planner; the CPU recipe's distill, then
 planner).
 """
