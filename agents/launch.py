@@ -22,7 +22,7 @@ from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import CheckpointError, load_checkpoint, newest_checkpoint
 from o3f_maniskill.agents.distill import check_behavior
 from o3f_maniskill.agents.flat_runner import FlatRunner
-from o3f_maniskill.agents.modes import distill_options, resolve_mode, resolve_stages
+from o3f_maniskill.agents.modes import planner_proposes, resolve_mode, resolve_stages
 from o3f_maniskill.agents.o3f_runner import O3FRunner
 from o3f_maniskill.agents.run_lock import RunLock
 from o3f_maniskill.agents.scripted import scripted_executor_for
@@ -150,9 +150,7 @@ def train(cfg: dict) -> dict:
     if train_cfg.get("distributed"):
         ranks = distributed.init(gpu=resolve_backend(train_cfg)[0] == "gpu")
     setup = _prepare(cfg, env_id, ranks)
-    stage_names = [name for name, _ in resolve_stages(agent, mode)]
-    if "distill" in stage_names and distill_options(agent) == "planner" and setup["resume_ckpt"] is None \
-            and not train_cfg.get("planner_checkpoint"):
+    if planner_proposes(agent, mode) and setup["resume_ckpt"] is None and not train_cfg.get("planner_checkpoint"):
         raise ValueError("agent.distill.options=planner: a trained planner proposes the distill stage's options; "
                          "give it with train.planner_checkpoint=<run folder or model_<i>.pt>")
     backend, num_envs, device, o3f_cfg = setup["backend"], setup["num_envs"], setup["device"], setup["o3f_cfg"]
@@ -222,10 +220,8 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
         if resume_ckpt is None and train_cfg.get("planner_checkpoint"):
             runner.load_planner(train_cfg["planner_checkpoint"])
             if setup["main"]:
-                stage_names = [name for name, _ in resolve_stages(agent, mode)]
-                proposes = "distill" in stage_names and distill_options(agent) == "planner"
-                learns = bool({"planner", "joint"} & set(stage_names))
-                role = " (it proposes the distill stage's options, frozen there)" if proposes else ""
+                learns = bool({"planner", "joint"} & {name for name, _ in resolve_stages(agent, mode)})
+                role = " (it proposes the distill stage's options, frozen there)" if planner_proposes(agent, mode) else ""
                 print(f"[o3f] planner {'starts' if learns else 'comes'} from {train_cfg['planner_checkpoint']}{role}")
         if setup["main"]:
             _write_config(cfg, setup, mode)

@@ -45,6 +45,11 @@ def distill_options(agent: dict) -> str:
     return who
 
 
+def planner_proposes(agent: dict, mode: str) -> bool:
+    """A trained planner proposes the run's distill-stage options (agent.distill.options=planner)."""
+    return "distill" in [n for n, _ in resolve_stages(agent, mode)] and distill_options(agent) == "planner"
+
+
 def resolve_mode(train_cfg: dict, agent: dict) -> str:
     """The mode a run trains in, after refusing combinations that cannot work (each named)."""
     mode, name = train_cfg["mode"], agent["name"]
@@ -67,8 +72,8 @@ def resolve_mode(train_cfg: dict, agent: dict) -> str:
                          "train.executor=scripted (train.executor_checkpoint is the student's start)")
     if train_cfg.get("planner_checkpoint"):
         stages = {n for n, _ in resolve_stages(agent, mode)}
-        proposes = "distill" in stages and distill_options(agent) == "planner"
-        if not ((mode in ("planner", "joint", "sequential") and {"planner", "joint"} & stages) or proposes):
+        if not ((mode in ("planner", "joint", "sequential") and {"planner", "joint"} & stages) or
+                planner_proposes(agent, mode)):
             raise ValueError(f"train.planner_checkpoint starts a planner from a trained one: mode planner, joint or "
                              f"sequential with a planner or joint stage, or a distill stage with "
                              f"agent.distill.options=planner, not {mode!r}"

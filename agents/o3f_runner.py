@@ -60,7 +60,7 @@ class O3FRunner(PPORunner):
         term imitates (mode executor from a loaded executor)."""
         super().__init__(venv, cfg, log_dir, device, ranks)
         self.stages = resolve_stages(cfg, self.mode)
-        teaches = "distill" in [name for name, _ in self.stages]
+        self.teaches = teaches = "distill" in [name for name, _ in self.stages]
         self.behavior = check_behavior(cfg["finetune"])
         # mode executor from a loaded executor: the teacher of fine-tuning's behaviour term
         guides = scripted_executor is not None and self.mode == "executor" and max(self.behavior["behavior_weight"]) > 0
@@ -453,9 +453,8 @@ class O3FRunner(PPORunner):
         check_signature(path, self.comparable(state["signature"]), self.signature,
                         ["num_actions", "option_dim", "executor_obs", "executor_model"])
         # a student starting from it distils with this run's optimiser and action std, not the file's
-        distills = "distill" in [name for name, _ in self.stages]
-        self.load_state_dict(state, Path(path), policies=("executor",), optimizer=not distills)
-        if distills:
+        self.load_state_dict(state, Path(path), policies=("executor",), optimizer=not self.teaches)
+        if self.teaches:
             set_action_std(self.executor.actor, float(self.cfg["distill"]["student_std"]))
         if self.mode == "executor":  # PPO fine-tunes it: the critic warms up first
             self.begin_fine_tuning()
