@@ -8,7 +8,12 @@ teacher's privileged group (states.TEACHER) that distillation and the scripted e
 own rounds, alternating with the others in the same process (--no-teacher skips them).
 
 The two are timed on the same env, in alternating rounds (median over rounds), so that machine
-noise hits both alike; each env runs in its own process (one GPU PhysX scene per process).
+noise hits both alike; each env runs in its own process (one GPU PhysX scene per process). The
+layer's share is also measured inside the O3F rounds themselves (`layer_share_in_step`, what the
+target is checked on): a wrapper around the ManiSkill env times its step and reset calls, and the
+rest of each O3F step is the layer. Both shares see the same steps' work, but the in-step one
+compares time within the same steps, so noise between rounds (another process waking up) does not
+enter it. Every round runs under torch.inference_mode, as the runners' rollouts and the evaluation do.
 
     python benchmarks/sim_throughput.py [--backend physx_cpu|physx_cuda] [--num-envs N] [--steps S]
 """
@@ -23,6 +28,7 @@ import statistics
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import torch
 
 TASKS = {  # env id -> gym.make kwargs (the hard level: the most objects, the most contacts)
@@ -33,12 +39,35 @@ TASKS = {  # env id -> gym.make kwargs (the hard level: the most objects, the mo
 LAYER_TARGET = 0.10  # issue 8: the O3F layer costs at most 10% of a step
 
 
+class StepTimer(gym.Wrapper):
+    """Around a ManiSkill env: the seconds its step and reset calls took since `seconds` was zeroed."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.seconds = 0.0
+
+    def step(self, action):
+        start = time.perf_counter()
+        try:
+            return self.env.step(action)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+    def reset(self, **kwargs):
+        start = time.perf_counter()
+        try:
+            return self.env.reset(**kwargs)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+
 def _raw_round(env, steps: int) -> float:
-    """Seconds for `steps` plain ManiSkill steps (random actions, finished envs reset)."""
+    """Seconds for `steps` plain ManiSkill steps (random actions drawn beforehand, finished envs reset)."""
     u = env.unwrapped
+    actions = [u.action_space.sample() for _ in range(steps)]
     start = time.perf_counter()
-    for _ in range(steps):
-        _, _, term, trunc, _ = env.step(u.action_space.sample())
+    for action in actions:
+        _, _, term, trunc, _ = env.step(action)
         done = term | trunc
         if done.any():
             env.reset(options=dict(env_idx=done.nonzero().flatten()))
@@ -48,7 +77,6 @@ def _raw_round(env, steps: int) -> float:
 def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, kwargs: dict, teacher: bool,
              queue) -> None:
     """`teacher`: also time rounds with the teacher group on."""
-    import gymnasium as gym
     import mani_skill.envs  # noqa: F401  (PickCube-v1)
 
     from o3f_maniskill.batched_env import make_vec_env
@@ -58,11 +86,12 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
     try:
         gpu = backend == "physx_cuda"
         if env_id.startswith("O3F"):
-            env = make_vec_env(env_id, num_envs, backend="gpu" if gpu else "cpu", in_process=True, **kwargs)
+            env = make_vec_env(env_id, num_envs, backend="gpu" if gpu else "cpu", in_process=True, wrap=StepTimer,
+                               **kwargs)
             venv = ExecutorVecEnv(env, seed=0, teacher_state=False)
             proposer = SampledOptions.for_env(venv)
             start_options(venv, proposer)
-            maniskill = env._env.env  # under the SceneObservation wrapper: the plain ManiSkill env
+            maniskill = env._env.env  # under the SceneObservation wrapper: the plain ManiSkill env, timed
         else:
             maniskill = gym.make(env_id, num_envs=num_envs, sim_backend=backend, obs_mode="state",
                                  render_backend="none", control_mode="pd_ee_delta_pos", **kwargs)
@@ -72,34 +101,42 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
         high = torch.as_tensor(maniskill.unwrapped.single_action_space.high)
         device = maniskill.unwrapped.device
 
-        def o3f_round(with_teacher: bool = False) -> float:
+        def o3f_round(with_teacher: bool = False) -> tuple[float, float]:
+            """(seconds, the share of them outside ManiSkill's step and reset: the layer's)."""
             venv.set_teacher_state(with_teacher)
+            actions = [(low + torch.rand(num_envs, len(low)) * (high - low)).to(device) for _ in range(steps)]
+            maniskill.seconds = 0.0
             start = time.perf_counter()
-            for _ in range(steps):
-                _, _, over, extras = venv.step((low + torch.rand(num_envs, len(low)) * (high - low)).to(device))
+            for action in actions:
+                _, _, over, extras = venv.step(action)
                 give_options(venv, proposer, over, extras["outcome"].episode_over)
-            return time.perf_counter() - start
+            seconds = time.perf_counter() - start
+            return seconds, (seconds - maniskill.seconds) / seconds
 
-        _raw_round(maniskill, 5)  # warm-up
-        if venv is not None:
-            o3f_round()
-            if teacher:
-                o3f_round(with_teacher=True)
-        raw, o3f, o3f_teacher = [], [], []
-        for _ in range(rounds):
-            raw.append(_raw_round(maniskill, steps))
+        with torch.inference_mode():  # as the runners' rollouts and the evaluation step
+            _raw_round(maniskill, 5)  # warm-up
             if venv is not None:
-                o3f.append(o3f_round())
+                o3f_round()
                 if teacher:
-                    o3f_teacher.append(o3f_round(with_teacher=True))
+                    o3f_round(with_teacher=True)
+            raw, o3f, o3f_teacher = [], [], []
+            for _ in range(rounds):
+                raw.append(_raw_round(maniskill, steps))
+                if venv is not None:
+                    o3f.append(o3f_round())
+                    if teacher:
+                        o3f_teacher.append(o3f_round(with_teacher=True))
         row = dict(env_id=env_id, kwargs=kwargs, raw_env_steps_per_s=steps * num_envs / statistics.median(raw))
         if o3f:
-            t_raw, t_o3f = statistics.median(raw), statistics.median(o3f)
-            row.update(o3f_env_steps_per_s=steps * num_envs / t_o3f, layer_share_of_step=(t_o3f - t_raw) / t_o3f)
+            t_raw, t_o3f = statistics.median(raw), statistics.median(t for t, _ in o3f)
+            row.update(o3f_env_steps_per_s=steps * num_envs / t_o3f, layer_share_of_step=(t_o3f - t_raw) / t_o3f,
+                       layer_share_in_step=statistics.median(share for _, share in o3f),
+                       layer_ms_per_step=statistics.median(t * share for t, share in o3f) * 1e3 / steps)
         if o3f_teacher:
-            t_teacher = statistics.median(o3f_teacher)
+            t_teacher = statistics.median(t for t, _ in o3f_teacher)
             row.update(o3f_env_steps_per_s_with_teacher=steps * num_envs / t_teacher,
-                       layer_share_with_teacher=(t_teacher - t_raw) / t_teacher)
+                       layer_share_with_teacher=(t_teacher - t_raw) / t_teacher,
+                       layer_share_in_step_with_teacher=statistics.median(share for _, share in o3f_teacher))
         maniskill.close()
         queue.put(row)
     except Exception as err:  # reported by the parent, which names the env
@@ -139,7 +176,7 @@ def main() -> None:
     for env_id in args.tasks:
         row = measure(env_id, args.backend, num_envs, args.steps, args.rounds, TASKS[env_id], not args.no_teacher)
         row["o3f_over_pickcube"] = row["o3f_env_steps_per_s"] / ref["raw_env_steps_per_s"]
-        row["layer_target_met"] = row["layer_share_of_step"] <= LAYER_TARGET
+        row["layer_target_met"] = row["layer_share_in_step"] <= LAYER_TARGET
         tasks[env_id] = row
     result = dict(
         benchmark="sim_throughput", backend=args.backend, num_envs=num_envs, steps=args.steps, rounds=args.rounds,

@@ -199,9 +199,17 @@ class BatchedEnv:
         self._seed = 0  # the last seed all envs were reset with: restarted workers are seeded from it
 
     def _start_workers(self) -> gym.vector.AsyncVectorEnv:
-        return gym.vector.AsyncVectorEnv(self._worker_fns, shared_memory=False,
-                                         autoreset_mode=gym.vector.AutoresetMode.DISABLED,
-                                         context="spawn")  # fork after torch/SAPIEN init deadlocks
+        # AsyncVectorEnv builds one env in this process to read the spaces, with the workers' own
+        # function, which ignores SIGINT and SIGTERM: this process keeps its handlers (without this it
+        # ignored Ctrl-C and `kill` from then on)
+        handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return gym.vector.AsyncVectorEnv(self._worker_fns, shared_memory=False,
+                                             autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+                                             context="spawn")  # fork after torch/SAPIEN init deadlocks
+        finally:
+            for sig, handler in handlers.items():
+                signal.signal(sig, handler)
 
     def _restart_workers(self, err: Exception) -> dict:
         """A worker died: all workers start afresh (gymnasium's pool restarts as a whole) and every env

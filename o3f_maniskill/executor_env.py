@@ -146,6 +146,7 @@ class ExecutorVecEnv(VecEnv):
         opt = self.cfg["options"]
         self.tolerance = opt["tolerance_deploy" if deploy else "tolerance_train"]
         self.displaced = opt["displaced_deploy" if deploy else "displaced_train"]
+        self.rest_speed = opt["rest_speed"]
 
     def restart(self, options: Option, options_per_episode: int | None = None) -> TensorDict:
         """Every env begins `options` now as its episode's first option (episodes keep running);
@@ -217,39 +218,51 @@ class ExecutorVecEnv(VecEnv):
         self.episode_length_buf = self.episode_length_buf + 1
         self.episode_steps = self.episode_steps + 1
         dist = distances(final, st.option.object_index, st.option.goal)
+        success, fail = info["success"].bool(), info["fail"].bool()  # uint8 from the CPU workers' pipes
         # beta: the object at its goal; for the task's own move (the planner chose the target), the
         # task's success itself: being near the lift goal without the task counting it is not done
-        reached = torch.where(st.option.is_task, info["success"].bool(),
-                              terminated(final, st.option, self.tolerance, self.cfg["options"]["rest_speed"]))
-        failed = (info["fail"].bool() | others_displaced(final, st.start_centers, st.option, self.displaced)) & ~reached
-        out_of_time = (self.episode_length_buf >= self.max_episode_length) & ~reached & ~failed
+        reached = torch.where(st.option.is_task, success,
+                              terminated(final, st.option, self.tolerance, self.rest_speed, goal_distance=dist[1]))
+        failed = (fail | others_displaced(final, st.start_centers, st.option, self.displaced)) & ~reached
+        open_ = ~(reached | failed)  # neither reached nor failed
+        out_of_time = (self.episode_length_buf >= self.max_episode_length) & open_
         task_over = term | trunc
         reward = self._reward(final, st, dist, reached, failed)
-        option_over = reached | failed | out_of_time | task_over
+        cut = out_of_time | task_over
+        option_over = ~open_ | cut
         # Cut-offs the executor did not cause are bootstrapped: T_max, the episode's step limit, and
         # the task ending in success mid-option (the grasp task ends once its target is lifted).
-        time_outs = (out_of_time | trunc | term) & ~reached & ~failed
-        # the option limit (a chain of sampled options, the planner's decisions) ends episodes here
-        limit = option_over & (self.options_in_episode >= self.options_per_episode) & ~task_over
-        if limit.any():
-            scene = self.env.reset(mask=limit)
-        episode_over = task_over | limit
+        time_outs = cut & open_
+        # Most steps end no option (and so no episode: an episode ends only with its option): one host
+        # read decides, and such a step skips the episode bookkeeping, whose flags are all False then.
+        any_over = bool(option_over.any())
         no = torch.zeros_like(term)
+        if any_over:
+            # the option limit (a chain of sampled options, the planner's decisions) ends episodes here
+            limit = option_over & (self.options_in_episode >= self.options_per_episode) & ~task_over
+            if limit.any():
+                scene = self.env.reset(mask=limit)
+            episode_over = task_over | limit
+            ends = dict(episode_over=episode_over, success=success & task_over, failure=fail & task_over,
+                        fail_dropped=info.get("fail_dropped", no).bool() & task_over,
+                        fail_table_collision=info.get("fail_table_collision", no).bool() & task_over,
+                        decision_limit=limit | (trunc & ~term))
+        else:
+            ends = dict(episode_over=no, success=no, failure=no, fail_dropped=no, fail_table_collision=no,
+                        decision_limit=no)
+        progress = final["task_progress"].float()
         outcome = Outcome(
             option_over=option_over, option_reached=reached, option_failed=failed, option_out_of_time=out_of_time,
             option_length=self.episode_length_buf.clone(),
-            option_progress=final["task_progress"].float() - (st.start_progress if self.progress_change else 0),
-            episode_over=episode_over, success=info["success"].bool() & task_over,
-            failure=info["fail"].bool() & task_over,
-            fail_dropped=info.get("fail_dropped", no).bool() & task_over,
-            fail_table_collision=info.get("fail_table_collision", no).bool() & task_over,
-            decision_limit=limit | (trunc & ~term), episode_length=self.episode_steps.clone(),
-            episode_options=self.options_in_episode.clone())
-        self.options_in_episode = torch.where(episode_over, 0, self.options_in_episode)
-        self.episode_steps = torch.where(episode_over, 0, self.episode_steps)
+            option_progress=progress - st.start_progress if self.progress_change else progress,
+            episode_length=self.episode_steps.clone(), episode_options=self.options_in_episode.clone(), **ends)
+        if any_over:
+            self.options_in_episode = torch.where(ends["episode_over"], 0, self.options_in_episode)
+            self.episode_steps = torch.where(ends["episode_over"], 0, self.episode_steps)
         st.prev_dist = dist
         self._scene, self._pending = scene, option_over
-        self._obs = self._observe_rows(~option_over)  # the others' come with their next options
+        # the others' rows come with their next options
+        self._obs = self._observe_rows(~option_over) if any_over else self.states.executor_obs(scene, st.option)
 
         extras = {"time_outs": time_outs, "log": outcome.log(), "outcome": outcome}
         return self._obs, reward, option_over, extras

@@ -10,6 +10,7 @@ relocation goal inside another object or the target's column moves to the neares
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -80,22 +81,34 @@ class OptionSpace:
         return Option(index, goal, is_task)
 
 
+@functools.lru_cache(maxsize=32)
+def arange(n: int, device: torch.device) -> torch.Tensor:
+    """torch.arange(n) on `device`, made once per (n, device): the batch rows and slot ids that every
+    step indexes with (one allocation fewer a use; on CUDA no new tensor a step). Shared: never
+    modify one in place."""
+    with torch.inference_mode(False):  # a normal tensor, usable inside inference mode and outside it
+        return torch.arange(n, device=device)
+
+
 def gather_slot(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """values (B, N, ...) at slot index (B,) -> (B, ...)."""
-    return values[torch.arange(values.shape[0], device=values.device), index]
+    return values[arange(values.shape[0], values.device), index]
 
 
-def terminated(obs: dict, option: Option, tolerance: float, rest_speed: float) -> torch.Tensor:
-    """beta(s, o) (paper IV-A): the option object within `tolerance` of its goal and at rest."""
-    centre = gather_slot(obs["object_centers"], option.object_index)
-    speed = gather_slot(obs["object_velocities"], option.object_index).norm(dim=-1)
-    return ((centre - option.goal).norm(dim=-1) <= tolerance) & (speed <= rest_speed)
+def terminated(obs: dict, option: Option, tolerance: float, rest_speed: float,
+               goal_distance: torch.Tensor | None = None) -> torch.Tensor:
+    """beta(s, o) (paper IV-A): the option object within `tolerance` of its goal and at rest.
+    `goal_distance`: the object's distance to its goal (B,), if already known (rewards.distances)."""
+    if goal_distance is None:
+        goal_distance = torch.linalg.vector_norm(gather_slot(obs["object_centers"], option.object_index) - option.goal,
+                                                 dim=-1)
+    speed = torch.linalg.vector_norm(gather_slot(obs["object_velocities"], option.object_index), dim=-1)
+    return (goal_distance <= tolerance) & (speed <= rest_speed)
 
 
 def others_displaced(obs: dict, start_centers: torch.Tensor, option: Option, limit: float) -> torch.Tensor:
     """(B,) bool: an active object other than the option's moved more than `limit` since the option
     began (the authors' option failure)."""
-    moved = (obs["object_centers"] - start_centers).norm(dim=-1) > limit
-    n = moved.shape[1]
-    not_option = torch.arange(n, device=moved.device)[None, :] != option.object_index[:, None]
+    moved = torch.linalg.vector_norm(obs["object_centers"] - start_centers, dim=-1) > limit
+    not_option = arange(moved.shape[1], moved.device)[None, :] != option.object_index[:, None]
     return (moved & obs["object_active"] & not_option).any(dim=1)

@@ -20,13 +20,14 @@ Observations are rsl-rl TensorDicts of named groups; the OET group stays uint8 a
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict
 
 from o3f_maniskill.oet import Code, OETGrid, crop, voxelize
-from o3f_maniskill.options import Option, gather_slot
+from o3f_maniskill.options import Option, arange, gather_slot
 
 OPTION_INFO_DIM = 7
 # the executor observation's "teacher" group, in order: gripper (tcp) position, option object centre,
@@ -42,6 +43,11 @@ TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_
 # object's half size along its own y, which is world y (the axis the fingers close along facing +x) while it
 # stands unturned as the task places it (its boxes are not cubes)
 TEACHER_BASE = (("base", 3), ("half_width", 1))
+
+
+# the codes as plain ints for torch.where, which takes an IntEnum member several times slower than an int
+_AIR, _TABLE, _GOAL, _OPTION_OBJECT, _OTHER_OBJECT = (int(c) for c in (Code.AIR, Code.TABLE, Code.OPTION_GOAL,
+                                                                        Code.OPTION_OBJECT, Code.OTHER_OBJECT))
 
 
 def _local_crop(size) -> tuple | None:
@@ -82,8 +88,9 @@ class StateBuilder:
     local_crop: tuple | None = None  # oet.local_crop: the executor's "oet_local" group, voxels (x, y, z); None: none
 
     def __post_init__(self):
-        # the robot links' codes never change: made once, not every step
+        # the robot links' codes and the joints' ranges never change: made once, not every step
         self.link_codes = torch.where(self.finger_links.bool(), Code.FINGER, Code.ARM)
+        self.joint_span = self.joint_high - self.joint_low
 
     @classmethod
     def from_config(cls, o3f_cfg: dict, task_cfg: dict, joint_limits: torch.Tensor, link_names: list[str], device):
@@ -100,51 +107,55 @@ class StateBuilder:
     # ------------------------------------------------------------------ the four processed states
     def oet(self, obs: dict, marked_object: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """(B, 1, X, Y, Z) uint8. `marked_object` (B,) slot drawn as the option object (-1: none);
-        `goal` (B, 3) a box of that object's size drawn as the option goal (NaN rows: none)."""
+        `goal` (B, 3) a box of that object's size drawn as the option goal (rows not all finite, e.g.
+        NaN: none)."""
         b, n = obs["object_active"].shape
-        slots = torch.arange(n, device=marked_object.device)[None, :]
-        object_codes = torch.where(slots == marked_object[:, None], Code.OPTION_OBJECT, Code.OTHER_OBJECT)
-        object_codes = torch.where(obs["object_active"], object_codes, Code.AIR)
+        device = goal.device
+        slots = arange(n, device)[None, :]
+        object_codes = torch.where(obs["object_active"],
+                                   torch.where(slots == marked_object[:, None], _OPTION_OBJECT, _OTHER_OBJECT), _AIR)
         goal_half = gather_slot(obs["object_half_sizes"], marked_object.clamp(min=0))
-        has_goal = torch.isfinite(goal).all(dim=1)
+        has_goal = torch.isfinite(goal.sum(dim=1))  # every coordinate finite (a sum of finite metres is)
         parts = [
             (obs["object_centers"], obs["object_quats"], obs["object_half_sizes"], object_codes),
-            (torch.nan_to_num(goal)[:, None], _identity(b, 1, goal.device), goal_half[:, None],
-             torch.where(has_goal, Code.OPTION_GOAL, Code.AIR)[:, None]),
+            (torch.nan_to_num(goal)[:, None], _unit_quats(b, 1, device), goal_half[:, None],
+             torch.where(has_goal, _GOAL, _AIR)[:, None]),
         ]
         if self.include_robot:
             parts.append((obs["link_centers"], obs["link_quats"], obs["link_half_sizes"], self.link_codes.expand(b, -1)))
         if self.include_table:
-            parts.append((obs["table_center"][:, None], _identity(b, 1, goal.device), obs["table_half_size"][:, None],
-                          torch.full((b, 1), Code.TABLE, device=goal.device)))
+            parts.append((obs["table_center"][:, None], _unit_quats(b, 1, device), obs["table_half_size"][:, None],
+                          _table_codes(b, 1, device)))
         fixtures = obs.get("fixture_centers")
         if fixtures is not None and fixtures.shape[1]:  # static scenery (a basket): drawn as table
             f = fixtures.shape[1]
-            parts.append((fixtures, _identity(b, f, goal.device), obs["fixture_half_sizes"],
-                          torch.full((b, f), Code.TABLE, device=goal.device)))
+            parts.append((fixtures, _unit_quats(b, f, device), obs["fixture_half_sizes"], _table_codes(b, f, device)))
         centers, quats, halves, codes = (torch.cat(p, dim=1) for p in zip(*parts))
         return voxelize(centers, quats, halves, codes, self.grid)[:, None]
 
     def joints(self, obs: dict) -> torch.Tensor:
         """qpos min-max normalised to [-1, 1] (paper IV-B), optionally with scaled velocities."""
-        q = 2 * (obs["qpos"] - self.joint_low) / (self.joint_high - self.joint_low) - 1
+        q = 2 * (obs["qpos"] - self.joint_low) / self.joint_span - 1
         if self.joint_velocities:
             q = torch.cat([q, (obs["qvel"] * self.velocity_scale).clamp(-1, 1)], dim=1)
         return q
 
     @staticmethod
-    def option_info(obs: dict, option: Option) -> torch.Tensor:
-        """(B, 7): option object centre, option goal, gripper-object distance (paper IV-B)."""
-        centre = gather_slot(obs["object_centers"], option.object_index)
-        return torch.cat([centre, option.goal, (obs["tcp_pos"] - centre).norm(dim=-1, keepdim=True)], dim=1)
+    def option_info(obs: dict, option: Option, centre: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, 7): option object centre, option goal, gripper-object distance (paper IV-B). `centre`:
+        the option object's centre, if already gathered."""
+        if centre is None:
+            centre = gather_slot(obs["object_centers"], option.object_index)
+        distance = torch.linalg.vector_norm(obs["tcp_pos"] - centre, dim=-1, keepdim=True)
+        return torch.cat([centre, option.goal, distance], dim=1)
 
     # ------------------------------------------------------------------ observations
     def executor_obs(self, obs: dict, option: Option) -> TensorDict:
         """Executor (paper IV-D): OET with the option object and goal marked, joints, option info."""
         b = option.goal.shape[0]
-        groups = dict(oet=self.oet(obs, option.object_index, option.goal), joints=self.joints(obs),
-                      option=self.option_info(obs, option))
         centre = gather_slot(obs["object_centers"], option.object_index)
+        groups = dict(oet=self.oet(obs, option.object_index, option.goal), joints=self.joints(obs),
+                      option=self.option_info(obs, option, centre))
         if self.local_crop is not None:
             groups["oet_local"] = crop(groups["oet"], self.grid, centre, self.local_crop)
         if self.gripper_state:
@@ -191,10 +202,21 @@ class StateBuilder:
         )
 
 
-def _identity(b: int, n: int, device) -> torch.Tensor:
-    q = torch.zeros((b, n, 4), device=device)
-    q[..., 0] = 1
-    return q
+@functools.lru_cache(maxsize=32)
+def _unit_quats(b: int, n: int, device: torch.device) -> torch.Tensor:
+    """(b, n, 4) identity quaternions (wxyz), made once per size: boxes drawn unturned. Shared: never
+    modify in place."""
+    with torch.inference_mode(False):  # a normal tensor, usable inside inference mode and outside it
+        q = torch.zeros((b, n, 4), device=device)
+        q[..., 0] = 1
+        return q
+
+
+@functools.lru_cache(maxsize=32)
+def _table_codes(b: int, n: int, device: torch.device) -> torch.Tensor:
+    """(b, n) Code.TABLE, made once per size. Shared: never modify in place."""
+    with torch.inference_mode(False):
+        return torch.full((b, n), _TABLE, device=device)
 
 
 def _finger_blocked(obs: dict, option: Option, centre: torch.Tensor, finger_clearance, axis: int) -> torch.Tensor:

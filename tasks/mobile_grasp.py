@@ -118,15 +118,16 @@ class O3FMobileGraspEnv(LiftTargetEnv):
     def fixture_boxes(self):
         return self._fixture_c, self._fixture_h
 
-    def get_scene_state(self, info: dict | None = None) -> dict[str, torch.Tensor]:
-        """The table tasks' scene state and `base_pose` (B, 3): the base's world x, y and yaw (what a
-        scripted teacher drives; the learned executor sees the base's joints instead)."""
-        scene = super().get_scene_state(info)
-        base = self.agent.base_link.pose
-        yaw = 2 * torch.atan2(base.q[:, 3], base.q[:, 0])  # the base only turns about z; in (-2 pi, 2 pi] ...
+    def _frame_links(self):
+        return [self.agent.base_link]  # read with the robot's other frames each step: the base pose below
+
+    def _scene_extras(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
+        """`base_pose` (B, 3): the base's world x, y and yaw (what a scripted teacher drives; the
+        learned executor sees the base's joints instead)."""
+        base = frames[:, -1]  # _frame_links' base link
+        yaw = 2 * torch.atan2(base[:, 6], base[:, 3])  # the base only turns about z; in (-2 pi, 2 pi] ...
         yaw = torch.atan2(torch.sin(yaw), torch.cos(yaw))  # ... wrapped to (-pi, pi]: a teacher steering it turns the short way
-        scene["base_pose"] = torch.cat([base.p[:, :2], yaw[:, None]], dim=1)
-        return scene
+        return dict(base_pose=torch.cat([base[:, :2], yaw[:, None]], dim=1))
 
     def o3f_joint_limits(self):
         return self._joint_limits

@@ -232,6 +232,11 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     def _after_reconfigure(self, options: dict):
         self._cache_link_boxes()
 
+    def _frame_links(self) -> list[Link]:
+        """Robot links besides the box links and the TCP whose poses the task's scene state reads each
+        step (`robot_frames`, read with them): none by default."""
+        return []
+
     def _cache_link_boxes(self):
         """Robot links as oriented boxes: each link's collision meshes bounded in the link frame,
         computed once (the meshes never change) and posed by the link's pose at query time."""
@@ -245,10 +250,13 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             centers.append((lo + hi) / 2)
             halves.append((hi - lo) / 2)
         self.box_links = links
-        # one view over all of them: one pose read a step (Link.merge would also merge their joints,
-        # which fails on a Fetch's fixed ones; the poses need only the bodies)
-        self._box_links_view = Link.create([o for link in links for o in link._objs], scene=self.scene,
-                                           scene_idxs=torch.cat([link._scene_idxs for link in links]))
+        # The links whose poses the scene state reads every step, in one view (one read a step): the
+        # box links, the TCP, then the task's own frames (`_frame_links`). Link.merge would also merge
+        # their joints, which fails on a Fetch's fixed ones; the poses need only the bodies.
+        frames = links + [self.agent.tcp] + self._frame_links()
+        self._frames_view = Link.create([o for link in frames for o in link._objs], scene=self.scene,
+                                        scene_idxs=torch.cat([link._scene_idxs for link in frames]))
+        self._num_frames = len(frames)
         self.link_names = [link.name for link in links]
         self.link_box_offsets = torch.tensor(np.array(centers), dtype=torch.float32, device=self.device)
         self.link_half_sizes = torch.tensor(np.array(halves), dtype=torch.float32, device=self.device)
@@ -315,19 +323,24 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     # ------------------------------------------------------------------ state
     def object_poses(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, N, 3) centres and (B, N, 4) wxyz quaternions of all slots."""
-        raw = self._slots_view.pose.raw_pose.view(self.num_slots, -1, 7).transpose(0, 1)  # merged: slot-major
+        raw = raw_poses(self._slots_view, self.num_slots)
         return raw[..., :3], raw[..., 3:]
 
     def _poses(self, info: dict | None) -> tuple[torch.Tensor, torch.Tensor]:
         """The object poses evaluate() read into `info` this step (`object_centers`, `object_quats`), or
-        read now where there is no such info: each physx_cpu pose read walks every slot's actor."""
+        read now where there is no such info."""
         if info is not None and "object_centers" in info:
             return info["object_centers"], info["object_quats"]
         return self.object_poses()
 
-    def link_boxes(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Robot links as oriented boxes: centres (B, L, 3), quats (B, L, 4), half sizes (B, L, 3)."""
-        raw = self._box_links_view.pose.raw_pose.view(len(self.box_links), -1, 7).transpose(0, 1)  # merged: link-major
+    def robot_frames(self) -> torch.Tensor:
+        """(B, K, 7) the poses (xyz, wxyz) of the box links, the TCP, then `_frame_links`, in one read."""
+        return raw_poses(self._frames_view, self._num_frames)
+
+    def link_boxes(self, frames: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Robot links as oriented boxes: centres (B, L, 3), quats (B, L, 4), half sizes (B, L, 3).
+        `frames`: this step's `robot_frames()`, if already read."""
+        raw = (self.robot_frames() if frames is None else frames)[:, :len(self.box_links)]
         p, q = raw[..., :3], raw[..., 3:]
         centers = p + rotate(q, self.link_box_offsets.expand_as(p))
         return centers, q, self.link_half_sizes.expand_as(p)
@@ -355,10 +368,11 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         `info`: this step's evaluate(), whose object poses are reused (read once a step; without it,
         read here)."""
         centers, quats = self._poses(info)
-        link_c, link_q, link_h = self.link_boxes()
+        frames = self.robot_frames()
+        link_c, link_q, link_h = self.link_boxes(frames)
         table_c, table_h = self.table_box()
         fix_c, fix_h = self.fixture_boxes()
-        tcp = self.agent.tcp.pose
+        tcp = frames[:, len(self.box_links)]
         return dict(
             object_centers=centers,
             object_quats=quats,
@@ -375,9 +389,14 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             fixture_half_sizes=fix_h.expand(self.num_envs, -1, -1),
             qpos=self.agent.robot.get_qpos(),
             qvel=self.agent.robot.get_qvel(),
-            tcp_pos=tcp.p,
-            tcp_quat=tcp.q,
+            tcp_pos=tcp[:, :3],
+            tcp_quat=tcp[:, 3:],
+            **self._scene_extras(frames),
         )
+
+    def _scene_extras(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
+        """A task's own scene-state entries, from this step's `robot_frames()`: none by default."""
+        return {}
 
     # ------------------------------------------------------------------ O3F task hooks
     @abc.abstractmethod
@@ -433,6 +452,19 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         collision = (self.robot_table_contact_force() > self.cfg["table_collision_force"]) & self.fresh_contacts()
         return dict(fail=dropped | collision, fail_dropped=dropped, fail_table_collision=collision)
 
+
+
+def raw_poses(view: Actor | Link, count: int) -> torch.Tensor:
+    """(B, count, 7) the poses (xyz, wxyz) of a view merged over `count` actors or links (slot- or
+    link-major, as Actor.merge and Link.create order them). On physx_cpu (one sub-scene) each body's
+    SAPIEN pose is taken as its 7 floats (`sapien.Pose.__getstate__`, its pickle state: p, then q) into
+    one array: the same numbers as ManiSkill's CPU read (`view.pose`, which builds them through
+    Pose.create from the list of poses) at a fifth of its cost, ~0.1 ms less a read at one env."""
+    if view.scene.gpu_sim_enabled:
+        return view.pose.raw_pose.view(count, -1, 7).transpose(0, 1)
+    bodies = view._objs  # the SAPIEN entities (actors) or link components (links), one each on physx_cpu
+    poses = [b.pose for b in bodies] if isinstance(view, Actor) else [b.entity_pose for b in bodies]
+    return torch.from_numpy(np.array([pose.__getstate__() for pose in poses], dtype=np.float32)).to(view.device)[None]
 
 
 def rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

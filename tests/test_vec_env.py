@@ -192,6 +192,34 @@ def _kill_worker(env, i):
         time.sleep(0.05)
 
 
+def _ignored_signals(pid: int) -> int:
+    """The process's ignored-signal mask (Linux /proc): bit n - 1 set where signal n is ignored."""
+    with open(f"/proc/{pid}/status") as f:
+        return int(next(line for line in f if line.startswith("SigIgn:")).split()[1], 16)
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads /proc")
+def test_starting_workers_leaves_this_process_signal_handlers_and_the_workers_ignore_them():
+    """gymnasium's AsyncVectorEnv builds one env in this process with the workers' own function, which
+    ignores SIGINT and SIGTERM (the main process saves, then closes the workers): this process keeps
+    its handlers (an eval.py once ignored `kill`), the workers still ignore both."""
+    def mine(signum, frame):
+        pass
+
+    old_term, old_int = signal.signal(signal.SIGTERM, mine), signal.getsignal(signal.SIGINT)
+    try:
+        env = make_vec_env("O3FGrasp-v0", 1, backend="cpu")
+        try:
+            assert signal.getsignal(signal.SIGTERM) is mine and signal.getsignal(signal.SIGINT) is old_int
+            assert not _ignored_signals(os.getpid()) & (1 << (signal.SIGTERM - 1))
+            worker = _ignored_signals(env.worker_pids()[0])
+            assert worker & (1 << (signal.SIGTERM - 1)) and worker & (1 << (signal.SIGINT - 1))
+        finally:
+            env.close()
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+
+
 def test_a_dead_worker_is_restarted_then_the_env_stops_with_a_clear_error():
     # with ManiSkill's reward on (BatchedEnv's default is reward_mode none), so that "nothing gained" can fail
     env = make_vec_env("O3FGrasp-v0", 2, backend="cpu", max_worker_restarts=1, reward_mode="normalized_dense")
