@@ -39,7 +39,9 @@ _WORKER_GONE = (EOFError, BrokenPipeError, ConnectionResetError)  # what a pipe 
 class WorkerDied(RuntimeError):
     """A physx_cpu worker process died and no restart is left (BatchedEnv max_worker_restarts)."""
 _BOOL_KEYS = ("object_active",)
-POSE_INFO_KEYS = ("object_centers", "object_quats")  # what evaluate() reads into info for get_scene_state
+# what a task's evaluate() reads into info for the O3F observation (get_scene_state, the task info), so
+# that it is read once a step: the poses, and where evaluate needs them too, the velocities and inside flags
+READ_ONCE_INFO_KEYS = ("object_centers", "object_quats", "object_velocities", "object_inside")
 
 
 class SceneObservation(gym.Wrapper):
@@ -55,7 +57,7 @@ class SceneObservation(gym.Wrapper):
 
     def _observe(self, info: dict) -> dict:
         obs = self.env.unwrapped.o3f_observation(info)
-        for key in POSE_INFO_KEYS:  # evaluate()'s poses, now in obs: not sent through the worker pipes again
+        for key in READ_ONCE_INFO_KEYS:  # evaluate()'s reads, now in obs: not sent through the worker pipes again
             info.pop(key, None)
         return obs
 

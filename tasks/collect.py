@@ -114,22 +114,23 @@ class O3FCollectEnv(ClutterTableEnv):
     def evaluate(self):
         centers, quats = self.object_poses()
         inside = self.objects_inside(centers)
-        still = self.object_velocities().norm(dim=-1) <= self.cfg["rest_speed"]
+        velocities = self.object_velocities()
+        still = velocities.norm(dim=-1) <= self.cfg["rest_speed"]
         collected = inside & still
         if self.cfg["success_needs_release"]:
             collected = collected & ~self.object_grasps()
         info = self._failure_checks(centers)
         all_in = (collected | ~self.object_active).all(dim=1) & self.object_active.any(dim=1)
         info.update(success=all_in & ~info["fail"], inside_count=inside.sum(dim=1), level=self.level.clone(),
-                    object_centers=centers, object_quats=quats)  # read once a step: get_scene_state takes them from here
+                    object_centers=centers, object_quats=quats, object_velocities=velocities,
+                    object_inside=inside)  # read once a step: get_scene_state and o3f_task_info take them from here
         return info
 
     # ------------------------------------------------------------------ O3F task hooks
     def o3f_task_info(self, info: dict, scene: dict) -> torch.Tensor:
         """The area (centre xy, size xy), objects inside / slots, active objects / slots, and per slot
         whether it is inside (inactive slots 0)."""
-        centers = scene["object_centers"]
-        inside = self.objects_inside(centers).float()
+        inside = info["object_inside"].float()  # evaluate()'s, this step's
         n = float(self.num_slots)
         b = self.num_envs
         return torch.cat([self.area_center.expand(b, 2), (2 * self.area_half).expand(b, 2),

@@ -191,7 +191,7 @@ class O3FGraspEnv(LiftTargetEnv):
         centers = scene["object_centers"]
         target = centers[:, 0]
         h = self.object_half_sizes[:, 2]
-        tops = torch.where(self.object_active, centers[..., 2] + h, torch.zeros_like(centers[..., 2]))
+        tops = torch.where(self.object_active, centers[..., 2] + h, 0.0)
         grasped = info["grasped"].float()  # evaluate()'s, this step's
         return torch.cat([target, (target[:, 2] - self.target_start_z)[:, None],
                           self.object_active.float().mean(dim=1, keepdim=True), tops.amax(dim=1, keepdim=True),

@@ -365,8 +365,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     def get_scene_state(self, info: dict | None = None) -> dict[str, torch.Tensor]:
         """Batched scene state for the O3F layer (voxelisation, options, rewards): no voxels here.
         Read-only: some entries are views of tensors the env keeps (the table box, the half sizes).
-        `info`: this step's evaluate(), whose object poses are reused (read once a step; without it,
-        read here)."""
+        `info`: this step's evaluate(), whose object poses (and velocities, where it read them) are
+        reused (read once a step; without it, read here)."""
         centers, quats = self._poses(info)
         frames = self.robot_frames()
         link_c, link_q, link_h = self.link_boxes(frames)
@@ -377,7 +377,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             object_centers=centers,
             object_quats=quats,
             object_half_sizes=self.object_half_sizes.expand(self.num_envs, -1, -1),
-            object_velocities=self.object_velocities(),
+            object_velocities=info["object_velocities"] if info is not None and "object_velocities" in info
+            else self.object_velocities(),  # evaluate()'s, where it read them
             object_active=self.object_active.clone(),
             target_index=self.target_index.clone(),
             link_centers=link_c,

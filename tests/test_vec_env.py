@@ -247,13 +247,13 @@ def test_evaluates_poses_reach_the_scene_state_but_leave_the_info():
     """evaluate() reads the object poses into info for get_scene_state; BatchedEnv's info no longer
     carries them (they would go through every worker pipe again, and after an autoreset they would
     be the final step's beside the post-reset observation)."""
-    from o3f_maniskill.batched_env import POSE_INFO_KEYS
+    from o3f_maniskill.batched_env import READ_ONCE_INFO_KEYS
 
     env = make_vec_env("O3FGrasp-v0", 1, backend="cpu", in_process=True)
     try:
         env.reset(seed=0)
         obs, _, _, _, info, _ = env.step(torch.zeros(1, env.action_dim))
-        assert not set(POSE_INFO_KEYS) & set(info)
+        assert not set(READ_ONCE_INFO_KEYS) & set(info)
         assert torch.equal(obs["object_centers"], env._env.unwrapped.object_poses()[0])
     finally:
         env.close()
