@@ -2,6 +2,8 @@
 from the table, blocked random scenes and Table I's fixed ones, parked slots, success and every
 failure from constructed states and scripted motions, the option layer on it, a frame."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -41,6 +43,20 @@ def test_registered_with_the_mobile_limits_and_shapes(env):
     assert scene["fixture_centers"].shape == (1, 5, 3)  # the basket: bottom and four walls
     assert scene["task_info"].shape == (1, 10) and scene["qpos"].shape == (1, 15)
     assert torch.isfinite(u.o3f_joint_limits()).all()  # continuous wrist joints and the base get finite ranges
+
+
+def test_the_scene_states_base_pose_and_tcp_are_the_links_poses(env):
+    """get_scene_state reads the base link with the robot's other frames: its x, y and yaw, the
+    yaw from the quaternion's general formula (hand-computed here), and the TCP, after random driving."""
+    env.reset(seed=1)
+    for _ in range(10):
+        env.step(env.action_space.sample())
+    u = env.unwrapped
+    scene = u.get_scene_state()
+    (x, y, _), (w, qx, qy, qz) = u.agent.base_link.pose.p[0].tolist(), u.agent.base_link.pose.q[0].tolist()
+    yaw = math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    assert scene["base_pose"][0].tolist() == pytest.approx([x, y, yaw], abs=1e-5)
+    assert torch.equal(scene["tcp_pos"], u.agent.tcp.pose.p)
 
 
 def test_the_robot_starts_away_from_the_table(env):

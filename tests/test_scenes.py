@@ -173,6 +173,10 @@ def test_scene_state_shapes_and_link_boxes(grasp_env):
         assert torch.equal(s["link_quats"][:, i], pose.q)
         want = pose.p + quaternion_apply(pose.q, u.link_box_offsets[i].expand_as(pose.p))
         assert torch.allclose(s["link_centers"][:, i], want, atol=1e-6), link.name
+    # the robot's frames and the slots are read as SAPIEN's own 7 floats a pose: ManiSkill's reads, bit for bit
+    assert torch.equal(s["tcp_pos"], u.agent.tcp.pose.p) and torch.equal(s["tcp_quat"], u.agent.tcp.pose.q)
+    assert torch.equal(s["object_centers"], torch.stack([o.pose.p for o in u.objects], dim=1))
+    assert torch.equal(s["object_quats"], torch.stack([o.pose.q for o in u.objects], dim=1))
 
 
 def test_rotate_matches_maniskill_on_random_quaternions_and_hand_computed_turns():
