@@ -11,9 +11,10 @@ The two are timed on the same env, in alternating rounds (median over rounds), s
 noise hits both alike; each env runs in its own process (one GPU PhysX scene per process). The
 layer's share is also measured inside the O3F rounds themselves (`layer_share_in_step`, what the
 target is checked on): a wrapper around the ManiSkill env times its step and reset calls, and the
-rest of each O3F step is the layer. Both shares see the same steps' work, but the in-step one
+rest of each O3F step is the layer (`layer_ms_per_step`: its milliseconds in one step of all the
+envs together). Both shares see the same steps' work, but the in-step one
 compares time within the same steps, so noise between rounds (another process waking up) does not
-enter it. Every round runs under torch.inference_mode, as the runners' rollouts and the evaluation do.
+enter it. Every round runs under torch.inference_mode, as the runners' rollouts do.
 
     python benchmarks/sim_throughput.py [--backend physx_cpu|physx_cuda] [--num-envs N] [--steps S]
 """
@@ -21,6 +22,7 @@ enter it. Every round runs under torch.inference_mode, as the runners' rollouts 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import multiprocessing as mp
 import platform
@@ -40,25 +42,30 @@ LAYER_TARGET = 0.10  # issue 8: the O3F layer costs at most 10% of a step
 
 
 class StepTimer(gym.Wrapper):
-    """Around a ManiSkill env: the seconds its step and reset calls took since `seconds` was zeroed."""
+    """Around a ManiSkill env: the seconds its step and reset calls took since `seconds` was zeroed.
+    `cuda`: the GPU is synchronised before and after each call, so that kernels the layer queued
+    count as the layer's, and the env's own as the env's."""
 
-    def __init__(self, env):
+    def __init__(self, env, cuda: bool = False):
         super().__init__(env)
-        self.seconds = 0.0
+        self.seconds, self.cuda = 0.0, cuda
+
+    def _timed(self, call, *args, **kwargs):
+        if self.cuda:
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        try:
+            return call(*args, **kwargs)
+        finally:
+            if self.cuda:
+                torch.cuda.synchronize()
+            self.seconds += time.perf_counter() - start
 
     def step(self, action):
-        start = time.perf_counter()
-        try:
-            return self.env.step(action)
-        finally:
-            self.seconds += time.perf_counter() - start
+        return self._timed(self.env.step, action)
 
     def reset(self, **kwargs):
-        start = time.perf_counter()
-        try:
-            return self.env.reset(**kwargs)
-        finally:
-            self.seconds += time.perf_counter() - start
+        return self._timed(self.env.reset, **kwargs)
 
 
 def _raw_round(env, steps: int) -> float:
@@ -86,7 +93,8 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
     try:
         gpu = backend == "physx_cuda"
         if env_id.startswith("O3F"):
-            env = make_vec_env(env_id, num_envs, backend="gpu" if gpu else "cpu", in_process=True, wrap=StepTimer,
+            env = make_vec_env(env_id, num_envs, backend="gpu" if gpu else "cpu", in_process=True,
+                               wrap=functools.partial(StepTimer, cuda=gpu),
                                **kwargs)
             venv = ExecutorVecEnv(env, seed=0, teacher_state=False)
             proposer = SampledOptions.for_env(venv)
@@ -106,14 +114,18 @@ def _measure(env_id: str, backend: str, num_envs: int, steps: int, rounds: int, 
             venv.set_teacher_state(with_teacher)
             actions = [(low + torch.rand(num_envs, len(low)) * (high - low)).to(device) for _ in range(steps)]
             maniskill.seconds = 0.0
+            if gpu:
+                torch.cuda.synchronize()
             start = time.perf_counter()
             for action in actions:
                 _, _, over, extras = venv.step(action)
                 give_options(venv, proposer, over, extras["outcome"].episode_over)
+            if gpu:
+                torch.cuda.synchronize()
             seconds = time.perf_counter() - start
             return seconds, (seconds - maniskill.seconds) / seconds
 
-        with torch.inference_mode():  # as the runners' rollouts and the evaluation step
+        with torch.inference_mode():  # as the runners' rollouts step
             _raw_round(maniskill, 5)  # warm-up
             if venv is not None:
                 o3f_round()

@@ -211,7 +211,8 @@ class BatchedEnv:
                                              context="spawn")  # fork after torch/SAPIEN init deadlocks
         finally:
             for sig, handler in handlers.items():
-                signal.signal(sig, handler)
+                if handler is not None:  # None: installed from C, which Python cannot put back
+                    signal.signal(sig, handler)
 
     def _restart_workers(self, err: Exception) -> dict:
         """A worker died: all workers start afresh (gymnasium's pool restarts as a whole) and every env

@@ -140,7 +140,6 @@ class OptionLog:
                     task=bool(b["task"][i]), **xyz, outcome=own, steps=int(o.option_length[i]), episode_end=ended)
 
 
-@torch.inference_mode()  # as the training rollouts: no autograd bookkeeping on any step's tensors
 def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before_step=None,
                  records: list | None = None, option_rows: list | None = None) -> list[dict]:
     """Run every test episode once on `venv` (an ExecutorVecEnv, FlatVecEnv or PrimitiveVecEnv) with

@@ -82,7 +82,7 @@ class OptionSpace:
 
 
 @functools.lru_cache(maxsize=32)
-def arange(n: int, device: torch.device) -> torch.Tensor:
+def cached_arange(n: int, device: torch.device) -> torch.Tensor:
     """torch.arange(n) on `device`, made once per (n, device): the batch rows and slot ids that every
     step indexes with (one allocation fewer a use; on CUDA no new tensor a step). Shared: never
     modify one in place."""
@@ -92,7 +92,7 @@ def arange(n: int, device: torch.device) -> torch.Tensor:
 
 def gather_slot(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """values (B, N, ...) at slot index (B,) -> (B, ...)."""
-    return values[arange(values.shape[0], values.device), index]
+    return values[cached_arange(values.shape[0], values.device), index]
 
 
 def terminated(obs: dict, option: Option, tolerance: float, rest_speed: float,
@@ -110,5 +110,5 @@ def others_displaced(obs: dict, start_centers: torch.Tensor, option: Option, lim
     """(B,) bool: an active object other than the option's moved more than `limit` since the option
     began (the authors' option failure)."""
     moved = torch.linalg.vector_norm(obs["object_centers"] - start_centers, dim=-1) > limit
-    not_option = arange(moved.shape[1], moved.device)[None, :] != option.object_index[:, None]
+    not_option = cached_arange(moved.shape[1], moved.device)[None, :] != option.object_index[:, None]
     return (moved & obs["object_active"] & not_option).any(dim=1)

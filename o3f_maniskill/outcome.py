@@ -14,7 +14,9 @@ import torch
 
 @dataclass
 class Outcome:
-    """All fields are (B,) tensors; the episode fields are set only where `episode_over`."""
+    """All fields are (B,) tensors; the episode fields are set only where `episode_over`. Read-only:
+    fields may share one tensor (e.g. the episode flags of a step where no episode ended) or the
+    scene state's."""
 
     option_over: torch.Tensor  # bool: the option ended here (any reason below, or its episode ended)
     option_reached: torch.Tensor  # bool: beta(s, o), the object at its goal (VPG: an effective primitive)

@@ -17,12 +17,9 @@ import torch
 from o3f_maniskill.options import gather_slot
 
 
-def distances(obs: dict, object_index: torch.Tensor, goal: torch.Tensor,
-              centre: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """(gripper-object, object-goal) distances, (B,) each. `centre`: the object's centre (B, 3), if
-    already gathered."""
-    if centre is None:
-        centre = gather_slot(obs["object_centers"], object_index)
+def distances(obs: dict, object_index: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(gripper-object, object-goal) distances, (B,) each."""
+    centre = gather_slot(obs["object_centers"], object_index)
     return (torch.linalg.vector_norm(obs["tcp_pos"] - centre, dim=-1),
             torch.linalg.vector_norm(centre - goal, dim=-1))
 

@@ -27,7 +27,7 @@ import torch
 from tensordict import TensorDict
 
 from o3f_maniskill.oet import Code, OETGrid, crop, voxelize
-from o3f_maniskill.options import Option, arange, gather_slot
+from o3f_maniskill.options import Option, cached_arange, gather_slot
 
 OPTION_INFO_DIM = 7
 # the executor observation's "teacher" group, in order: gripper (tcp) position, option object centre,
@@ -111,7 +111,7 @@ class StateBuilder:
         NaN: none)."""
         b, n = obs["object_active"].shape
         device = goal.device
-        slots = arange(n, device)[None, :]
+        slots = cached_arange(n, device)[None, :]
         object_codes = torch.where(obs["object_active"],
                                    torch.where(slots == marked_object[:, None], _OPTION_OBJECT, _OTHER_OBJECT), _AIR)
         goal_half = gather_slot(obs["object_half_sizes"], marked_object.clamp(min=0))
@@ -176,7 +176,7 @@ class StateBuilder:
         half_z = gather_slot(obs["object_half_sizes"], option.object_index)[:, 2:3]
         width = obs["qpos"][:, -2:].sum(dim=1, keepdim=True)  # the two finger joints (m apart, summed)
         n = obs["object_active"].shape[1]
-        others = obs["object_active"] & (torch.arange(n, device=centre.device)[None] != option.object_index[:, None])
+        others = obs["object_active"] & (cached_arange(n, centre.device)[None] != option.object_index[:, None])
         tops = obs["object_centers"][..., 2] + obs["object_half_sizes"][..., 2]  # (B, N)
         tops = torch.where(others, tops, torch.zeros_like(tops)).clamp(min=0)
         radius = obs["object_half_sizes"][..., :2].amax(dim=-1) * 2 ** 0.5
@@ -231,8 +231,8 @@ def _finger_blocked(obs: dict, option: Option, centre: torch.Tensor, finger_clea
     reach_x, reach_y = finger_clearance
     c, h, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
     b, n = active.shape
-    h_i = h[torch.arange(b, device=c.device), option.object_index]  # (B, 3)
-    others = active & (torch.arange(n, device=c.device)[None] != option.object_index[:, None])
+    h_i = h[cached_arange(b, c.device), option.object_index]  # (B, 3)
+    others = active & (cached_arange(n, c.device)[None] != option.object_index[:, None])
     d = c - centre[:, None]  # (B, N, 3)
     across = 1 - axis
     return ((d[..., across].abs() < h[..., across] + reach_x)
@@ -268,8 +268,8 @@ def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clear
     reach_x = finger_clearance[0]
     c, h, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
     b, n = active.shape
-    h_i = h[torch.arange(b, device=c.device), option.object_index]  # (B, 3)
-    others = active & (torch.arange(n, device=c.device)[None] != option.object_index[:, None])
+    h_i = h[cached_arange(b, c.device), option.object_index]  # (B, 3)
+    others = active & (cached_arange(n, c.device)[None] != option.object_index[:, None])
     d = c - centre[:, None]  # (B, N, 3)
     radius = h[..., :2].norm(dim=-1)  # (B, N) bounding circles
     result = torch.zeros(b, device=c.device)

@@ -28,7 +28,7 @@ def test_sim_throughput_writes_the_layers_share_for_every_task(tmp_path):
         # the layer's share measured inside the O3F steps (what the target is checked on) and between rounds
         assert 0 < row["layer_share_in_step"] < 1 and row["layer_share_of_step"] < 1
         assert row["layer_target_met"] == (row["layer_share_in_step"] <= 0.10)
-        seconds_per_step = 1 / row["o3f_env_steps_per_s"]  # one round: the medians are that round's figures
+        seconds_per_step = r["num_envs"] / row["o3f_env_steps_per_s"]  # one round: the medians are its figures
         assert row["layer_ms_per_step"] == pytest.approx(1e3 * seconds_per_step * row["layer_share_in_step"])
         assert row["layer_share_with_teacher"] < 1 and 0 < row["layer_share_in_step_with_teacher"] < 1  # distillation's
     assert r["targets"]["o3f_layer_at_most_10pct_of_a_step"] == all(row["layer_target_met"] for row in r["tasks"].values())

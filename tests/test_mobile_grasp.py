@@ -49,13 +49,16 @@ def test_the_scene_states_base_pose_and_tcp_are_the_links_poses(env):
     """get_scene_state reads the base link with the robot's other frames: its x, y and yaw, the
     yaw from the quaternion's general formula (hand-computed here), and the TCP, after random driving."""
     env.reset(seed=1)
+    env.action_space.seed(1)
     for _ in range(10):
         env.step(env.action_space.sample())
     u = env.unwrapped
     scene = u.get_scene_state()
     (x, y, _), (w, qx, qy, qz) = u.agent.base_link.pose.p[0].tolist(), u.agent.base_link.pose.q[0].tolist()
     yaw = math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-    assert scene["base_pose"][0].tolist() == pytest.approx([x, y, yaw], abs=1e-5)
+    got_x, got_y, got_yaw = scene["base_pose"][0].tolist()
+    assert [got_x, got_y] == pytest.approx([x, y], abs=1e-6)
+    assert abs(math.remainder(got_yaw - yaw, 2 * math.pi)) < 1e-5  # the same angle, whichever side of +-pi
     assert torch.equal(scene["tcp_pos"], u.agent.tcp.pose.p)
 
 

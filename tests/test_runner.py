@@ -178,6 +178,23 @@ def test_the_cpu_recipe_as_shipped_distills_then_trains_the_planner_over_the_fro
     assert same_scene == [False] * 3 + [True] * 2
 
 
+def test_a_stage_switch_to_new_scenes_resets_an_in_process_env_in_inference_mode(tmp_path):
+    """With the envs in this process (physx_cuda's layout; here one physx_cpu env), ManiSkill's
+    controllers keep tensors made in the rollout's inference mode: the reset at a stage switch that
+    changes the scenes writes them, so it runs in inference mode too (outside it, the write raises)."""
+    env = make_vec_env("O3FGrasp-v0", 1, backend="cpu", in_process=True, option_steps=4, max_options=3, level="easy")
+    try:
+        agent = tiny_agent("sequential")
+        agent["planner"]["train_scenes"] = {"O3FGrasp-v0": {"level": "medium"}}
+        runner = O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), agent, log_dir=tmp_path,
+                           env_id="O3FGrasp-v0")
+        runner.learn(total_steps=2 * STEPS, progress=False)  # one executor iteration, then one of the planner
+        assert [h["stage"] for h in runner.history] == ["executor", "planner"]
+        assert env.reset_options == {"level": "medium"}
+    finally:
+        env.close()
+
+
 def test_stage_scene_and_option_end_settings_are_checked(env, tmp_path):
     for key, value, allowed in (("option_ends", "loose", "allowed: train, deploy"),
                                 ("train_scenes", {"level": "easy"}, "a mapping of env id to gym reset options"),
