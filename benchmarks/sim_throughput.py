@@ -12,9 +12,9 @@ noise hits both alike; each env runs in its own process (one GPU PhysX scene per
 layer's share is also measured inside the O3F rounds themselves (`layer_share_in_step`, what the
 target is checked on): a wrapper around the ManiSkill env times its step and reset calls, and the
 rest of each O3F step is the layer (`layer_ms_per_step`: its milliseconds in one step of all the
-envs together). Both shares see the same steps' work, but the in-step one
-compares time within the same steps, so noise between rounds (another process waking up) does not
-enter it. Every round runs under torch.inference_mode, as the runners' rollouts do.
+envs together). That share compares times within the same steps, so noise between rounds (another
+process waking up) does not enter it. Every round runs under torch.inference_mode, as the runners'
+rollouts do.
 
     python benchmarks/sim_throughput.py [--backend physx_cpu|physx_cuda] [--num-envs N] [--steps S]
 """
