@@ -222,10 +222,7 @@ class O3FRunner(PPORunner):
         first = self._env_setting is None
         self._env_setting = setting
         if self.venv.train_on(*setting):
-            # in inference mode as the rollouts: envs in this process (physx_cuda) keep their controllers'
-            # tensors from the rollouts' steps, which a reset outside it may not write
-            with torch.inference_mode():
-                self.venv.reset()
+            self.venv.reset()
             self.proposer = None  # every env begins a fresh option from the stage's proposer
         if not (first and setting == ({}, False)):
             scenes, deploy = setting

@@ -296,11 +296,18 @@ class BatchedEnv:
         """Park the slots in `mask` (B, N) and mark them inactive (the task's `remove_objects`); the
         observations show it from the next step on."""
         if not self.workers:
-            self._env.unwrapped.remove_objects(mask.to(self.device))
+            with torch.inference_mode():  # as _in_process_reset
+                self._env.unwrapped.remove_objects(mask.to(self.device))
         else:
             self._env.set_attr("removal", list(mask.bool().cpu().numpy()))
             self._env.call("apply_removal")
 
+    # ManiSkill's controllers keep the tensors their first steps made and write them in place later.
+    # In this process (physx_cuda's layout) the runner steps in inference mode, so the env's tensors
+    # become inference tensors, which a reset or step outside that mode may not write: every call into
+    # the in-process env runs in inference mode, whatever the caller's mode (what it returns is then
+    # read-only, as the runner and ExecutorVecEnv treat it). The CPU workers' tensors are their own.
+    @torch.inference_mode()
     def _in_process_reset(self, env_idx: torch.Tensor | None, seeds: list | None) -> dict:
         if self._plan is None:
             options = dict(self._reset_options) if env_idx is None else dict(self._reset_options, env_idx=env_idx)
@@ -352,7 +359,8 @@ class BatchedEnv:
     def step(self, actions: torch.Tensor):
         """-> obs (post-reset for finished envs), reward, terminated, truncated, info, final_obs."""
         if not self.workers:
-            final, reward, term, trunc, info = self._env.step(actions)
+            with torch.inference_mode():  # as _in_process_reset
+                final, reward, term, trunc, info = self._env.step(actions)
             if self._overflow is not None:
                 self._overflow.check()
             done = term | trunc

@@ -34,6 +34,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from o3f_maniskill.shared_tensors import shared_constant
 
 
 class Code(IntEnum):
@@ -414,13 +415,12 @@ class _NumpyOps:
         return np.arange(n)
 
 
-@functools.lru_cache(maxsize=64)
+@shared_constant
 def _torch_const(values: tuple, device: torch.device) -> torch.Tensor:
     """The grid's and the rotation map's constants (tuples, the cache key), copied to a device once
     (on CUDA each copy of host values would make the host wait). Shared by every call: never
     modify one in place (the numpy ones are locked; torch has no such flag)."""
-    with torch.inference_mode(False):  # a normal tensor, usable inside inference mode and outside it
-        return torch.tensor(values, dtype=torch.float64, device=device)
+    return torch.tensor(values, dtype=torch.float64, device=device)
 
 
 @functools.lru_cache(maxsize=64)

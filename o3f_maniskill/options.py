@@ -10,12 +10,12 @@ relocation goal inside another object or the target's column moves to the neares
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import torch
 
 from o3f_maniskill.free_goals import FreeGoals
+from o3f_maniskill.shared_tensors import shared_constant
 
 OPTION_DIM = 6
 
@@ -81,13 +81,11 @@ class OptionSpace:
         return Option(index, goal, is_task)
 
 
-@functools.lru_cache(maxsize=32)
+@shared_constant
 def cached_arange(n: int, device: torch.device) -> torch.Tensor:
     """torch.arange(n) on `device`, made once per (n, device): the batch rows and slot ids that every
-    step indexes with (one allocation fewer a use; on CUDA no new tensor a step). Shared: never
-    modify one in place."""
-    with torch.inference_mode(False):  # a normal tensor, usable inside inference mode and outside it
-        return torch.arange(n, device=device)
+    step indexes with. Shared: never modify one in place."""
+    return torch.arange(n, device=device)
 
 
 def gather_slot(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:

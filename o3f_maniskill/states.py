@@ -20,7 +20,6 @@ Observations are rsl-rl TensorDicts of named groups; the OET group stays uint8 a
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import torch
@@ -28,6 +27,7 @@ from tensordict import TensorDict
 
 from o3f_maniskill.oet import Code, OETGrid, crop, voxelize
 from o3f_maniskill.options import Option, cached_arange, gather_slot
+from o3f_maniskill.shared_tensors import shared_constant
 
 OPTION_INFO_DIM = 7
 # the executor observation's "teacher" group, in order: gripper (tcp) position, option object centre,
@@ -202,21 +202,19 @@ class StateBuilder:
         )
 
 
-@functools.lru_cache(maxsize=32)
+@shared_constant
 def _unit_quats(b: int, n: int, device: torch.device) -> torch.Tensor:
     """(b, n, 4) identity quaternions (wxyz), made once per size: boxes drawn unturned. Shared: never
     modify in place."""
-    with torch.inference_mode(False):  # a normal tensor, usable inside inference mode and outside it
-        q = torch.zeros((b, n, 4), device=device)
-        q[..., 0] = 1
-        return q
+    q = torch.zeros((b, n, 4), device=device)
+    q[..., 0] = 1
+    return q
 
 
-@functools.lru_cache(maxsize=32)
+@shared_constant
 def _table_codes(b: int, n: int, device: torch.device) -> torch.Tensor:
     """(b, n) Code.TABLE, made once per size. Shared: never modify in place."""
-    with torch.inference_mode(False):
-        return torch.full((b, n), _TABLE, device=device)
+    return torch.full((b, n), _TABLE, device=device)
 
 
 def _finger_blocked(obs: dict, option: Option, centre: torch.Tensor, finger_clearance, axis: int) -> torch.Tensor:

@@ -117,3 +117,23 @@ def test_o3f_presets_compose_like_hydra():
     assert cpu["rewards"] == default["rewards"] and cpu["oet"]["height"] == default["oet"]["height"]
     with pytest.raises(ValueError, match="'gpu2'.*cpu"):
         load_o3f_config("gpu2")
+
+
+def test_shared_constants_are_made_once_outside_inference_mode():
+    """A constant first asked for inside a rollout's inference mode is still a normal tensor (an
+    update outside that mode may read it), and each argument tuple gets one tensor, shared."""
+    from o3f_maniskill.shared_tensors import shared_constant
+
+    made = []
+
+    @shared_constant
+    def ramp(n: int) -> torch.Tensor:
+        made.append(n)
+        return torch.arange(n, dtype=torch.float32)
+
+    with torch.inference_mode():
+        first = ramp(3)
+    assert not first.is_inference()
+    assert ramp(3) is first and ramp(4) is not first
+    assert made == [3, 4]
+    torch.testing.assert_close(ramp(4) * 2, torch.tensor([0.0, 2.0, 4.0, 6.0]))  # usable outside inference mode

@@ -87,6 +87,27 @@ def test_one_env_in_process_steps_as_a_worker_does():
         local.close()
 
 
+def test_an_in_process_env_takes_calls_in_and_out_of_inference_mode():
+    """ManiSkill's controllers write in place the tensors their first steps made; in this process a
+    rollout in inference mode, then an eval or a stage switch outside it (or the reverse), used to
+    raise "Inplace update to inference tensor outside InferenceMode"."""
+    env = make_vec_env("O3FGrasp-v0", 1, backend="cpu", in_process=True, max_episode_steps=3)
+    try:
+        act = torch.full((1, env.action_dim), 0.5)
+        env.reset(seed=0)
+        with torch.inference_mode():  # a rollout: its steps replace the controllers' targets
+            env.step(act)
+        env.reset(seed=1)  # a stage switch or an eval: raised here
+        for _ in range(4):  # an auto-reset among them
+            env.step(act)
+        env.remove_objects(torch.arange(env.reset(seed=2)["object_centers"].shape[1])[None] == 1)
+        with torch.inference_mode():
+            obs, *_ = env.step(act)
+        assert not bool(obs["object_active"][0, 1])
+    finally:
+        env.close()
+
+
 def test_partial_reset_touches_only_the_masked_envs(two_workers):
     before = two_workers.reset(seed=3)
     after = two_workers.reset(mask=torch.tensor([False, True]))
