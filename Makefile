@@ -40,6 +40,7 @@ bench: install vulkan
 	$(PY) benchmarks/oet_throughput.py
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/vpg_throughput.py
+	$(PY) benchmarks/contact_read.py
 
 # the learning evidence of docs/results.md (~40 minutes on 2 cores)
 smoke: install vulkan

@@ -438,10 +438,23 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         return (off_x | off_y | sunk) & self.object_active
 
     def robot_table_contact_force(self) -> torch.Tensor:
-        """(B,) the largest contact force between a robot link (not excluded) and the table."""
+        """(B,) the largest contact force between a robot link (not excluded) and the table.
+
+        On physx_cpu, ManiSkill's pairwise read (`get_pairwise_contact_forces`) fetches and walks the
+        scene's whole contact list once for each link: ~12 walks a step, ~17 % of a Grasp step. Here one
+        fetch and one walk serve every link (ManiSkill's `get_multiple_pairwise_contacts`), each link's
+        impulses summed as its pairwise read sums them (`compute_total_impulse`, in the same contact
+        order: its sign, which depends on which body comes first, goes in the norm), then float32 and
+        / timestep as that read: the same figures."""
         table = self.table_scene.table
-        forces = [self.scene.get_pairwise_contact_forces(link, table).norm(dim=-1) for link in self._collision_links]
-        return torch.stack(forces, dim=1).max(dim=1).values
+        if self.scene.gpu_sim_enabled:
+            forces = [self.scene.get_pairwise_contact_forces(link, table).norm(dim=-1) for link in self._collision_links]
+            return torch.stack(forces, dim=1).max(dim=1).values
+        links = [link._bodies[0].entity for link in self._collision_links]
+        found = sapien_utils.get_multiple_pairwise_contacts(self.scene.px.get_contacts(), table._bodies[0].entity, links)
+        impulses = np.stack([sapien_utils.compute_total_impulse(found[link]) for link in links])  # (L, 3) float64
+        forces = torch.from_numpy(impulses).to(torch.float32) / self.scene.px.timestep
+        return forces.norm(dim=-1).max()[None].to(self.device)
 
     def fresh_contacts(self) -> torch.Tensor:
         """(B,) bool: contact queries describe this episode. Right after a reset they still hold the

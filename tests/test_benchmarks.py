@@ -130,3 +130,13 @@ def test_update_layout_times_both_layouts_side_by_side(tmp_path):
         assert r["seconds_median"][layout]["update"] > 0 and r["seconds_median"][layout]["act"] > 0
     med = r["seconds_median"]
     assert r["update_speedup_channels_last"] == med["default"]["update"] / med["channels_last"]["update"]
+
+
+def test_contact_read_times_both_reads_and_checks_they_agree(tmp_path):
+    out = tmp_path / "contact.json"
+    _run("contact_read.py", "--calls", "3", "--rounds", "1", "--warmup", "5", "--out", str(out))
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["env_id"] for r in rows] == ["O3FGrasp-v0", "O3FCollect-v0", "O3FMobileGrasp-v0"]
+    for r in rows:
+        assert r["pairwise_ms"] > 0 and r["one_walk_ms"] > 0 and r["speedup"] == r["pairwise_ms"] / r["one_walk_ms"]
+        assert r["links"] >= 10  # the Panda's links, the Fetch's more

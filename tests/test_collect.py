@@ -148,6 +148,16 @@ def test_fail_dropped_and_fail_table_collision(env):
     tcp = u.agent.tcp.pose.p[0].clone()
     info = move_tcp(env, [tcp[0], tcp[1], -0.05], gripper=1.0, steps=80)  # press into the table
     assert info["fail_table_collision"].item() and not info["fail_dropped"].item()
+    # the one-walk CPU read gives ManiSkill's pairwise figure, link by link's largest
+    force = u.robot_table_contact_force()
+    assert force.item() > u.cfg["table_collision_force"] and torch.equal(force, pairwise_table_force(u))
+
+
+def pairwise_table_force(u) -> torch.Tensor:
+    """ManiSkill's own read: the largest robot-link / table contact force, one pairwise query a link."""
+    table = u.table_scene.table
+    return torch.stack([u.scene.get_pairwise_contact_forces(link, table).norm(dim=-1) for link in u._collision_links],
+                       dim=1).max(dim=1).values
 
 
 def test_option_map_and_r_task_is_the_change_of_the_count_inside():

@@ -161,6 +161,11 @@ def test_fail_when_the_base_drives_into_the_table(env):
         if term.item():
             break
     assert info["fail_table_collision"].item() and not info["fail_dropped"].item()
+    u = env.unwrapped  # the one-walk CPU read against ManiSkill's pairwise queries, the base's contact among them
+    table = u.table_scene.table
+    pairwise = torch.stack([u.scene.get_pairwise_contact_forces(link, table).norm(dim=-1) for link in u._collision_links],
+                           dim=1).max(dim=1).values
+    assert pairwise.item() > 0 and torch.equal(u.robot_table_contact_force(), pairwise)
 
 
 def test_option_layer_on_the_mobile_task():

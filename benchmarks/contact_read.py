@@ -1,0 +1,78 @@
+"""The robot-table contact read of each O3F task's failure check (`robot_table_contact_force`, every
+step inside evaluate()) on physx_cpu, against ManiSkill's pairwise read it replaces (one
+`get_pairwise_contact_forces` per robot link: each fetches and walks the scene's whole contact list),
+side by side in one process, alternating rounds, after `--warmup` random steps. Both must give the
+same figure (checked); one JSON.
+
+    python benchmarks/contact_read.py [--calls 100] [--rounds 7] [--out benchmarks/results/contact_read.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+
+TASKS = {"O3FGrasp-v0": dict(level="hard"), "O3FCollect-v0": dict(object_count=[6, 6]), "O3FMobileGrasp-v0": {}}
+
+
+def pairwise_read(u) -> torch.Tensor:
+    """ManiSkill's read: the largest force over one pairwise query a robot link."""
+    table = u.table_scene.table
+    forces = [u.scene.get_pairwise_contact_forces(link, table).norm(dim=-1) for link in u._collision_links]
+    return torch.stack(forces, dim=1).max(dim=1).values
+
+
+def _seconds_per_call(read, calls: int) -> float:
+    start = time.perf_counter()
+    for _ in range(calls):
+        read()
+    return (time.perf_counter() - start) / calls
+
+
+def measure(env_id: str, kwargs: dict, calls: int, rounds: int, warmup: int) -> dict:
+    import o3f_maniskill  # noqa: F401  (registers the env ids)
+
+    env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", render_backend="none", **kwargs)
+    try:
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        for _ in range(warmup):  # contacts among the objects, the fingers and the table
+            env.step(env.action_space.sample())
+        u = env.unwrapped
+        if not torch.equal(pairwise_read(u), u.robot_table_contact_force()):
+            raise AssertionError(f"{env_id}: the one-walk read differs from ManiSkill's pairwise read")
+        pairwise, one_walk = [], []
+        for _ in range(rounds):
+            pairwise.append(_seconds_per_call(lambda: pairwise_read(u), calls))
+            one_walk.append(_seconds_per_call(u.robot_table_contact_force, calls))
+        steps = [_seconds_per_call(lambda: env.step(env.action_space.sample()), calls) for _ in range(3)]
+        p, o = statistics.median(pairwise), statistics.median(one_walk)
+        return dict(env_id=env_id, kwargs=kwargs, links=len(u._collision_links), contacts=len(u.scene.px.get_contacts()),
+                    pairwise_ms=p * 1e3, one_walk_ms=o * 1e3, speedup=p / o, saved_share_of_step=(p - o) / statistics.median(steps),
+                    step_ms_now=statistics.median(steps) * 1e3)
+    finally:
+        env.close()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--calls", type=int, default=100)
+    p.add_argument("--rounds", type=int, default=7)
+    p.add_argument("--warmup", type=int, default=20, help="random steps before timing")
+    p.add_argument("--out", default="benchmarks/results/contact_read.json")
+    args = p.parse_args()
+    rows = [measure(env_id, kw, args.calls, args.rounds, args.warmup) for env_id, kw in TASKS.items()]
+    result = dict(backend="physx_cpu", calls=args.calls, rounds=args.rounds, warmup=args.warmup, rows=rows)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
