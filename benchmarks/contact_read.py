@@ -1,8 +1,10 @@
 """The robot-table contact read of each O3F task's failure check (`robot_table_contact_force`, every
 step inside evaluate()) on physx_cpu, against ManiSkill's pairwise read it replaces (one
 `get_pairwise_contact_forces` per robot link: each fetches and walks the scene's whole contact list),
-side by side in one process, alternating rounds, after `--warmup` random steps. Both must give the
-same figure (checked); one JSON.
+side by side in one process, alternating rounds, after `--warmup` steps of random actions with the
+arm commanded down (and the Fetch's base forward), so that the robot presses on the table: the two
+reads are compared on every one of those steps (an error if they differ, or if no step had a
+robot-table contact). The step times are gym.make's defaults (state obs, dense reward). One JSON.
 
     python benchmarks/contact_read.py [--calls 100] [--rounds 7] [--out benchmarks/results/contact_read.json]
 """
@@ -18,6 +20,8 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 
+ARM_Z = 2  # the arm's z delta in pd_ee_delta_pos, the Panda's and the Fetch's
+FETCH_BASE_FORWARD = 7  # the Fetch's base forward velocity
 TASKS = {"O3FGrasp-v0": dict(level="hard"), "O3FCollect-v0": dict(object_count=[6, 6]), "O3FMobileGrasp-v0": {}}
 
 
@@ -42,11 +46,20 @@ def measure(env_id: str, kwargs: dict, calls: int, rounds: int, warmup: int) -> 
     try:
         env.reset(seed=0)
         env.action_space.seed(0)
-        for _ in range(warmup):  # contacts among the objects, the fingers and the table
-            env.step(env.action_space.sample())
         u = env.unwrapped
-        if not torch.equal(pairwise_read(u), u.robot_table_contact_force()):
-            raise AssertionError(f"{env_id}: the one-walk read differs from ManiSkill's pairwise read")
+        touching = 0
+        for _ in range(warmup):
+            action = torch.as_tensor(env.action_space.sample())
+            action[..., ARM_Z] = -1.0  # down onto the objects and the table
+            if u.agent.uid == "fetch":
+                action[..., FETCH_BASE_FORWARD] = 1.0  # and the base into the table's edge
+            env.step(action)
+            force = u.robot_table_contact_force()
+            if not torch.equal(pairwise_read(u), force):
+                raise AssertionError(f"{env_id}: the one-walk read differs from ManiSkill's pairwise read")
+            touching += int(force.item() > 0)
+        if touching == 0:
+            raise AssertionError(f"{env_id}: no step of the {warmup} had a robot-table contact: nothing was compared")
         pairwise, one_walk = [], []
         for _ in range(rounds):
             pairwise.append(_seconds_per_call(lambda: pairwise_read(u), calls))
@@ -54,6 +67,7 @@ def measure(env_id: str, kwargs: dict, calls: int, rounds: int, warmup: int) -> 
         steps = [_seconds_per_call(lambda: env.step(env.action_space.sample()), calls) for _ in range(3)]
         p, o = statistics.median(pairwise), statistics.median(one_walk)
         return dict(env_id=env_id, kwargs=kwargs, links=len(u._collision_links), contacts=len(u.scene.px.get_contacts()),
+                    warmup_steps_with_table_contact=touching,
                     pairwise_ms=p * 1e3, one_walk_ms=o * 1e3, speedup=p / o, saved_share_of_step=(p - o) / statistics.median(steps),
                     step_ms_now=statistics.median(steps) * 1e3)
     finally:
@@ -64,7 +78,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--calls", type=int, default=100)
     p.add_argument("--rounds", type=int, default=7)
-    p.add_argument("--warmup", type=int, default=20, help="random steps before timing")
+    p.add_argument("--warmup", type=int, default=40, help="steps pressing down before timing, both reads compared on each")
     p.add_argument("--out", default="benchmarks/results/contact_read.json")
     args = p.parse_args()
     rows = [measure(env_id, kw, args.calls, args.rounds, args.warmup) for env_id, kw in TASKS.items()]

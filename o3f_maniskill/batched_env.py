@@ -327,7 +327,9 @@ class BatchedEnv:
         return obs
 
     def reset(self, seed: int | None = None, mask: torch.Tensor | None = None) -> dict:
-        """Reset all envs (env i seeded with seed + i, or as planned) or only those in `mask`; returns all obs."""
+        """Reset all envs (env i seeded with seed + i, or as planned) or only those in `mask`; returns all obs.
+        With the envs in this process they are inference tensors (see _in_process_reset): read-only,
+        never saved for backward; the workers' are normal tensors. Callers treat both as read-only."""
         seeds = None if seed is None else [seed + i for i in range(self.num_envs)]
         if seed is not None:
             self._seed = seed
@@ -357,7 +359,8 @@ class BatchedEnv:
         return obs
 
     def step(self, actions: torch.Tensor):
-        """-> obs (post-reset for finished envs), reward, terminated, truncated, info, final_obs."""
+        """-> obs (post-reset for finished envs), reward, terminated, truncated, info, final_obs; read-only
+        (inference tensors with the envs in this process, as `reset`'s)."""
         if not self.workers:
             with torch.inference_mode():  # as _in_process_reset
                 final, reward, term, trunc, info = self._env.step(actions)

@@ -15,7 +15,8 @@ import torch
 
 
 def shared_constant(make):
-    """Wrap `make(*args) -> tensor` with an lru cache (64 entries) and `inference_mode(False)`."""
+    """Wrap `make(*args) -> tensor` with an lru cache (64 entries) and `inference_mode(False)`; its
+    arguments are passed positionally (they are the cache key)."""
 
     @functools.lru_cache(maxsize=64)
     @functools.wraps(make)

@@ -441,8 +441,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         """(B,) the largest contact force between a robot link (not excluded) and the table.
 
         On physx_cpu, ManiSkill's pairwise read (`get_pairwise_contact_forces`) fetches and walks the
-        scene's whole contact list once for each link: ~12 walks a step, ~17 % of a Grasp step. Here one
-        fetch and one walk serve every link (ManiSkill's `get_multiple_pairwise_contacts`), each link's
+        scene's whole contact list once for each link (10 on the Panda, 20 on the Fetch): 17-38 % of a
+        step (benchmarks/contact_read.py). Here one fetch and one walk serve every link (ManiSkill's `get_multiple_pairwise_contacts`), each link's
         impulses summed as its pairwise read sums them (`compute_total_impulse`, in the same contact
         order: its sign, which depends on which body comes first, goes in the norm), then float32 and
         / timestep as that read: the same figures."""
@@ -454,7 +454,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         found = sapien_utils.get_multiple_pairwise_contacts(self.scene.px.get_contacts(), table._bodies[0].entity, links)
         impulses = np.stack([sapien_utils.compute_total_impulse(found[link]) for link in links])  # (L, 3) float64
         forces = torch.from_numpy(impulses).to(torch.float32) / self.scene.px.timestep
-        return forces.norm(dim=-1).max()[None].to(self.device)
+        return forces.norm(dim=-1).max()[None].to(self.device)  # (1,): physx_cpu runs one env a scene
 
     def fresh_contacts(self) -> torch.Tensor:
         """(B,) bool: contact queries describe this episode. Right after a reset they still hold the

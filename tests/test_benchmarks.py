@@ -134,9 +134,10 @@ def test_update_layout_times_both_layouts_side_by_side(tmp_path):
 
 def test_contact_read_times_both_reads_and_checks_they_agree(tmp_path):
     out = tmp_path / "contact.json"
-    _run("contact_read.py", "--calls", "3", "--rounds", "1", "--warmup", "5", "--out", str(out))
+    _run("contact_read.py", "--calls", "3", "--rounds", "1", "--warmup", "40", "--out", str(out))
     rows = json.loads(out.read_text())["rows"]
     assert [r["env_id"] for r in rows] == ["O3FGrasp-v0", "O3FCollect-v0", "O3FMobileGrasp-v0"]
     for r in rows:
         assert r["pairwise_ms"] > 0 and r["one_walk_ms"] > 0 and r["speedup"] == r["pairwise_ms"] / r["one_walk_ms"]
         assert r["links"] >= 10  # the Panda's links, the Fetch's more
+        assert r["warmup_steps_with_table_contact"] >= 1  # the reads were compared with the robot on the table
