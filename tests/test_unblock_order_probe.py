@@ -1,0 +1,43 @@
+"""scripts/probe_unblock_order.py: the greedy unblock order on hand-built scenes and on the real tasks."""
+
+import pytest
+import torch
+
+from conftest import load_script
+
+CLEAR = [0.015, 0.03]
+
+
+@pytest.fixture(scope="module")
+def probe_module():
+    return load_script("probe_unblock_order")
+
+
+def _scene(centres, half=0.025):
+    c = torch.tensor(centres, dtype=torch.float32)[None]
+    return c, torch.full_like(c, half), torch.ones(1, c.shape[1], dtype=torch.bool)
+
+
+def test_a_target_with_cubes_on_its_y_faces_needs_the_turn_or_their_removal(probe_module):
+    # 5 cm cubes touching the target at +-y (2 mm gaps): along y the fingers have no room, along x they do
+    c, h, a = _scene([[0, 0, 0.025], [0, 0.052, 0.025], [0, -0.052, 0.025]])
+    assert probe_module.unblock_order(c, h, a, (1, 0), CLEAR) == []
+    # along y only: the side cubes themselves are blocked on y by the target, so nothing can be taken
+    assert probe_module.unblock_order(c, h, a, (1,), CLEAR) is None
+    # one side cube with open space beyond it along y still cannot go: its inner face touches the target
+    c, h, a = _scene([[0, 0, 0.025], [0, 0.052, 0.025]])
+    assert probe_module.unblock_order(c, h, a, (1,), CLEAR) is None
+
+
+def test_a_stack_is_taken_from_the_top_down(probe_module):
+    c, h, a = _scene([[0, 0, 0.025], [0, 0, 0.075], [0, 0, 0.125]])  # two cubes stacked on the target
+    assert probe_module.unblock_order(c, h, a, (1,), CLEAR) == [2, 1]
+
+
+def test_on_the_tasks_the_turn_only_adds_reachable_scenes(probe_module):
+    for env_id, level in (("O3FMobileGrasp-v0", None), ("O3FGrasp-v0", "hard")):
+        r = probe_module.probe(env_id, 6, level)
+        y, yx = r["axes"]["y"], r["axes"]["y_or_x"]
+        assert 0 <= y["reachable"] <= yx["reachable"] <= 6 and y["at_once"] <= yx["at_once"]
+        assert y["at_once"] == 0  # the tasks block the target along y by construction (side blockers)
+        assert set(y) == {"reachable", "at_once", "mean_taken_first"}
