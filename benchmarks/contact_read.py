@@ -65,11 +65,10 @@ def measure(env_id: str, kwargs: dict, calls: int, rounds: int, warmup: int) -> 
             pairwise.append(_seconds_per_call(lambda: pairwise_read(u), calls))
             one_walk.append(_seconds_per_call(u.robot_table_contact_force, calls))
         steps = [_seconds_per_call(lambda: env.step(env.action_space.sample()), calls) for _ in range(3)]
-        p, o = statistics.median(pairwise), statistics.median(one_walk)
+        p, o, step = statistics.median(pairwise), statistics.median(one_walk), statistics.median(steps)
         return dict(env_id=env_id, kwargs=kwargs, links=len(u._collision_links), contacts=len(u.scene.px.get_contacts()),
-                    warmup_steps_with_table_contact=touching,
-                    pairwise_ms=p * 1e3, one_walk_ms=o * 1e3, speedup=p / o, saved_share_of_step=(p - o) / statistics.median(steps),
-                    step_ms_now=statistics.median(steps) * 1e3)
+                    warmup_steps_with_table_contact=touching, pairwise_ms=p * 1e3, one_walk_ms=o * 1e3, speedup=p / o,
+                    saved_share_of_step=(p - o) / step, step_ms_now=step * 1e3)
     finally:
         env.close()
 

@@ -442,10 +442,10 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
 
         On physx_cpu, ManiSkill's pairwise read (`get_pairwise_contact_forces`) fetches and walks the
         scene's whole contact list once for each link (10 on the Panda, 20 on the Fetch): 17-38 % of a
-        step (benchmarks/contact_read.py). Here one fetch and one walk serve every link (ManiSkill's `get_multiple_pairwise_contacts`), each link's
-        impulses summed as its pairwise read sums them (`compute_total_impulse`, in the same contact
-        order: its sign, which depends on which body comes first, goes in the norm), then float32 and
-        / timestep as that read: the same figures."""
+        step (benchmarks/contact_read.py). Here one fetch and one walk serve every link (ManiSkill's
+        `get_multiple_pairwise_contacts`), each link's impulses summed as its pairwise read sums them
+        (`compute_total_impulse`, in the same contact order: its sign, which depends on which body
+        comes first, goes in the norm), then float32 and / timestep as that read: the same figures."""
         table = self.table_scene.table
         if self.scene.gpu_sim_enabled:
             forces = [self.scene.get_pairwise_contact_forces(link, table).norm(dim=-1) for link in self._collision_links]
