@@ -11,11 +11,12 @@ a base that drives and an arm whose commands turn with it.
   first rises where it is to the Panda plan's height, then holds the tcp `arm_ready` straight ahead
   of the base (behind the objects: at its start pose the tcp is ~0.88 m ahead, and riding along it
   would run into them); then it follows the plan.
-- **Grasp height**: below ~0.11-0.13 m over the table the Fetch's gripper turns from pointing down
-  towards horizontal and the arm meets the table (scripts/probe_fetch_reach.py; the arm's reach from
-  its stand, not the controller: with `pd_ee_delta_pose` holding the orientation it bottomed out at
-  0.13 m too). So the fingers close `grasp_below_top` under the object's top, or at its centre where
-  that is higher, not at its centre as the Panda's do.
+- **Grasp height**: with `pd_ee_delta_pos` (the orientation left to the IK), below ~0.11-0.13 m over
+  the table the Fetch's gripper turns from pointing down towards horizontal and the arm meets the
+  table (scripts/probe_fetch_reach.py). So the fingers close `grasp_below_top` under the object's
+  top, or at its centre where that is higher, not at its centre as the Panda's do. (The probe's
+  `pd_ee_delta_pose` mode holds a gripper turned 90 degrees about its approach axis down to 0.06 m:
+  what a turning version of this teacher would use; docs/results.md.)
 - Head and torso stay where they are.
 
 Stateless and batched like the Panda's, so it labels any state a student visits. Not the paper's

@@ -166,8 +166,8 @@ scripted_executor:
   rot_scale: -0.1           # ManiSkill's Panda pd_ee_delta_pose: rotation = action x rot_lower (-0.1 rad), as agent/vpg.yaml
 
 # The scripted executor on O3FMobileGrasp-v0's Fetch (agents/scripted_fetch.py): the block above with
-# these keys over it. Ours; heights from scripts/probe_fetch_reach.py (below ~0.11-0.13 m over the table
-# the arm cannot keep the gripper pointing down: it turns towards horizontal, with pd_ee_delta_pose too).
+# these keys over it. Ours; heights from scripts/probe_fetch_reach.py (with pd_ee_delta_pos, below ~0.11-0.13 m
+# over the table the arm cannot keep the gripper pointing down: it turns towards horizontal).
 scripted_executor_fetch:
   open_width: 0.10          # Fetch's fingers fully open: 0.05 m a finger
   hold_dz: 0.03             # closed fingers hold the object within this of the grasp point in z
