@@ -1,10 +1,13 @@
-"""The robot-table contact read of each O3F task's failure check (`robot_table_contact_force`, every
-step inside evaluate()) on physx_cpu, against ManiSkill's pairwise read it replaces (one
-`get_pairwise_contact_forces` per robot link: each fetches and walks the scene's whole contact list),
-side by side in one process, alternating rounds, after `--warmup` steps of random actions with the
-arm commanded down (and the Fetch's base forward), so that the robot presses on the table: the two
-reads are compared on every one of those steps (an error if they differ, or if no step had a
-robot-table contact). The step times are gym.make's defaults (state obs, dense reward). One JSON.
+"""The two contact reads of each O3F task's evaluate() on physx_cpu against what they replace, side
+by side in one process, alternating rounds:
+- the failure check's robot-table read (`robot_table_contact_force`) against ManiSkill's pairwise read
+  (one `get_pairwise_contact_forces` per robot link: each fetches and walks the whole contact list);
+- the grasp check (`grasping`, which calls the agent's `is_grasping` only where both fingers press on
+  the object) against `is_grasping` itself, on slot 0 (the target; Collect's first cube).
+First `--warmup` steps of random actions with the arm commanded down (and the Fetch's base forward),
+so that the robot presses on the table: both pairs are compared on every one of those steps (an
+error if they differ, or if no step had a robot-table contact). The step times are gym.make's
+defaults (state obs, dense reward). One JSON.
 
     python benchmarks/contact_read.py [--calls 100] [--rounds 7] [--out benchmarks/results/contact_read.json]
 """
@@ -57,18 +60,26 @@ def measure(env_id: str, kwargs: dict, calls: int, rounds: int, warmup: int) -> 
             force = u.robot_table_contact_force()
             if not torch.equal(pairwise_read(u), force):
                 raise AssertionError(f"{env_id}: the one-walk read differs from ManiSkill's pairwise read")
+            if not torch.equal(u.grasping(u.objects[0]), u.agent.is_grasping(u.objects[0])):
+                raise AssertionError(f"{env_id}: the grasp check differs from the agent's is_grasping")
             touching += int(force.item() > 0)
         if touching == 0:
             raise AssertionError(f"{env_id}: no step of the {warmup} had a robot-table contact: nothing was compared")
-        pairwise, one_walk = [], []
+        pairwise, one_walk, is_grasping, grasping = [], [], [], []
+        obj = u.objects[0]
         for _ in range(rounds):
             pairwise.append(_seconds_per_call(lambda: pairwise_read(u), calls))
             one_walk.append(_seconds_per_call(u.robot_table_contact_force, calls))
+            is_grasping.append(_seconds_per_call(lambda: u.agent.is_grasping(obj), calls))
+            grasping.append(_seconds_per_call(lambda: u.grasping(obj), calls))
         steps = [_seconds_per_call(lambda: env.step(env.action_space.sample()), calls) for _ in range(3)]
         p, o, step = statistics.median(pairwise), statistics.median(one_walk), statistics.median(steps)
         return dict(env_id=env_id, kwargs=kwargs, links=len(u._collision_links), contacts=len(u.scene.px.get_contacts()),
                     warmup_steps_with_table_contact=touching, pairwise_ms=p * 1e3, one_walk_ms=o * 1e3, speedup=p / o,
-                    saved_share_of_step=(p - o) / step, step_ms_now=step * 1e3)
+                    saved_share_of_step=(p - o) / step, step_ms_now=step * 1e3,
+                    held_at_end=bool(u.agent.is_grasping(obj)), is_grasping_ms=statistics.median(is_grasping) * 1e3,
+                    grasping_ms=statistics.median(grasping) * 1e3,
+                    grasp_saved_share_of_step=(statistics.median(is_grasping) - statistics.median(grasping)) / step)
     finally:
         env.close()
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import abc
 import functools
+import inspect
 from dataclasses import dataclass
 
 import numpy as np
@@ -414,8 +415,8 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         """(B,) float, the quantity behind the planner's r_task (paper IV-C)."""
 
     def object_grasps(self) -> torch.Tensor:
-        """(B, N) bool: the gripper holds slot i (ManiSkill's is_grasping, one query per slot)."""
-        held = torch.stack([self.agent.is_grasping(obj) for obj in self.objects], dim=1)
+        """(B, N) bool: the gripper holds slot i (ManiSkill's is_grasping through `grasping`, one a slot)."""
+        held = torch.stack([self.grasping(obj) for obj in self.objects], dim=1)
         return held & self.fresh_contacts()[:, None]
 
     def o3f_observation(self, info: dict) -> dict[str, torch.Tensor]:
@@ -450,11 +451,36 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         if self.scene.gpu_sim_enabled:
             forces = [self.scene.get_pairwise_contact_forces(link, table).norm(dim=-1) for link in self._collision_links]
             return torch.stack(forces, dim=1).max(dim=1).values
-        links = [link._bodies[0].entity for link in self._collision_links]
-        found = sapien_utils.get_multiple_pairwise_contacts(self.scene.px.get_contacts(), table._bodies[0].entity, links)
-        impulses = np.stack([sapien_utils.compute_total_impulse(found[link]) for link in links])  # (L, 3) float64
-        forces = torch.from_numpy(impulses).to(torch.float32) / self.scene.px.timestep
-        return forces.norm(dim=-1).max()[None].to(self.device)  # (1,): physx_cpu runs one env a scene
+        return self._cpu_contact_forces(table, self._collision_links).max()[None]  # (1,): one env a physx_cpu scene
+
+    def _cpu_contact_forces(self, other: Actor, links: list[Link]) -> torch.Tensor:
+        """(L,) on physx_cpu: the norm of each link's contact force with `other`, from one fetch and one
+        walk of the scene's contact list (ManiSkill's `get_multiple_pairwise_contacts`); the figures of
+        ManiSkill's pairwise read (`get_pairwise_contact_forces(link, other).norm(dim=-1)`)."""
+        bodies = [link._bodies[0].entity for link in links]
+        found = sapien_utils.get_multiple_pairwise_contacts(self.scene.px.get_contacts(), other._bodies[0].entity, bodies)
+        impulses = np.stack([sapien_utils.compute_total_impulse(found[body]) for body in bodies])  # (L, 3) float64
+        return (torch.from_numpy(impulses).to(torch.float32) / self.scene.px.timestep).norm(dim=-1).to(self.device)
+
+    def grasping(self, obj: Actor) -> torch.Tensor:
+        """(B,) bool: the agent's `is_grasping(obj)` (ManiSkill's, Panda's and Fetch's alike: each finger
+        presses on obj with at least its `min_force`, within `max_angle` of its closing direction).
+
+        That call costs ~1.1 ms a step on physx_cpu (two pairwise contact walks, the fingers' pose
+        matrices), ~15 % of a Grasp step. So there it is made only where both fingers touch obj with at
+        least min_force (read in one walk, `_cpu_contact_forces`: the same forces it reads); where
+        one does not, its answer is False whatever the angles, and so is this one's."""
+        if not self.scene.gpu_sim_enabled:
+            fingers = [self.agent.finger1_link, self.agent.finger2_link]
+            if bool((self._cpu_contact_forces(obj, fingers) < self._grasp_min_force).any()):
+                return torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        return self.agent.is_grasping(obj)
+
+    @functools.cached_property
+    def _grasp_min_force(self) -> float:
+        """The agent's is_grasping default `min_force` (N), read off its signature: the pre-check uses
+        the threshold ManiSkill does."""
+        return float(inspect.signature(self.agent.is_grasping).parameters["min_force"].default)
 
     def fresh_contacts(self) -> torch.Tensor:
         """(B,) bool: contact queries describe this episode. Right after a reset they still hold the
@@ -509,7 +535,7 @@ class LiftTargetEnv(ClutterTableEnv):
     def evaluate(self):
         centers, quats = self.object_poses()
         target_z = centers[:, 0, 2]
-        grasped = self.agent.is_grasping(self.target) & self.fresh_contacts()
+        grasped = self.grasping(self.target) & self.fresh_contacts()
         lifted = ((target_z - self.object_half_sizes[0, 2] >= self.cfg["lift_height"])
                   & (target_z - self.target_start_z >= self.cfg["lift_min_rise"]))
         info = self._failure_checks(centers)

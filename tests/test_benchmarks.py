@@ -141,3 +141,4 @@ def test_contact_read_times_both_reads_and_checks_they_agree(tmp_path):
         assert r["pairwise_ms"] > 0 and r["one_walk_ms"] > 0 and r["speedup"] == r["pairwise_ms"] / r["one_walk_ms"]
         assert r["links"] >= 10  # the Panda's links, the Fetch's more
         assert r["warmup_steps_with_table_contact"] >= 1  # the reads were compared with the robot on the table
+        assert r["is_grasping_ms"] > 0 and r["grasping_ms"] > 0

@@ -136,6 +136,8 @@ def test_success_when_the_bottle_is_held_and_lifted(env):
     u.target.set_linear_velocity(torch.zeros(1, 3))
     _, _, term, _, info = env.step(still(env, gripper=-1.0))  # close
     assert info["grasped"].item() and info["lifted"].item() and info["success"].item() and term.item()
+    assert torch.equal(u.grasping(u.target), u.agent.is_grasping(u.target))  # the CPU pre-check passes it on
+    assert not u.grasping(u.objects[1]).item() and not u.agent.is_grasping(u.objects[1]).item()
 
 
 def test_fail_dropped_but_not_in_the_basket(env):

@@ -30,19 +30,25 @@ def test_scripted_top_down_pick_of_an_unblocked_target_succeeds():
         info = move_tcp(env, target + torch.tensor([0, 0, 0.1]), gripper=1, steps=60)
         info = move_tcp(env, target, gripper=1, steps=60)
         assert not info["success"].item() and not info["fail"].item()
+        # the CPU pre-check of `grasping` against ManiSkill's own is_grasping: open around it, then step by step
+        answers = [(u.grasping(u.target), u.agent.is_grasping(u.target))]
         for _ in range(15):
             a = hold_action(env)
             a[..., -1] = -1
             _, _, _, _, info = env.step(a)
+            answers.append((u.grasping(u.target), u.agent.is_grasping(u.target)))
         assert info["grasped"].item() and not info["success"].item()  # held, not yet lifted
         success_seen = False
         for _ in range(30):
             _, _, terminated, _, info = env.step(torch.tensor([[0.0, 0.0, 0.3, -1.0]]))
+            answers.append((u.grasping(u.target), u.agent.is_grasping(u.target)))
             if info["success"].item():
                 success_seen = True
                 assert terminated.item()
                 break
         assert success_seen
+        assert all(torch.equal(ours, theirs) for ours, theirs in answers)
+        assert {bool(ours) for ours, _ in answers} == {False, True}  # closing: not yet, then held
         assert u.target.pose.p[0, 2] - 0.025 >= u.cfg["lift_height"]
         # the next episode starts clean: no grasp carried over from the last physics step
         _, info = env.reset(seed=4)
