@@ -6,7 +6,8 @@ by side in one process, alternating rounds:
   the object) against `is_grasping` itself, on slot 0 (the target; Collect's first cube).
 First `--warmup` steps of random actions with the arm commanded down (and the Fetch's base forward),
 so that the robot presses on the table: both pairs are compared on every one of those steps (an
-error if they differ, or if no step had a robot-table contact). The step times are gym.make's
+error if they differ, or if no step had a robot-table contact; the steps where both fingers pressed
+on slot 0, the pre-check passing the call on, are counted). The step times are gym.make's
 defaults (state obs, dense reward). One JSON.
 
     python benchmarks/contact_read.py [--calls 100] [--rounds 7] [--out benchmarks/results/contact_read.json]
@@ -50,7 +51,8 @@ def measure(env_id: str, kwargs: dict, calls: int, rounds: int, warmup: int) -> 
         env.reset(seed=0)
         env.action_space.seed(0)
         u = env.unwrapped
-        touching = 0
+        touching = pressed = 0  # steps with a robot-table contact; with both fingers pressing on slot 0
+        fingers = [u.agent.finger1_link, u.agent.finger2_link]
         for _ in range(warmup):
             action = torch.as_tensor(env.action_space.sample())
             action[..., ARM_Z] = -1.0  # down onto the objects and the table
@@ -63,10 +65,12 @@ def measure(env_id: str, kwargs: dict, calls: int, rounds: int, warmup: int) -> 
             if not torch.equal(u.grasping(u.objects[0]), u.agent.is_grasping(u.objects[0])):
                 raise AssertionError(f"{env_id}: the grasp check differs from the agent's is_grasping")
             touching += int(force.item() > 0)
+            pressed += int(bool((u._cpu_contact_forces(u.objects[0], fingers) >= u._grasp_min_force).all()))
         if touching == 0:
             raise AssertionError(f"{env_id}: no step of the {warmup} had a robot-table contact: nothing was compared")
         pairwise, one_walk, is_grasping, grasping = [], [], [], []
         obj = u.objects[0]
+        timed_state = dict(contacts=len(u.scene.px.get_contacts()), held=bool(u.agent.is_grasping(obj)))  # what is timed
         for _ in range(rounds):
             pairwise.append(_seconds_per_call(lambda: pairwise_read(u), calls))
             one_walk.append(_seconds_per_call(u.robot_table_contact_force, calls))
@@ -74,10 +78,11 @@ def measure(env_id: str, kwargs: dict, calls: int, rounds: int, warmup: int) -> 
             grasping.append(_seconds_per_call(lambda: u.grasping(obj), calls))
         steps = [_seconds_per_call(lambda: env.step(env.action_space.sample()), calls) for _ in range(3)]
         p, o, step = statistics.median(pairwise), statistics.median(one_walk), statistics.median(steps)
-        return dict(env_id=env_id, kwargs=kwargs, links=len(u._collision_links), contacts=len(u.scene.px.get_contacts()),
-                    warmup_steps_with_table_contact=touching, pairwise_ms=p * 1e3, one_walk_ms=o * 1e3, speedup=p / o,
+        return dict(env_id=env_id, kwargs=kwargs, links=len(u._collision_links), contacts=timed_state["contacts"],
+                    warmup_steps_with_table_contact=touching, warmup_steps_with_both_fingers_pressing=pressed,
+                    pairwise_ms=p * 1e3, one_walk_ms=o * 1e3, speedup=p / o,
                     saved_share_of_step=(p - o) / step, step_ms_now=step * 1e3,
-                    held_at_end=bool(u.agent.is_grasping(obj)), is_grasping_ms=statistics.median(is_grasping) * 1e3,
+                    held_when_timed=timed_state["held"], is_grasping_ms=statistics.median(is_grasping) * 1e3,
                     grasping_ms=statistics.median(grasping) * 1e3,
                     grasp_saved_share_of_step=(statistics.median(is_grasping) - statistics.median(grasping)) / step)
     finally:

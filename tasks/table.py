@@ -467,9 +467,10 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         presses on obj with at least its `min_force`, within `max_angle` of its closing direction).
 
         That call costs ~1.1 ms a step on physx_cpu (two pairwise contact walks, the fingers' pose
-        matrices), ~15 % of a Grasp step. So there it is made only where both fingers touch obj with at
-        least min_force (read in one walk, `_cpu_contact_forces`: the same forces it reads); where
-        one does not, its answer is False whatever the angles, and so is this one's."""
+        matrices), 15-22 % of a Grasp step (benchmarks/contact_read.py). So there it is made only where
+        both fingers touch obj with at least min_force (read in one walk, `_cpu_contact_forces`: the
+        same forces it reads); where one does not, its answer is False whatever the angles, and so is
+        this one's."""
         if not self.scene.gpu_sim_enabled:
             fingers = [self.agent.finger1_link, self.agent.finger2_link]
             if bool((self._cpu_contact_forces(obj, fingers) < self._grasp_min_force).any()):
