@@ -138,7 +138,8 @@ def test_contact_read_times_both_reads_and_checks_they_agree(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert [r["env_id"] for r in rows] == ["O3FGrasp-v0", "O3FCollect-v0", "O3FMobileGrasp-v0"]
     for r in rows:
-        assert r["pairwise_ms"] > 0 and r["one_walk_ms"] > 0 and r["speedup"] == r["pairwise_ms"] / r["one_walk_ms"]
+        assert r["pairwise_ms"] > 0 and r["one_walk_ms"] > 0
+        assert r["speedup"] == pytest.approx(r["pairwise_ms"] / r["one_walk_ms"], rel=1e-12)  # ms: both x 1e3, rounded
         assert r["links"] >= 10  # the Panda's links, the Fetch's more
         assert r["warmup_steps_with_table_contact"] >= 1  # the reads were compared with the robot on the table
         assert r["is_grasping_ms"] > 0 and r["grasping_ms"] > 0
