@@ -442,7 +442,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         """(B,) the largest contact force between a robot link (not excluded) and the table.
 
         On physx_cpu, ManiSkill's pairwise read (`get_pairwise_contact_forces`) fetches and walks the
-        scene's whole contact list once for each link (10 on the Panda, 20 on the Fetch): 17-38 % of a
+        scene's whole contact list once for each link (10 on the Panda, 20 on the Fetch): 15-40 % of a
         step (benchmarks/contact_read.py). Here one fetch and one walk serve every link (ManiSkill's
         `get_multiple_pairwise_contacts`), each link's impulses summed as its pairwise read sums them
         (`compute_total_impulse`, in the same contact order: its sign, which depends on which body
