@@ -36,12 +36,14 @@ import torch
 from mani_skill.utils.geometry.rotation_conversions import axis_angle_to_quaternion, quaternion_multiply
 
 import o3f_maniskill  # noqa: F401  (registers the env IDs)
+from o3f_maniskill.config import load_agent_config
 from o3f_maniskill.primitives import turn_towards
 from o3f_maniskill.tasks.table import rotate
 
 ARM_SCALE = 0.1  # Fetch's arm_pd_ee_delta_pos: an action of 1 moves the target 0.1 m
 TORSO_SCALE = 0.1  # body_pd_joint_delta_pos: 1 = 0.1 (m for the torso joint)
-ROT_SCALE = -0.1  # arm_pd_ee_delta_pose: rotation = action x rot_lower (-0.1 rad), as the Panda's (agent/o3f.yaml rot_scale)
+# arm_pd_ee_delta_pose: rotation = action x rot_lower (-0.1 rad, the Fetch's as the Panda's): the teacher's rot_scale
+ROT_SCALE = load_agent_config("o3f")["scripted_executor"]["rot_scale"]
 
 
 def step(env, world_delta: torch.Tensor, torso_delta: float = 0.0, forward: float = 0.0, goal_quat=None):
