@@ -136,10 +136,10 @@ class ScriptedExecutor:
         # closed on it: the object between the fingertips (a grasp a little off its centre, say a
         # student's, holds it too), and the fingers came together from fully open, not all the way
         enclosed = ((tcp[:, :2] - grasp[:, :2]).norm(dim=1) < c["hold_xy"]) & ((tcp[:, 2] - grasp[:, 2]).abs() < c["hold_dz"])
-        held = enclosed & (width < c["open_width"] - c["closing"]) & (width > c["width_empty"])
-        # open enough to go down around it (a cube: its half height is its half width), or fully open
-        opened = width > torch.clamp(2 * s.get("half_width", s["half_height"])[:, 0] + c["width_slack"],
-                                     max=c["open_width"] - c["closing"])
+        open_width = self.open_width(s)
+        held = enclosed & (width < open_width - c["closing"]) & (width > c["width_empty"])
+        # open enough to go down around it, or as open as the fingers go
+        opened = width > torch.clamp(2 * self.grasped_half(s) + c["width_slack"], max=open_width - c["closing"])
         in_air = is_task | (goal[:, 2] - half > s["goal_support"][:, 0] + c["support_gap"])
         at_goal = ((obj[:, :2] - goal[:, :2]).norm(dim=1) < c["release_xy"]) & (obj[:, 2] - goal[:, 2] < c["release_dz"])
         placed = ~held & ~in_air & at_goal
@@ -184,6 +184,15 @@ class ScriptedExecutor:
     def grasp_point(self, obj: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
         """Where the tcp closes on the object: the Panda's at its centre."""
         return obj
+
+    def open_width(self, s: dict):
+        """How far apart the open fingers are (m): the Panda's all the way (`open_width`)."""
+        return self.cfg["open_width"]
+
+    def grasped_half(self, s: dict) -> torch.Tensor:
+        """(B,) the object's half size between the fingers: its half width along y where the teacher
+        group has one (a mobile robot's), else its half height (a cube: the same)."""
+        return s.get("half_width", s["half_height"])[:, 0]
 
     def _push(self, s, tcp, obj, half, travel, busy, target, grip):
         """Where the object cannot be grasped top-down (states.push_direction: a finger's column beside
@@ -244,7 +253,8 @@ def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
         if "scripted_executor_fetch" not in agent_cfg:
             raise ValueError("the agent config has no scripted_executor_fetch block (an older run's config.yaml?): "
                              "the Fetch's teacher keys are in configs/agent/o3f.yaml")
-        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **agent_cfg["scripted_executor_fetch"]}).check(venv)
+        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **agent_cfg["scripted_executor_fetch"]},
+                                     venv.num_actions).check(venv)
     cfg = agent_cfg["scripted_executor"]
     if venv.num_actions == 7:  # a run from before the turn never turned: today's turn keys, the only ones there are
         today = load_agent_config("o3f")["scripted_executor"]

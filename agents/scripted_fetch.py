@@ -19,6 +19,16 @@ a base that drives and an arm whose commands turn with it.
   what a turning version of this teacher would use; docs/results.md.)
 - Head and torso stay where they are.
 
+With `pd_joint_delta_pos` (13-D actions: the arm's seven joint deltas, gripper, head pan, head tilt,
+torso, base forward, base turn; the paper's executor commands joint angles) the arm turns too, as
+the Panda's turning teacher: the gripper pointing straight down, its fingers closing along world x
+where a grasp along y is blocked and one along x is not (grasp_turn), else along y; rising while it
+turns. Its joint deltas come from the teacher's own differential IK (o3f_maniskill/arm_ik.py: one
+damped step a control step from the arm's joints, a rest posture in the null space), which stays on
+one arm configuration where ManiSkill's `pd_ee_delta_pose` on physx_cpu solves each target afresh,
+wanders between configurations and stops at joint limits. The grip then goes down to the object's
+middle; the torso rises to its top, where the arm reaches lowest (scripts/probe_fetch_reach.py).
+
 Stateless and batched like the Panda's, so it labels any state a student visits. Not the paper's
 method: the paper's executor learns from its reward alone.
 """
@@ -26,38 +36,83 @@ method: the paper's executor learns from its reward alone.
 from __future__ import annotations
 
 import torch
+from mani_skill.agents.robots.fetch.fetch import Fetch
+from mani_skill.utils.geometry.rotation_conversions import matrix_to_quaternion
 
 from o3f_maniskill.agents.scripted import ScriptedExecutor
+from o3f_maniskill.arm_ik import DifferentialIK
+from o3f_maniskill.primitives import closing_angle, turn_towards
 
 
 class FetchScriptedExecutor(ScriptedExecutor):
-    """`actions = FetchScriptedExecutor(cfg)(obs)`: (B, 9) Fetch pd_ee_delta_pos actions (arm xyz,
-    gripper, head pan, head tilt, torso, base forward, base turn) from executor observations."""
+    """`actions = FetchScriptedExecutor(cfg, action_dim)(obs)`: (B, 9) Fetch pd_ee_delta_pos actions (arm
+    xyz, gripper, head pan, head tilt, torso, base forward, base turn) or (B, 13) pd_joint_delta_pos ones
+    (the arm's seven joints in place of its xyz) from executor observations."""
 
-    FETCH_KEYS = ("grasp_below_top", "base_reach", "base_max_x", "base_tol", "base_gain", "yaw_gain", "arm_ready")
-    ACTION_DIM = 9
+    FETCH_KEYS = ("grasp_below_top", "base_reach", "base_reach_x_min", "base_max_x", "base_tol", "base_gain", "yaw_gain", "arm_ready")
+    JOINT_KEYS = ("arm_joints", "ik_links", "ik_rest", "ik_damping", "ik_null_gain", "joint_scale", "rot_gain", "max_turn",
+                  "torso_up", "grasp_below_top_turned", "open_margin", "finger_range")  # pd_joint_delta_pos only
+    ACTION_DIMS = {9: "pd_ee_delta_pos", 13: "pd_joint_delta_pos"}
 
-    def __init__(self, cfg: dict):
-        super().__init__(cfg)
-        missing = [k for k in self.FETCH_KEYS if k not in cfg]
+    def __init__(self, cfg: dict, action_dim: int = 9):
+        if action_dim not in self.ACTION_DIMS:
+            raise ValueError(f"the Fetch's scripted executor writes {list(self.ACTION_DIMS)}-D actions "
+                             f"({', '.join(self.ACTION_DIMS.values())}); asked for {action_dim}-D")
+        joints = action_dim == 13
+        missing = [k for k in self.FETCH_KEYS + (self.JOINT_KEYS if joints else ()) if k not in cfg]
         if missing:
             raise ValueError(f"the Fetch's scripted executor config lacks {missing}: they are in configs/agent/o3f.yaml's "
                              "scripted_executor_fetch block")
+        super().__init__(cfg, 7 if joints else 4)  # the Panda's plan, with its turn for the joints' mode
+        self.action_dim = action_dim
+        if joints:
+            self.ik = DifferentialIK(Fetch.urdf_arm_ik_path, cfg["ik_links"][1], cfg["ik_links"][0], cfg["arm_joints"],
+                                     cfg["ik_rest"], cfg["ik_damping"], cfg["ik_null_gain"], cfg["joint_scale"])
 
     def check(self, venv) -> "FetchScriptedExecutor":
         robot = venv.env.task_cfg.get("robot_uids")
-        if robot != "fetch" or venv.num_actions != self.ACTION_DIM:
-            raise ValueError(f"the Fetch's scripted executor drives a Fetch with pd_ee_delta_pos ({self.ACTION_DIM}-D "
-                             f"actions); {venv.env.env_id} has {robot!r} with {venv.num_actions}-D actions")
+        if robot != "fetch" or venv.num_actions != self.action_dim:
+            raise ValueError(f"the Fetch's scripted executor was made for a Fetch with {self.ACTION_DIMS[self.action_dim]} "
+                             f"({self.action_dim}-D actions); {venv.env.env_id} has {robot!r} with {venv.num_actions}-D "
+                             "actions")
         if not venv.teacher_state:
             raise ValueError("the scripted executor reads the executor observations' privileged \"teacher\" group: "
                              "make its ExecutorVecEnv with teacher_state=True (it was made with False)")
         return self
 
+    def closing_goal(self, s: dict, keep: torch.Tensor) -> torch.Tensor:
+        """As the Panda's, except that the fingers close along whichever axis has more room beside the
+        object (the teacher group's grasp_room; along y where they tie): the Fetch's scenes put
+        neighbours at the finger test's edge, where grasp_turn flips as they move a millimetre and the
+        fingers turned back half way down."""
+        along_y, along_x = self.cfg["closing_angles"]
+        room = s["grasp_room"]
+        want = torch.where(room[:, 0] > room[:, 1], along_x, along_y)
+        return torch.where(keep, closing_angle(s["tcp_quat"]), want)
+
+    def grasped_half(self, s: dict) -> torch.Tensor:
+        """(B,) the object's half size along the axis the fingers close along now (world x or y,
+        whichever the closing axis is nearer; the objects stand unturned)."""
+        if not self.turns:
+            return super().grasped_half(s)
+        angle = closing_angle(s["tcp_quat"])
+        along_x = torch.cos(angle).abs() > torch.sin(angle).abs()
+        return torch.where(along_x, s["half_length"][:, 0], s["half_width"][:, 0])
+
+    def open_width(self, s: dict):
+        """With the joints' mode the fingers open only `open_margin` a side wider than the object
+        (`open_width` at most): the Fetch's open pads stand 6.4 cm off their centre, and a neighbour
+        a centimetre away leaves no room for them."""
+        if not self.turns:
+            return super().open_width(s)
+        return (2 * (self.grasped_half(s) + self.cfg["open_margin"])).clamp(max=self.cfg["open_width"])
+
     def grasp_point(self, obj: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
-        """`grasp_below_top` under the object's top, or its centre where that is higher."""
+        """`grasp_below_top` under the object's top, or its centre where that is higher (pointing straight
+        down, with the joints' mode: `grasp_below_top_turned`)."""
+        below = self.cfg["grasp_below_top_turned"] if self.turns else self.cfg["grasp_below_top"]
         point = obj.clone()
-        point[:, 2] = obj[:, 2] + (half - self.cfg["grasp_below_top"]).clamp(min=0)
+        point[:, 2] = obj[:, 2] + (half - below).clamp(min=0)
         return point
 
     def action(self, s: dict, target: torch.Tensor, grip: torch.Tensor, held: torch.Tensor) -> torch.Tensor:
@@ -68,7 +123,11 @@ class FetchScriptedExecutor(ScriptedExecutor):
         tcp, base = s["tcp"], s["base"]
         yaw = base[:, 2]
         work = torch.where(held[:, None], s["goal"], s["object"])  # where the arm has to work
-        stand = (work[:, 0] - c["base_reach"]).clamp(max=c["base_max_x"])
+        # base_reach from the work point in the plane: nearer in x the further it lies to the side (the
+        # basket is 0.3-0.4 m to the side of the objects: 0.65 m in x from there put it out of the arm's reach)
+        side = (work[:, 1] - base[:, 1]).abs()
+        stand = (work[:, 0] - (c["base_reach"] ** 2 - side ** 2).clamp(min=c["base_reach_x_min"] ** 2).sqrt())
+        stand = stand.clamp(max=c["base_max_x"])
         gap = stand - base[:, 0]
         # one tolerance throughout: a larger one once the fingers are near the object (so that a push
         # or a nudge, which moves the stand, does not pull them away) reached 5.0 % of 40 options
@@ -76,16 +135,52 @@ class FetchScriptedExecutor(ScriptedExecutor):
         driving = gap.abs() > c["base_tol"]
         forward = (c["base_gain"] * gap).clamp(-1, 1)
         turn = (-c["yaw_gain"] * yaw).clamp(-1, 1)
-        cos, sin = torch.cos(yaw), torch.sin(yaw)
         # driving: the tcp `arm_ready` straight ahead of the base at the plan's height, clear of the
         # objects; below that height it first rises where it is (as the funnel does), so it never drags
         # open fingers or a held object sideways through the neighbours
+        cos, sin = torch.cos(yaw), torch.sin(yaw)
         ready = torch.stack([base[:, 0] + c["arm_ready"] * cos, base[:, 1] + c["arm_ready"] * sin, target[:, 2]], 1)
         low = tcp[:, 2] < target[:, 2] - c["below"]
         ready = torch.where(low[:, None], torch.cat([tcp[:, :2], target[:, 2:]], dim=1), ready)
-        world = torch.where(driving[:, None], ready, target) - tcp
-        local = torch.stack([cos * world[:, 0] + sin * world[:, 1], -sin * world[:, 0] + cos * world[:, 1], world[:, 2]], 1)
+        # and the base waits while the tcp rises: driving off with a just-grasped object still low pushed it
+        # into its neighbours (the stand moves from behind the object to behind the goal)
+        forward = torch.where(low & driving, 0.0, forward)
+        local = _to_base(torch.where(driving[:, None], ready, target) - tcp, yaw)
         limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]
-        move = (local * c["gain"] / c["action_scale"]).clamp(-limit, limit)
-        still = torch.zeros_like(move)  # head pan, head tilt, torso
-        return torch.cat([move, grip[:, None], still, forward[:, None], turn[:, None]], dim=1)
+        move = (local * c["gain"] / c["action_scale"]).clamp(-limit, limit)  # pd_ee_delta_pos action units
+        body = torch.zeros_like(move)  # head pan, head tilt, torso
+        if not self.turns:
+            return torch.cat([move, grip[:, None], body, forward[:, None], turn[:, None]], dim=1)
+        body[:, 2] = c["torso_up"]  # the arm reaches lowest with the torso at its top (probe_fetch_reach)
+        # the same move as a twist for the IK: metres, and the turn, in the torso's frame (the IK chain's root)
+        twist = torch.cat([move * c["action_scale"], _to_base(self._rotation(s), yaw)], dim=1)
+        arm = self.ik(s["arm_qpos"], twist) / c["joint_scale"]
+        lo, hi = c["finger_range"]  # the gripper's pd_joint_pos: -1 .. 1 puts each finger at lo .. hi (m)
+        opening = 2 * (self.open_width(s) / 2 - lo) / (hi - lo) - 1
+        grip = torch.where(grip > 0, opening, grip)
+        return torch.cat([arm, grip[:, None], body, forward[:, None], turn[:, None]], dim=1)
+
+    def _rotation(self, s: dict) -> torch.Tensor:
+        """(B, 3) this step's turn (a world rotation vector, rad): `rot_gain` of the way from the gripper's
+        orientation to pointing straight down with its fingers closing along the closing goal `plan`
+        left in s, at most `max_turn` rad."""
+        top = self.cfg["max_turn"]  # turn_towards: the rotation over its scale, at most one unit
+        return top * turn_towards(s["tcp_quat"], fetch_down_quat(s["closing_goal"]), top / self.cfg["rot_gain"])
+
+
+def fetch_down_quat(closing: torch.Tensor) -> torch.Tensor:
+    """(B, 4) wxyz: the Fetch's gripper (its approach axis local x, its fingers closing along local y)
+    pointing straight down (x = world -z) with its closing axis at world angle `closing` in the xy
+    plane (y = (cos, sin, 0)); z = x cross y = (sin, -cos, 0)."""
+    c, s, zero = torch.cos(closing), torch.sin(closing), torch.zeros_like(closing)
+    x_axis = torch.stack([zero, zero, -torch.ones_like(closing)], dim=1)
+    y_axis = torch.stack([c, s, zero], dim=1)
+    z_axis = torch.stack([s, -c, zero], dim=1)
+    return matrix_to_quaternion(torch.stack([x_axis, y_axis, z_axis], dim=2))
+
+
+def _to_base(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """(B, 3) world vectors in the frame of a base turned by `yaw` about z (the torso's and the arm
+    controller's: rotated by -yaw)."""
+    cos, sin = torch.cos(yaw), torch.sin(yaw)
+    return torch.stack([cos * v[:, 0] + sin * v[:, 1], -sin * v[:, 0] + cos * v[:, 1], v[:, 2]], 1)

@@ -52,6 +52,8 @@ class ExecutorVecEnv(VecEnv):
         # presets: 2 cm voxels on CPU workers (affordable there), the paper's 1 cm on the GPU
         self.cfg = o3f_cfg or load_o3f_config("cpu" if env.backend == "cpu" else "default")
         task = env.task_cfg
+        if "finger_clearance" in task:  # the robot's own fingers (the Fetch's), for the sampler and the teacher group
+            self.cfg = dict(self.cfg, sampler=dict(self.cfg["sampler"], finger_clearance=list(task["finger_clearance"])))
         self.num_envs, self.num_actions, self.device = env.num_envs, env.action_dim, env.device
         self.max_episode_length = int(task["option_steps"])  # T_max (paper VI-A)
         self.max_options = int(task["max_options"])  # planner decisions per episode (paper VI-A)

@@ -59,18 +59,24 @@ def goal_kinds(teacher: torch.Tensor, support_gap: float) -> list[str]:
 
 
 def grasp_kinds(teacher: torch.Tensor, turns: bool) -> list[str]:
-    """Per env, from the teacher group: for an executor that can turn its gripper (`turns`: a Panda
-    with 7-D pd_ee_delta_pose actions) `turn` where a grasp closing along x takes the option's object
-    and one along y cannot (grasp_turn); else `push` where push_dir is set (the y grasp cannot take it
-    as it stands, and a side to push it from is free); else `direct`."""
+    """Per env, from the teacher group: for an executor that can turn its gripper (`turns`) `turn` where
+    a grasp closing along x takes the option's object and one along y cannot (grasp_turn); else `push`
+    where push_dir is set (the y grasp cannot take it as it stands, and a side to push it from is
+    free); else `direct`. On a mobile robot that turns (its group has grasp_room): `tight` where
+    neither axis leaves the fingers room (finger_room < 0 both ways), else `turn` where x has more
+    room than y (the Fetch teacher closes along x), else `direct`."""
     s = teacher_fields(teacher)
+    if turns and "grasp_room" in s:
+        return ["tight" if max(rx, ry) < 0 else "turn" if rx > ry else "direct" for rx, ry in s["grasp_room"].tolist()]
     return ["turn" if turns and t > 0.5 else "push" if p != 0 else "direct"
             for t, p in zip(s["grasp_turn"][:, 0].tolist(), s["push_dir"][:, 0].tolist())]
 
 
 def can_turn(venv) -> bool:
-    """Whether `venv`'s executor can turn its gripper: a Panda with 7-D (pd_ee_delta_pose) actions."""
-    return venv.env.task_cfg.get("robot_uids") == "panda" and venv.num_actions == 7
+    """Whether `venv`'s executor can turn its gripper: a Panda with 7-D (pd_ee_delta_pose) actions, a
+    Fetch with 13-D (pd_joint_delta_pos) ones."""
+    robot, size = venv.env.task_cfg.get("robot_uids"), venv.num_actions
+    return (robot, size) in (("panda", 7), ("fetch", 13))
 
 
 def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=None) -> list[dict]:

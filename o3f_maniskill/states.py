@@ -41,8 +41,12 @@ TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_
            ("clear_top", 1), ("goal_support", 1), ("push_dir", 1), ("tcp_quat", 4), ("grasp_turn", 1))
 # appended on a mobile robot (a scene state with `base_pose`): the base's world x, y, yaw, and the option
 # object's half size along its own y, which is world y (the axis the fingers close along facing +x) while it
-# stands unturned as the task places it (its boxes are not cubes)
-TEACHER_BASE = (("base", 3), ("half_width", 1))
+# stands unturned as the task places it (its boxes are not cubes), the arm's joint angles (rad, in the order
+# of ManiSkill's arm_joint_names: what a teacher commanding joint deltas works its kinematics from), and the
+# fingers' room beside the object closing along x and along y (finger_room, m: a teacher that picks the axis
+# with more room keeps its pick when a neighbour moves a millimetre, where grasp_turn's yes / no can flip), and
+# the object's half size along x (world x, unturned: between fingers that close along x)
+TEACHER_BASE = (("base", 3), ("half_width", 1), ("arm_qpos", 7), ("grasp_room", 2), ("half_length", 1))
 
 
 # the codes as plain ints for torch.where, which takes an IntEnum member several times slower than an int
@@ -62,7 +66,7 @@ def _local_crop(size) -> tuple | None:
 
 
 def teacher_fields(teacher: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The (B, 20) teacher group (B, 24 on a mobile robot) as its named TEACHER (+ TEACHER_BASE) fields,
+    """The (B, 20) teacher group (B, 34 on a mobile robot) as its named TEACHER (+ TEACHER_BASE) fields,
     each (B, size)."""
     fields = TEACHER + (TEACHER_BASE if teacher.shape[1] > sum(k for _, k in TEACHER) else ())
     if teacher.shape[1] != sum(k for _, k in fields):
@@ -167,7 +171,7 @@ class StateBuilder:
     @staticmethod
     def teacher(obs: dict, option: Option, centre: torch.Tensor, finger_clearance) -> torch.Tensor:
         """(B, 20) the privileged state a scripted teacher executor reads and no learned executor is
-        given (in no obs_groups): the TEACHER fields in order, then TEACHER_BASE on a mobile robot (B, 24).
+        given (in no obs_groups): the TEACHER fields in order, then TEACHER_BASE on a mobile robot (B, 34).
 
         clear_top = max over the other active objects j of (z_j + h_j), 0 if none;
         goal_support = the same max over those whose bounding circle (radius sqrt(2) * max half
@@ -188,7 +192,9 @@ class StateBuilder:
                   tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True), push[:, None], obs["tcp_quat"],
                   grasp_turn(obs, option, centre, finger_clearance, blocked_y)[:, None].float()]
         if "base_pose" in obs:  # a mobile robot: where its base stands (TEACHER_BASE)
-            fields += [obs["base_pose"], gather_slot(obs["object_half_sizes"], option.object_index)[:, 1:2]]
+            room = [finger_room(obs, option, centre, finger_clearance, axis)[:, None] for axis in (0, 1)]
+            half = gather_slot(obs["object_half_sizes"], option.object_index)
+            fields += [obs["base_pose"], half[:, 1:2], obs["arm_qpos"], *room, half[:, 0:1]]
         return torch.cat(fields, dim=1)
 
     def planner_obs(self, obs: dict) -> TensorDict:
@@ -219,10 +225,18 @@ def _table_codes(b: int, n: int, device: torch.device) -> torch.Tensor:
 
 def _finger_blocked(obs: dict, option: Option, centre: torch.Tensor, finger_clearance, axis: int) -> torch.Tensor:
     """(B,) bool: a top-down grasp whose fingers close along world `axis` (0: x, 1: y) cannot take the
-    option object: another active object j stands in a finger's column, |d_across| < h_j + reach_x,
-    |d_along| < h_i + h_j + reach_y (d = c_j - c_i, along = `axis`, across = the other one), and their
-    heights overlap (|dz| < h_i + h_j) (the sampler's finger test, with a plain height overlap in place
-    of its resting rules; half sizes along the world axes, as the sampler takes them)."""
+    option object: another active object j stands in a finger's column (`finger_room` < 0)."""
+    return finger_room(obs, option, centre, finger_clearance, axis) < 0
+
+
+def finger_room(obs: dict, option: Option, centre: torch.Tensor, finger_clearance, axis: int) -> torch.Tensor:
+    """(B,) m: how much room the fingers of a top-down grasp closing along world `axis` (0: x, 1: y) have
+    beside the option object i, the least over the other active objects j in a finger's band,
+    |d_across| < h_j + reach_x, whose heights overlap (|dz| < h_i + h_j), of |d_along| - (h_i + h_j +
+    reach_y) (d = c_j - c_i, along = `axis`, across = the other one); `NO_NEIGHBOUR` where no object is
+    in the band. Below 0: a neighbour stands in a finger's column (the sampler's finger test, with a
+    plain height overlap in place of its resting rules; half sizes along the world axes, as the
+    sampler takes them)."""
     if finger_clearance is None:
         raise ValueError("the finger test needs finger_clearance [x, y] (m): StateBuilder.from_config reads it "
                          "from the O3F config's sampler.finger_clearance")
@@ -233,9 +247,12 @@ def _finger_blocked(obs: dict, option: Option, centre: torch.Tensor, finger_clea
     others = active & (cached_arange(n, c.device)[None] != option.object_index[:, None])
     d = c - centre[:, None]  # (B, N, 3)
     across = 1 - axis
-    return ((d[..., across].abs() < h[..., across] + reach_x)
-            & (d[..., axis].abs() < h_i[:, None, axis] + h[..., axis] + reach_y)
-            & (d[..., 2].abs() < h_i[:, None, 2] + h[..., 2]) & others).any(dim=1)
+    near = (d[..., across].abs() < h[..., across] + reach_x) & (d[..., 2].abs() < h_i[:, None, 2] + h[..., 2]) & others
+    room = d[..., axis].abs() - (h_i[:, None, axis] + h[..., axis] + reach_y)
+    return torch.where(near, room, NO_NEIGHBOUR).amin(dim=1)
+
+
+NO_NEIGHBOUR = 1.0  # m: finger_room where no object is in a finger's band (more room than any scene has)
 
 
 def grasp_turn(obs: dict, option: Option, centre: torch.Tensor, finger_clearance,

@@ -105,6 +105,7 @@ class O3FMobileGraspEnv(LiftTargetEnv):
         self._joint_limits = lim
         names = [j.name for j in self.agent.robot.get_active_joints()]
         self._arm_joints = torch.tensor([n in self.agent.arm_joint_names for n in names], device=self.device)
+        self._arm_joint_index = torch.tensor([names.index(n) for n in self.agent.arm_joint_names], device=self.device)
 
     def _basket_walls(self) -> tuple[list, list]:
         """Bottom and four walls of the basket as (centre, half size) boxes."""
@@ -121,13 +122,14 @@ class O3FMobileGraspEnv(LiftTargetEnv):
     def _frame_links(self):
         return [self.agent.base_link]  # read with the robot's other frames each step: the base pose below
 
-    def _scene_extras(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
-        """`base_pose` (B, 3): the base's world x, y and yaw (what a scripted teacher drives; the
-        learned executor sees the base's joints instead)."""
+    def _scene_extras(self, frames: torch.Tensor, qpos: torch.Tensor) -> dict[str, torch.Tensor]:
+        """`base_pose` (B, 3): the base's world x, y and yaw, and `arm_qpos` (B, 7): the arm's joints in
+        the order of ManiSkill's `arm_joint_names`, what a scripted teacher drives; the learned
+        executor sees all joints, normalised, instead."""
         base = frames[:, -1]  # _frame_links' base link
         yaw = 2 * torch.atan2(base[:, 6], base[:, 3])  # the base only turns about z; in (-2 pi, 2 pi] ...
         yaw = torch.atan2(torch.sin(yaw), torch.cos(yaw))  # ... wrapped to (-pi, pi]: a teacher steering it turns the short way
-        return dict(base_pose=torch.cat([base[:, :2], yaw[:, None]], dim=1))
+        return dict(base_pose=torch.cat([base[:, :2], yaw[:, None]], dim=1), arm_qpos=qpos[:, self._arm_joint_index])
 
     def o3f_joint_limits(self):
         return self._joint_limits

@@ -372,6 +372,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         frames = self.robot_frames()
         link_c, link_q, link_h = self.link_boxes(frames)
         table_c, table_h = self.table_box()
+        qpos = self.agent.robot.get_qpos()
         fix_c, fix_h = self.fixture_boxes()
         tcp = frames[:, len(self.box_links)]
         return dict(
@@ -389,15 +390,15 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             table_half_size=table_h.expand(self.num_envs, 3),
             fixture_centers=fix_c.expand(self.num_envs, -1, -1),
             fixture_half_sizes=fix_h.expand(self.num_envs, -1, -1),
-            qpos=self.agent.robot.get_qpos(),
+            qpos=qpos,
             qvel=self.agent.robot.get_qvel(),
             tcp_pos=tcp[:, :3],
             tcp_quat=tcp[:, 3:],
-            **self._scene_extras(frames),
+            **self._scene_extras(frames, qpos),
         )
 
-    def _scene_extras(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
-        """A task's own scene-state entries, from this step's `robot_frames()`: none by default."""
+    def _scene_extras(self, frames: torch.Tensor, qpos: torch.Tensor) -> dict[str, torch.Tensor]:
+        """A task's own scene-state entries, from this step's `robot_frames()` and qpos: none by default."""
         return {}
 
     # ------------------------------------------------------------------ O3F task hooks

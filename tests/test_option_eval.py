@@ -3,15 +3,15 @@
 import torch
 
 from o3f_maniskill.option_eval import goal_kinds, grasp_kinds, summarize_options
-from o3f_maniskill.states import TEACHER
+from o3f_maniskill.states import TEACHER, TEACHER_BASE
 
 
-def teacher_rows(*rows: dict) -> torch.Tensor:
-    """(B, 20) teacher groups: each row's named fields set, the rest 0."""
-    out = torch.zeros(len(rows), sum(k for _, k in TEACHER))
+def teacher_rows(*rows: dict, fields=TEACHER) -> torch.Tensor:
+    """(B, 20) teacher groups (B, 34 with fields=TEACHER + TEACHER_BASE): each row's named fields set, the rest 0."""
+    out = torch.zeros(len(rows), sum(k for _, k in fields))
     start = {}
     at = 0
-    for name, k in TEACHER:
+    for name, k in fields:
         start[name] = (at, k)
         at += k
     for i, row in enumerate(rows):
@@ -26,6 +26,13 @@ def test_grasp_kinds_read_the_turn_and_push_direction_fields():
                      dict(push_dir=1.0, grasp_turn=1.0), dict(grasp_turn=1.0))
     assert grasp_kinds(t, turns=True) == ["push", "push", "direct", "turn", "turn"]  # a turn takes it: not pushed
     assert grasp_kinds(t, turns=False) == ["push", "push", "direct", "push", "direct"]  # an executor that cannot turn
+
+
+def test_on_a_turning_mobile_robot_grasp_kinds_read_the_fingers_room_along_x_and_y():
+    t = teacher_rows(dict(grasp_room=[0.01, -0.02]), dict(grasp_room=[-0.02, 0.01]), dict(grasp_room=[-0.01, -0.02]),
+                     dict(grasp_room=[1.0, 1.0], push_dir=1.0), fields=TEACHER + TEACHER_BASE)
+    assert grasp_kinds(t, turns=True) == ["turn", "direct", "tight", "direct"]  # a tie: along y, as the teacher
+    assert grasp_kinds(t, turns=False) == ["direct", "direct", "direct", "push"]  # the 9-D Fetch: the Panda's rule
 
 
 def test_goal_kinds_by_hand():

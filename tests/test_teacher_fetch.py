@@ -19,11 +19,15 @@ CFG = {**AGENT["scripted_executor"], **AGENT["scripted_executor_fetch"]}
 HALF = 0.07  # the juice bottle: 14 cm high, 6 cm across
 
 
-def _obs(tcp, obj, base, width=0.1, goal=None, half=HALF, half_width=0.03, clear_top=0.14):
+REST = AGENT["scripted_executor_fetch"]["ik_rest"]
+
+
+def _obs(tcp, obj, base, width=0.1, goal=None, half=HALF, half_width=0.03, clear_top=0.14, quat=(1.0, 0.0, 0.0, 0.0),
+         room=(1.0, 1.0), half_length=0.03, arm=REST):
     goal = goal if goal is not None else [obj[0], obj[1] + 0.3, obj[2]]
-    # push_dir 0, the tcp's orientation (unread on the Fetch), grasp_turn 0
-    vec = torch.tensor([[*tcp, *obj, half, *goal, width, 0.0, clear_top, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0,
-                         *base, half_width]])
+    # push_dir 0, the tcp's orientation, grasp_turn 0
+    vec = torch.tensor([[*tcp, *obj, half, *goal, width, 0.0, clear_top, 0.0, 0.0, *quat, 0.0,
+                         *base, half_width, *arm, *room, half_length]])
     assert vec.shape[1] == sum(k for _, k in TEACHER + TEACHER_BASE)
     return TensorDict(teacher=vec, batch_size=[1])
 
@@ -64,12 +68,15 @@ def test_at_its_stand_the_base_stops_and_the_arm_follows_the_panda_plan_in_the_t
     assert a[0, 3] == grip[0]
 
 
-def test_driving_with_the_tcp_below_the_plan_height_it_first_rises_where_it_is():
+def test_away_from_its_stand_with_the_tcp_below_the_plan_height_it_first_rises_where_it_is_and_the_base_waits():
     ex = FetchScriptedExecutor(CFG)
     low = [-0.95, -0.1, 0.08]  # far below the travel height over the objects
     a = ex(_obs(low, [-0.46, 0.0, HALF], [-1.6, 0.0, 0.0]))
-    assert a[0, 7] == 1.0  # driving
+    assert a[0, 7] == 0.0  # 0.5 m short of its stand, but it waits (a held object would be dragged along low)
     assert a[0, 0] == 0.0 and a[0, 1] == 0.0 and a[0, 2] > 0  # no sideways drag: straight up
+    plan, _, _ = ex.plan(teacher_fields(_obs(low, [-0.46, 0.0, HALF], [-1.6, 0.0, 0.0])["teacher"]))
+    up = [-0.95, -0.1, plan[0, 2].item()]
+    assert ex(_obs(up, [-0.46, 0.0, HALF], [-1.6, 0.0, 0.0]))[0, 7] == 1.0  # risen: it drives
 
 
 def test_the_base_never_stands_nearer_the_table_than_base_max_x():
@@ -118,5 +125,102 @@ def test_on_the_simulator_the_fetch_teacher_drives_to_the_table_with_the_tcp_abo
         assert s["base"][0, 0].item() > start + 0.2  # it drove towards the table
         assert abs(s["base"][0, 2].item()) < 0.05  # facing it
         assert min(tops) > 0.10  # the tcp stayed up while driving (an arm_ready of 0.55 m dipped it to 7 cm)
+    finally:
+        env.close()
+
+
+JOINTS = 13  # pd_joint_delta_pos: arm 7, gripper, head pan, head tilt, torso, base forward, base turn
+
+
+def test_fetch_down_quat_points_the_gripper_down_with_its_fingers_along_the_closing_angle():
+    from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+
+    from o3f_maniskill.agents.scripted_fetch import fetch_down_quat
+    from o3f_maniskill.primitives import closing_angle
+
+    angles = torch.tensor([0.0, 1.5708, -0.7, 2.5])
+    r = quaternion_to_matrix(fetch_down_quat(angles))
+    assert torch.allclose(r[:, :, 0], torch.tensor([0.0, 0.0, -1.0]).expand(4, 3), atol=1e-6)  # approach: down
+    assert torch.allclose(r[:, :, 1], torch.stack([angles.cos(), angles.sin(), torch.zeros(4)], 1), atol=1e-6)
+    assert torch.allclose(torch.linalg.det(r), torch.ones(4), atol=1e-6)
+    assert torch.allclose(closing_angle(fetch_down_quat(angles)), angles, atol=1e-6)
+
+
+def test_with_joint_deltas_the_fetch_closes_along_the_axis_with_more_room_and_opens_just_wider_than_the_object():
+    from o3f_maniskill.agents.scripted_fetch import fetch_down_quat
+
+    ex = FetchScriptedExecutor(CFG, JOINTS)
+    obj = [-0.46, 0.0, HALF]
+    stand = [obj[0] - CFG["base_reach"], 0.0, 0.0]
+    along_y, along_x = CFG["closing_angles"]
+    for room, goal in (((0.01, -0.02), along_x), ((-0.02, 0.01), along_y), ((-0.02, -0.02), along_y)):
+        s = teacher_fields(_obs([-0.46, 0.0, 0.3], obj, stand, room=room)["teacher"])
+        ex.plan(s)
+        assert s["closing_goal"][0].item() == pytest.approx(goal)
+    # pointing down, fingers along x, over the object: open 2 x (half length + open_margin), in the gripper's units
+    down_x = fetch_down_quat(torch.tensor([along_x]))[0].tolist()
+    obs = _obs([-0.46, 0.0, 0.3], obj, stand, quat=down_x, room=(0.01, -0.02), half_length=0.025)
+    a = ex(obs)
+    assert a.shape == (1, JOINTS)
+    lo, hi = CFG["finger_range"]
+    finger = 0.025 + CFG["open_margin"]
+    assert a[0, 7].item() == pytest.approx(2 * (finger - lo) / (hi - lo) - 1, abs=1e-5)
+    assert a[0, 10].item() == CFG["torso_up"]
+    assert a[0, 11].abs().item() < 0.05  # at its stand
+
+
+def test_with_joint_deltas_the_arm_step_moves_the_tcp_the_way_the_plan_wants():
+    ex = FetchScriptedExecutor(CFG, JOINTS)
+    obj = [-0.46, 0.0, HALF]
+    yaw = 0.3
+    stand = [obj[0] - CFG["base_reach"], 0.0, yaw]
+    from o3f_maniskill.agents.scripted_fetch import fetch_down_quat
+
+    quat = fetch_down_quat(torch.tensor([CFG["closing_angles"][0]]))[0].tolist()
+    obs = _obs([-0.46, 0.0, 0.35], obj, stand, quat=quat)  # right over it, turned as it wants: straight down
+    plan, _, _ = ex.plan(teacher_fields(obs["teacher"]))
+    a = ex(obs)
+    dq = a[:, :7] * CFG["joint_scale"]
+    twist = ex.ik.jacobian(torch.tensor([REST])) @ dq[..., None]  # the root (torso) frame, turned by the yaw
+    c, s = math.cos(yaw), math.sin(yaw)
+    down = torch.tensor(plan[0] - torch.tensor([-0.46, 0.0, 0.35]))
+    local = torch.tensor([c * down[0] + s * down[1], -s * down[0] + c * down[1], down[2]])
+    move = twist[0, :3, 0]
+    assert torch.dot(move, local) / (move.norm() * local.norm()) > 0.99  # it heads where the plan says
+    assert twist[0, 3:, 0].norm() < 1e-3  # and does not turn: it already points the way it wants
+
+
+def test_on_the_simulator_the_joint_teacher_turns_its_fingers_and_puts_a_blocker_into_the_basket():
+    """Table I's scene 1 (scene=0): the obstacle beside the bottle into the basket. Its neighbours stand on
+    its y sides, so the fingers turn to close along x; the base drives up, then nearer the table for the
+    basket, 0.4 m to the side."""
+    from o3f_maniskill.options import Option
+    from o3f_maniskill.option_eval import outcome_kinds
+    from o3f_maniskill.primitives import closing_angle
+
+    env = make_vec_env("O3FMobileGrasp-v0", 1, backend="cpu", in_process=True, control_mode="pd_joint_delta_pos",
+                       scene=0)
+    try:
+        venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0, teacher_state=True)
+        ex = scripted_executor_for(AGENT, venv)
+        assert isinstance(ex, FetchScriptedExecutor) and ex.action_dim == JOINTS
+        scene = venv.scene()
+        slot = 4  # the 7 cm wide cylinder right of the bottle
+        half = scene["object_half_sizes"][0, slot, 2].item()
+        obs = venv.restart(Option(torch.tensor([slot]), torch.tensor([[-0.54, 0.40, half + 0.02]]), torch.tensor([False])))
+        room = teacher_fields(obs["teacher"])["grasp_room"][0]
+        assert room[0] > 0 > room[1]  # room along x only
+        angles, result = [], None
+        with torch.inference_mode():
+            for _ in range(150):
+                obs, _, _, extras = venv.step(ex(obs))
+                s = teacher_fields(obs["teacher"])
+                if s["object"][0, 2] > half + 0.03:  # lifted
+                    angles.append(closing_angle(s["tcp_quat"])[0].item())
+                result = outcome_kinds(extras["outcome"])[0]
+                if result is not None:
+                    break
+        assert result == "reached"
+        assert angles and max(abs(a - CFG["closing_angles"][1]) for a in angles) < 0.2  # carried with fingers along x
     finally:
         env.close()

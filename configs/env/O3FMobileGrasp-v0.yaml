@@ -9,6 +9,11 @@ task:
   # arm: end-effector delta xyz (gripper orientation held, pointing forward), gripper: open/close,
   # body: head pan/tilt and torso lift deltas, base: forward and turning velocity (ManiSkill's Fetch)
   control_mode: pd_ee_delta_pos
+  # the Fetch's fingers for the finger test (sampler's unblock mode, the teacher's grasp axis), in place of the
+  # O3F config's sampler.finger_clearance (the Panda's): [x: half their width + margin, y: how far past the
+  # object's faces they reach] (m; ours: its finger pads are 2.6 cm wide and 1.4 cm thick (fetch.urdf's
+  # finger meshes), opened 1.2 cm wider than the object a side by the scripted teacher's open_margin)
+  finger_clearance: [0.02, 0.03]
   robot_init_qpos_noise: 0.02       # arm joints (ours, as the tabletop tasks)
   scene: null                       # 0..2: one of Table I's fixed scenes (with object offsets) instead of a random one
 
