@@ -50,7 +50,7 @@ class FetchScriptedExecutor(ScriptedExecutor):
     (the arm's seven joints in place of its xyz) from executor observations."""
 
     FETCH_KEYS = ("grasp_below_top", "base_reach", "base_reach_x_min", "base_max_x", "base_tol", "base_gain", "yaw_gain", "arm_ready")
-    JOINT_KEYS = ("arm_joints", "ik_links", "ik_rest", "ik_damping", "ik_null_gain", "joint_scale", "rot_gain", "max_turn",
+    JOINT_KEYS = ("arm_joints", "ik_links", "ik_rest", "ik_damping", "ik_null_gain", "ik_lead", "joint_scale", "rot_gain", "max_turn",
                   "torso_up", "grasp_below_top_turned", "open_margin", "finger_range")  # pd_joint_delta_pos only
     ACTION_DIMS = {9: "pd_ee_delta_pos", 13: "pd_joint_delta_pos"}
 
@@ -153,7 +153,8 @@ class FetchScriptedExecutor(ScriptedExecutor):
             return torch.cat([move, grip[:, None], body, forward[:, None], turn[:, None]], dim=1)
         body[:, 2] = c["torso_up"]  # the arm reaches lowest with the torso at its top (probe_fetch_reach)
         # the same move as a twist for the IK: metres, and the turn, in the torso's frame (the IK chain's root)
-        twist = torch.cat([move * c["action_scale"], _to_base(self._rotation(s), yaw)], dim=1)
+        # (times ik_lead: a joint-delta target is only partly reached in a step, as an end-effector one is)
+        twist = c["ik_lead"] * torch.cat([move * c["action_scale"], _to_base(self._rotation(s), yaw)], dim=1)
         arm = self.ik(s["arm_qpos"], twist) / c["joint_scale"]
         lo, hi = c["finger_range"]  # the gripper's pd_joint_pos: -1 .. 1 puts each finger at lo .. hi (m)
         opening = 2 * (self.open_width(s) / 2 - lo) / (hi - lo) - 1

@@ -4,8 +4,8 @@ Fetch teacher (issue 17); the Panda's hard level beside it for comparison.
 
 No physics: each scene is reset and then solved on its geometry. An object can be taken when nothing
 stands on it and a top-down grasp along one of the allowed axes is free (`states._finger_blocked`,
-the test the teacher group's grasp_turn and push_direction use, with the sampler's
-`finger_clearance`). Taking an object only frees others, so a greedy order (take any takeable
+the test the teacher group's grasp_turn and push_direction use, with the task's `finger_clearance`
+where it has one (the Fetch's), else the sampler's (the Panda's)). Taking an object only frees others, so a greedy order (take any takeable
 blocker, until the target is takeable or nothing is) finds a way whenever one exists. Pushes,
 the arm's reach and the approach of a pitched gripper are not modelled: this is an upper bound for
 teachers that only grasp from above.
@@ -64,10 +64,11 @@ def unblock_order(c, h, active, axes, clearance) -> list[int] | None:
 def probe(env_id: str, scenes: int, level: str | None = None, scene: int | None = None) -> dict:
     """`scene`: O3FMobileGrasp-v0's fixed Table I scene (0..2, with its offsets) instead of random ones."""
     kwargs = {} if level is None else dict(level=level)
-    clearance = load_o3f_config()["sampler"]["finger_clearance"]
     env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", render_backend="none", **kwargs)
     try:
         u = env.unwrapped
+        # the robot's own fingers where its task names them (the Fetch's), else the O3F config's (the Panda's)
+        clearance = u.cfg.get("finger_clearance", load_o3f_config()["sampler"]["finger_clearance"])
         rows = {name: dict(reachable=0, at_once=0, taken=0) for name in AXES}
         for k in range(scenes):
             env.reset(seed=SEED_BASE + k, options={} if scene is None else dict(scene=scene))

@@ -193,6 +193,7 @@ scripted_executor_fetch:
   ik_rest: [0.0, -0.7854, 0.0, 0.7854, 0.0, 1.0472, 0.0]  # null-space posture: ManiSkill's TableSceneBuilder Fetch start (-pi/4, pi/4, pi/3)
   ik_damping: 0.05          # damped least squares: d (m / rad), keeps steps bounded near singular postures
   ik_null_gain: 0.3         # pull towards ik_rest per step, in the null space (1 / step)
+  ik_lead: 2.0              # the IK asked for this many times the plan's step: the arm covers ~40 % of a joint target a step
   joint_scale: 0.1          # arm_pd_joint_delta_pos: one action unit = 0.1 rad (ManiSkill's Fetch), also the largest joint step
   rot_gain: 0.5             # turn this share of the orientation error a step ...
   max_turn: 0.15            # ... at most this many rad
