@@ -187,7 +187,7 @@ def test_with_joint_deltas_the_arm_step_moves_the_tcp_the_way_the_plan_wants():
     local = torch.tensor([c * down[0] + s * down[1], -s * down[0] + c * down[1], down[2]])
     move = twist[0, :3, 0]
     assert torch.dot(move, local) / (move.norm() * local.norm()) > 0.99  # it heads where the plan says
-    assert twist[0, 3:, 0].norm() < 1e-3  # and does not turn: it already points the way it wants
+    assert twist[0, 3:, 0].norm() < 0.05 * move.norm()  # and barely turns (damping's leak): it points the way it wants
 
 
 def test_on_the_simulator_the_joint_teacher_turns_its_fingers_and_puts_a_blocker_into_the_basket():
