@@ -183,7 +183,7 @@ def test_with_joint_deltas_the_arm_step_moves_the_tcp_the_way_the_plan_wants():
     dq = a[:, :7] * CFG["joint_scale"]
     twist = ex.ik.jacobian(torch.tensor([REST])) @ dq[..., None]  # the root (torso) frame, turned by the yaw
     c, s = math.cos(yaw), math.sin(yaw)
-    down = torch.tensor(plan[0] - torch.tensor([-0.46, 0.0, 0.35]))
+    down = plan[0] - torch.tensor([-0.46, 0.0, 0.35])
     local = torch.tensor([c * down[0] + s * down[1], -s * down[0] + c * down[1], down[2]])
     move = twist[0, :3, 0]
     assert torch.dot(move, local) / (move.norm() * local.norm()) > 0.99  # it heads where the plan says
