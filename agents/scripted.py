@@ -244,7 +244,7 @@ class ScriptedExecutor:
 def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
     """The scripted executor for `venv`'s robot, checked against it: the Panda's from the agent config's
     `scripted_executor` block, the Fetch's (agents/scripted_fetch.py) from that block updated with
-    `scripted_executor_fetch`; the Panda's for its 4-D or 7-D actions (pd_ee_delta_pos or _pose) as
+    `scripted_executor_fetch` (and, for its 13-D pd_joint_delta_pos actions, that block's `joints`); the Panda's for its 4-D or 7-D actions (pd_ee_delta_pos or _pose) as
     the env has them (7-D with an older block that has no turn keys: configs/agent/o3f.yaml's)."""
     robot = venv.env.task_cfg.get("robot_uids")
     if robot == "fetch":
@@ -253,8 +253,10 @@ def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
         if "scripted_executor_fetch" not in agent_cfg:
             raise ValueError("the agent config has no scripted_executor_fetch block (an older run's config.yaml?): "
                              "the Fetch's teacher keys are in configs/agent/o3f.yaml")
-        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **agent_cfg["scripted_executor_fetch"]},
-                                     venv.num_actions).check(venv)
+        fetch = dict(agent_cfg["scripted_executor_fetch"])
+        joints = fetch.pop("joints", {})
+        mine = joints if venv.num_actions == FetchScriptedExecutor.JOINT_ACTIONS else {}
+        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **fetch, **mine}, venv.num_actions).check(venv)
     cfg = agent_cfg["scripted_executor"]
     if venv.num_actions == 7:  # a run from before the turn never turned: today's turn keys, the only ones there are
         today = load_agent_config("o3f")["scripted_executor"]

@@ -2,32 +2,35 @@
 scripted.py: the same funnel, grasp, carry and release, from the same privileged teacher group) with
 a base that drives and an arm whose commands turn with it.
 
-- **Base** (forward and turning velocity): it drives along x until it stands `base_reach` behind
-  the point the arm works at (the option's object, or its goal once the object is held), never
-  nearer the table than `base_max_x`, and steers its yaw back to 0 (facing the table). The base
-  cannot move sideways: the arm covers the y offset.
-- **Arm** (`pd_ee_delta_pos`, in the torso's frame, which turns with the base: world deltas are
-  rotated by -yaw): while the base is more than `base_tol` from where it should stand, the arm
-  first rises where it is to the Panda plan's height, then holds the tcp `arm_ready` straight ahead
-  of the base (behind the objects: at its start pose the tcp is ~0.88 m ahead, and riding along it
-  would run into them); then it follows the plan.
-- **Grasp height**: with `pd_ee_delta_pos` (the orientation left to the IK), below ~0.11-0.13 m over
-  the table the Fetch's gripper turns from pointing down towards horizontal and the arm meets the
-  table (scripts/probe_fetch_reach.py). So the fingers close `grasp_below_top` under the object's
-  top, or at its centre where that is higher, not at its centre as the Panda's do. (The probe's
-  `pd_ee_delta_pose` mode holds a gripper turned 90 degrees about its approach axis down to 0.06 m:
-  what a turning version of this teacher would use; docs/results.md.)
-- Head and torso stay where they are.
-
-With `pd_joint_delta_pos` (13-D actions: the arm's seven joint deltas, gripper, head pan, head tilt,
-torso, base forward, base turn; the paper's executor commands joint angles) the arm turns too, as
-the Panda's turning teacher: the gripper pointing straight down, its fingers closing along world x
-where a grasp along y is blocked and one along x is not (grasp_turn), else along y; rising while it
-turns. Its joint deltas come from the teacher's own differential IK (o3f_maniskill/arm_ik.py: one
-damped step a control step from the arm's joints, a rest posture in the null space), which stays on
-one arm configuration where ManiSkill's `pd_ee_delta_pose` on physx_cpu solves each target afresh,
-wanders between configurations and stops at joint limits. The grip then goes down to the object's
-middle; the torso rises to its top, where the arm reaches lowest (scripts/probe_fetch_reach.py).
+- **Base** (forward and turning velocity): it drives along x until it stands `base_reach` from the
+  point the arm works at (the option's object, or its goal once the object is held) in the plane
+  (sqrt(base_reach^2 - y offset^2) behind it in x, at least `base_reach_x_min`: nearer the table for
+  the basket, 0.3-0.4 m to the side), never nearer the table than `base_max_x`, and steers its yaw
+  back to 0 (facing the table). The base cannot move sideways: the arm covers the y offset. While
+  the tcp is below the plan's height it waits (driving off with a just-grasped object still low
+  pushed it into its neighbours).
+- **Arm** (in the torso's frame, which turns with the base: world deltas are rotated by -yaw): while
+  the base is more than `base_tol` from where it should stand, the arm first rises where it is to
+  the Panda plan's height, then holds the tcp `arm_ready` straight ahead of the base (behind the
+  objects: at its start pose the tcp is ~0.88 m ahead, and riding along it would run into them);
+  then it follows the plan.
+- **`pd_ee_delta_pos`** (9-D actions: arm xyz, gripper, head pan, head tilt, torso, base forward, base
+  turn; the task's default): the orientation is left to the controller's IK, and below ~0.11-0.13 m
+  over the table the gripper turns from pointing down towards horizontal and the arm meets the table
+  (scripts/probe_fetch_reach.py). So the fingers close `grasp_below_top` under the object's top, or
+  at its centre where that is higher. Head and torso stay where they are.
+- **`pd_joint_delta_pos`** (13-D actions: the arm's seven joint deltas in place of its xyz; the
+  paper's executor commands joint angles; the config block's `joints` keys over the others): the
+  gripper points straight down and, as the Panda's turning teacher, turns its fingers to close along
+  whichever world axis leaves them more room beside the object (the teacher group's grasp_room:
+  along x where x has more, else along y), rising while it turns, and opens them only `open_margin`
+  wider than the object. The tcp closes `grasp_below_top` (2.5 cm) under the top. The joint deltas
+  come from the teacher's own differential IK (o3f_maniskill/arm_ik.py: one damped step a control
+  step from the arm's joints, a rest posture in the null space), which stays on one arm
+  configuration where ManiSkill's `pd_ee_delta_pose` on physx_cpu solves each target afresh,
+  wanders between configurations and stops at joint limits. The torso goes to its top, where the
+  arm reaches lowest (scripts/probe_fetch_reach.py). A push (the Panda's, `push: true`) happens
+  where push_dir is set and grasp_turn is not: both axes blocked, along the fingers' current axis.
 
 Stateless and batched like the Panda's, so it labels any state a student visits. Not the paper's
 method: the paper's executor learns from its reward alone.
@@ -50,19 +53,20 @@ class FetchScriptedExecutor(ScriptedExecutor):
     (the arm's seven joints in place of its xyz) from executor observations."""
 
     FETCH_KEYS = ("grasp_below_top", "base_reach", "base_reach_x_min", "base_max_x", "base_tol", "base_gain", "yaw_gain", "arm_ready")
-    JOINT_KEYS = ("arm_joints", "ik_links", "ik_rest", "ik_damping", "ik_null_gain", "ik_lead", "joint_scale", "rot_gain", "max_turn",
-                  "torso_up", "grasp_below_top_turned", "open_margin", "finger_range")  # pd_joint_delta_pos only
+    JOINT_KEYS = ("arm_joints", "ik_links", "ik_rest", "ik_damping", "ik_null_gain", "ik_lead", "joint_scale", "rot_gain",
+                  "max_turn", "torso_up", "open_margin", "finger_range")  # pd_joint_delta_pos only (the block's `joints`)
     ACTION_DIMS = {9: "pd_ee_delta_pos", 13: "pd_joint_delta_pos"}
+    JOINT_ACTIONS = 13
 
     def __init__(self, cfg: dict, action_dim: int = 9):
         if action_dim not in self.ACTION_DIMS:
             raise ValueError(f"the Fetch's scripted executor writes {list(self.ACTION_DIMS)}-D actions "
                              f"({', '.join(self.ACTION_DIMS.values())}); asked for {action_dim}-D")
-        joints = action_dim == 13
+        joints = action_dim == self.JOINT_ACTIONS
         missing = [k for k in self.FETCH_KEYS + (self.JOINT_KEYS if joints else ()) if k not in cfg]
         if missing:
             raise ValueError(f"the Fetch's scripted executor config lacks {missing}: they are in configs/agent/o3f.yaml's "
-                             "scripted_executor_fetch block")
+                             "scripted_executor_fetch block (the joint keys in its `joints`)")
         super().__init__(cfg, 7 if joints else 4)  # the Panda's plan, with its turn for the joints' mode
         self.action_dim = action_dim
         if joints:
@@ -70,11 +74,12 @@ class FetchScriptedExecutor(ScriptedExecutor):
                                      cfg["ik_rest"], cfg["ik_damping"], cfg["ik_null_gain"], cfg["joint_scale"])
 
     def check(self, venv) -> "FetchScriptedExecutor":
-        robot = venv.env.task_cfg.get("robot_uids")
-        if robot != "fetch" or venv.num_actions != self.action_dim:
-            raise ValueError(f"the Fetch's scripted executor was made for a Fetch with {self.ACTION_DIMS[self.action_dim]} "
-                             f"({self.action_dim}-D actions); {venv.env.env_id} has {robot!r} with {venv.num_actions}-D "
-                             "actions")
+        robot, mode = venv.env.task_cfg.get("robot_uids"), venv.env.task_cfg.get("control_mode")
+        want = self.ACTION_DIMS[self.action_dim]
+        if robot != "fetch" or venv.num_actions != self.action_dim or mode != want:
+            raise ValueError(f"the Fetch's scripted executor was made for a Fetch with {want} ({self.action_dim}-D "
+                             f"actions); {venv.env.env_id} has {robot!r} with {mode!r} ({venv.num_actions}-D actions); "
+                             f"it drives {', '.join(f'{m} ({d}-D)' for d, m in self.ACTION_DIMS.items())}")
         if not venv.teacher_state:
             raise ValueError("the scripted executor reads the executor observations' privileged \"teacher\" group: "
                              "make its ExecutorVecEnv with teacher_state=True (it was made with False)")
@@ -84,7 +89,7 @@ class FetchScriptedExecutor(ScriptedExecutor):
         """As the Panda's, except that the fingers close along whichever axis has more room beside the
         object (the teacher group's grasp_room; along y where they tie): the Fetch's scenes put
         neighbours at the finger test's edge, where grasp_turn flips as they move a millimetre and the
-        fingers turned back half way down."""
+        fingers turned back half way down (the room still jumps where a neighbour enters a finger's band)."""
         along_y, along_x = self.cfg["closing_angles"]
         room = s["grasp_room"]
         want = torch.where(room[:, 0] > room[:, 1], along_x, along_y)
@@ -108,11 +113,9 @@ class FetchScriptedExecutor(ScriptedExecutor):
         return (2 * (self.grasped_half(s) + self.cfg["open_margin"])).clamp(max=self.cfg["open_width"])
 
     def grasp_point(self, obj: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
-        """`grasp_below_top` under the object's top, or its centre where that is higher (pointing straight
-        down, with the joints' mode: `grasp_below_top_turned`)."""
-        below = self.cfg["grasp_below_top_turned"] if self.turns else self.cfg["grasp_below_top"]
+        """`grasp_below_top` under the object's top, or its centre where that is higher."""
         point = obj.clone()
-        point[:, 2] = obj[:, 2] + (half - below).clamp(min=0)
+        point[:, 2] = obj[:, 2] + (half - self.cfg["grasp_below_top"]).clamp(min=0)
         return point
 
     def action(self, s: dict, target: torch.Tensor, grip: torch.Tensor, held: torch.Tensor) -> torch.Tensor:

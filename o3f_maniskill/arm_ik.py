@@ -2,8 +2,8 @@
 effector by a small twist, with a preferred posture in the arm's null space.
 
 Why not the controller's: ManiSkill's `pd_ee_delta_pose` on physx_cpu solves each step's target pose
-from scratch (pinocchio, up to 100 iterations from the current joints) and, where that fails, leaves
-the target where it was. On the Fetch's 7-DoF arm such solves wander between the arm's
+from scratch (pinocchio, up to 100 iterations from the current joints) and, where that fails, keeps
+the step's start joints as the target. On the Fetch's 7-DoF arm such solves wander between the arm's
 configurations and stop at its joint limits (docs/results.md, "O3FMobileGrasp-v0"). One damped
 least-squares step from the current joints, with the redundancy spent on a posture, stays on one
 configuration: the teacher that uses it commands joint deltas (`pd_joint_delta_pos`, the paper's
@@ -13,17 +13,20 @@ The step, for joints q (B, n), the end effector's 6 x n Jacobian J (linear rows 
 root frame: pytorch_kinematics', the library ManiSkill's GPU IK uses) and a wanted twist e (B, 6):
 
     J# = J^T (J J^T + d^2 I)^-1                       damped pseudo-inverse (d: `damping`)
-    dq = J# e + (I - J# J) k (q_rest - q)              the task, then the posture in what is left
+    dq = J# e + (I - J# J) k wrap(q_rest - q)          the task, then the posture in what is left
 
 scaled as a whole (its direction kept) so that no joint moves more than `max_step` rad.
 (I - J# J) projects onto the motions that leave the end effector where it is (exactly so for d = 0),
-so the pull towards `rest` (gain k: `null_gain`) does not fight the twist.
+so the pull towards `rest` (gain k: `null_gain`) does not fight the twist; wrap takes the difference
+into [-pi, pi), so a continuous joint (the Fetch's rolls) is pulled back the short way.
 """
 
 from __future__ import annotations
 
 import pytorch_kinematics as pk
 import torch
+
+from o3f_maniskill.primitives import wrap_angle
 
 
 class DifferentialIK:
@@ -47,18 +50,26 @@ class DifferentialIK:
         self.eye6 = torch.eye(6, device=device)
         self.eye_n = torch.eye(len(joint_names), device=device)
 
+    def to(self, device) -> "DifferentialIK":
+        """Move the chain and the constants to `device` (the joints' device: cpu or cuda)."""
+        self.chain = self.chain.to(device=device)
+        self.rest, self.eye6, self.eye_n = self.rest.to(device), self.eye6.to(device), self.eye_n.to(device)
+        return self
+
     def jacobian(self, q: torch.Tensor) -> torch.Tensor:
         """(B, 6, n): linear then angular velocity of the end effector (its origin) per joint, root frame."""
         return self.chain.jacobian(q)
 
     def __call__(self, q: torch.Tensor, twist: torch.Tensor) -> torch.Tensor:
         """(B, n) joint step for joints q (B, n) and the wanted end-effector motion `twist` (B, 6: m, then
-        rad as a rotation vector, both in the root frame): the module docstring's dq."""
+        rad as a rotation vector, both in the root frame): the module docstring's dq, on q's device."""
+        if q.device != self.rest.device:
+            self.to(q.device)
         j = self.jacobian(q)
         jt = j.transpose(1, 2)
-        pinv = jt @ torch.linalg.inv(j @ jt + self.damping ** 2 * self.eye6)  # (B, n, 6)
-        task = (pinv @ twist[..., None])[..., 0]
-        null = self.eye_n - pinv @ j
-        dq = task + (null @ (self.null_gain * (self.rest - q))[..., None])[..., 0]
+        damped = j @ jt + self.damping ** 2 * self.eye6  # (B, 6, 6), J# = J^T damped^-1: solved, not inverted
+        task = (jt @ torch.linalg.solve(damped, twist[..., None]))[..., 0]
+        null = self.eye_n - jt @ torch.linalg.solve(damped, j)
+        dq = task + (null @ (self.null_gain * wrap_angle(self.rest - q))[..., None])[..., 0]
         over = (dq.abs().amax(dim=1, keepdim=True) / self.max_step).clamp(min=1.0)
         return dq / over

@@ -53,7 +53,10 @@ class ExecutorVecEnv(VecEnv):
         self.cfg = o3f_cfg or load_o3f_config("cpu" if env.backend == "cpu" else "default")
         task = env.task_cfg
         if "finger_clearance" in task:  # the robot's own fingers (the Fetch's), for the sampler and the teacher group
-            self.cfg = dict(self.cfg, sampler=dict(self.cfg["sampler"], finger_clearance=list(task["finger_clearance"])))
+            clearance = task["finger_clearance"]
+            if len(clearance) != 2 or min(clearance) <= 0:
+                raise ValueError(f"{env.env_id}: finger_clearance={clearance!r}: two positive lengths [x, y] (m)")
+            self.cfg = dict(self.cfg, sampler=dict(self.cfg["sampler"], finger_clearance=list(clearance)))
         self.num_envs, self.num_actions, self.device = env.num_envs, env.action_dim, env.device
         self.max_episode_length = int(task["option_steps"])  # T_max (paper VI-A)
         self.max_options = int(task["max_options"])  # planner decisions per episode (paper VI-A)

@@ -12,7 +12,9 @@ lift) and per grasp kind (when the option began, `turn`, for an executor that tu
 y, and none in those of the grasp along x: states.grasp_turn; `push`: the grasp along y (and, for
 a turning executor, the one along x) could not take it, and a side to push it from was free: the
 teacher's push_dir, states.push_direction; `direct`: the rest, including blocked objects with no free side and the
-task's own lift): option success (beta reached), failures by reason (another object displaced, an object
+task's own lift; for the turning Fetch (pd_joint_delta_pos) `push` where its teacher pushes, `tight`
+where neither axis leaves its fingers room (states.finger_room), `turn` where x has more room than
+y, `direct` the rest): option success (beta reached), failures by reason (another object displaced, an object
 dropped off the table, the robot hitting the table), time-outs (T_max steps), options cut short by
 their episode ending for another reason (the task completing mid-option), and steps per option.
 `checkpoint=scripted` evaluates the scripted teacher (agents/scripted.py) on the same options.
@@ -62,12 +64,15 @@ def grasp_kinds(teacher: torch.Tensor, turns: bool) -> list[str]:
     """Per env, from the teacher group: for an executor that can turn its gripper (`turns`) `turn` where
     a grasp closing along x takes the option's object and one along y cannot (grasp_turn); else `push`
     where push_dir is set (the y grasp cannot take it as it stands, and a side to push it from is
-    free); else `direct`. On a mobile robot that turns (its group has grasp_room): `tight` where
-    neither axis leaves the fingers room (finger_room < 0 both ways), else `turn` where x has more
-    room than y (the Fetch teacher closes along x), else `direct`."""
+    free); else `direct`. On a mobile robot that turns (its group has grasp_room): `push` where the
+    teacher pushes (push_dir set, grasp_turn not), else `tight` where neither axis leaves the fingers
+    room (finger_room < 0 both ways), else `turn` where x has more room than y (the Fetch teacher
+    closes along x), else `direct`."""
     s = teacher_fields(teacher)
     if turns and "grasp_room" in s:
-        return ["tight" if max(rx, ry) < 0 else "turn" if rx > ry else "direct" for rx, ry in s["grasp_room"].tolist()]
+        pushed = ((s["push_dir"][:, 0] != 0) & (s["grasp_turn"][:, 0] < 0.5)).tolist()
+        return ["push" if p else "tight" if max(rx, ry) < 0 else "turn" if rx > ry else "direct"
+                for p, (rx, ry) in zip(pushed, s["grasp_room"].tolist())]
     return ["turn" if turns and t > 0.5 else "push" if p != 0 else "direct"
             for t, p in zip(s["grasp_turn"][:, 0].tolist(), s["push_dir"][:, 0].tolist())]
 

@@ -43,8 +43,9 @@ TEACHER = (("tcp", 3), ("object", 3), ("half_height", 1), ("goal", 3), ("finger_
 # object's half size along its own y, which is world y (the axis the fingers close along facing +x) while it
 # stands unturned as the task places it (its boxes are not cubes), the arm's joint angles (rad, in the order
 # of ManiSkill's arm_joint_names: what a teacher commanding joint deltas works its kinematics from), and the
-# fingers' room beside the object closing along x and along y (finger_room, m: a teacher that picks the axis
-# with more room keeps its pick when a neighbour moves a millimetre, where grasp_turn's yes / no can flip), and
+# fingers' room beside the object closing along x and along y (finger_room, m: continuous while a neighbour
+# stays in a finger's band, so a teacher that picks the axis with more room keeps its pick when the neighbour
+# moves a millimetre, where grasp_turn's yes / no can flip), and
 # the object's half size along x (world x, unturned: between fingers that close along x)
 TEACHER_BASE = (("base", 3), ("half_width", 1), ("arm_qpos", 7), ("grasp_room", 2), ("half_length", 1))
 
@@ -239,7 +240,7 @@ def finger_room(obs: dict, option: Option, centre: torch.Tensor, finger_clearanc
     sampler takes them)."""
     if finger_clearance is None:
         raise ValueError("the finger test needs finger_clearance [x, y] (m): StateBuilder.from_config reads it "
-                         "from the O3F config's sampler.finger_clearance")
+                         "from the O3F config's sampler.finger_clearance (which a task's own finger_clearance replaces)")
     reach_x, reach_y = finger_clearance
     c, h, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
     b, n = active.shape

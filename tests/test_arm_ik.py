@@ -8,7 +8,7 @@ from mani_skill.agents.robots.fetch.fetch import Fetch
 from o3f_maniskill.arm_ik import DifferentialIK
 from o3f_maniskill.config import load_agent_config
 
-FETCH = load_agent_config("o3f")["scripted_executor_fetch"]
+FETCH = load_agent_config("o3f")["scripted_executor_fetch"]["joints"]
 ROOT, EE = FETCH["ik_links"]
 
 

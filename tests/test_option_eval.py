@@ -30,9 +30,11 @@ def test_grasp_kinds_read_the_turn_and_push_direction_fields():
 
 def test_on_a_turning_mobile_robot_grasp_kinds_read_the_fingers_room_along_x_and_y():
     t = teacher_rows(dict(grasp_room=[0.01, -0.02]), dict(grasp_room=[-0.02, 0.01]), dict(grasp_room=[-0.01, -0.02]),
-                     dict(grasp_room=[1.0, 1.0], push_dir=1.0), fields=TEACHER + TEACHER_BASE)
-    assert grasp_kinds(t, turns=True) == ["turn", "direct", "tight", "direct"]  # a tie: along y, as the teacher
-    assert grasp_kinds(t, turns=False) == ["direct", "direct", "direct", "push"]  # the 9-D Fetch: the Panda's rule
+                     dict(grasp_room=[-0.01, -0.02], push_dir=1.0), dict(grasp_room=[0.01, -0.02], push_dir=1.0, grasp_turn=1.0),
+                     fields=TEACHER + TEACHER_BASE)
+    # a tie goes along y, as the teacher; where it pushes (push_dir, no grasp_turn) the push
+    assert grasp_kinds(t, turns=True) == ["turn", "direct", "tight", "push", "turn"]
+    assert grasp_kinds(t, turns=False) == ["direct", "direct", "direct", "push", "push"]  # the 9-D Fetch: the Panda's rule
 
 
 def test_goal_kinds_by_hand():

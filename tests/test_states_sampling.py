@@ -159,3 +159,43 @@ def test_nearby_mode_puts_table_goals_at_the_configured_distance_and_direction()
     assert (angle.abs() <= 0.6 + 1e-5).all() and angle.std() > 0.2  # spread over the allowed cone
     with pytest.raises(ValueError, match="allowed modes"):
         OptionSampler(dict(cfg, modes=["shove"]), space, 1, "cpu")
+
+
+def test_finger_room_by_hand_and_its_sign_is_the_finger_test_on_random_scenes():
+    from o3f_maniskill.states import NO_NEIGHBOUR, _finger_blocked, finger_room
+
+    clearance = (0.015, 0.03)
+    # the option object (slot 0) a 5 cm cube at the origin; a 5 cm cube 9 cm away along y, one 20 cm away along x
+    c = torch.tensor([[[0.0, 0.0, 0.025], [0.0, 0.09, 0.025], [0.2, 0.0, 0.025]]])
+    obs = dict(object_centers=c, object_half_sizes=torch.full((1, 3, 3), 0.025), object_active=torch.ones(1, 3, dtype=torch.bool))
+    option = Option(torch.tensor([0]), torch.zeros(1, 3), torch.tensor([False]))
+    assert finger_room(obs, option, c[:, 0], clearance, axis=1).item() == pytest.approx(0.09 - (0.025 + 0.025 + 0.03))
+    assert finger_room(obs, option, c[:, 0], clearance, axis=0).item() == pytest.approx(0.2 - 0.08)
+    obs["object_active"][0, 2] = False  # nothing left in the x fingers' band
+    assert finger_room(obs, option, c[:, 0], clearance, axis=0).item() == NO_NEIGHBOUR
+
+    g = torch.Generator().manual_seed(0)
+    b, n = 256, 5
+    centers = torch.rand(b, n, 3, generator=g) * torch.tensor([0.3, 0.3, 0.1])
+    half = 0.01 + 0.04 * torch.rand(b, n, 3, generator=g)
+    active = torch.rand(b, n, generator=g) < 0.8
+    obs = dict(object_centers=centers, object_half_sizes=half, object_active=active)
+    slot = torch.randint(0, n, (b,), generator=g)
+    option = Option(slot, torch.zeros(b, 3), torch.zeros(b, dtype=torch.bool))
+    centre = centers[torch.arange(b), slot]
+    for axis in (0, 1):
+        room = finger_room(obs, option, centre, clearance, axis)
+        across = 1 - axis
+        for e in range(b):  # brute force: any other active object in a finger's column
+            i = int(slot[e])
+            hit = False
+            for j in range(n):
+                if j == i or not active[e, j]:
+                    continue
+                d = centers[e, j] - centers[e, i]
+                hit |= bool((d[across].abs() < half[e, j, across] + clearance[0])
+                            & (d[axis].abs() < half[e, i, axis] + half[e, j, axis] + clearance[1])
+                            & (d[2].abs() < half[e, i, 2] + half[e, j, 2]))
+            assert bool(room[e] < 0) == hit
+        assert torch.equal(room < 0, _finger_blocked(obs, option, centre, clearance, axis))
+        assert (room < 0).any() and (room >= 0).any()  # both kinds of scene drawn

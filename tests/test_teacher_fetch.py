@@ -15,11 +15,13 @@ from o3f_maniskill.executor_env import ExecutorVecEnv
 from o3f_maniskill.states import TEACHER, TEACHER_BASE, teacher_fields
 
 AGENT = load_agent_config("o3f")
-CFG = {**AGENT["scripted_executor"], **AGENT["scripted_executor_fetch"]}
+FETCH = {k: v for k, v in AGENT["scripted_executor_fetch"].items() if k != "joints"}
+CFG = {**AGENT["scripted_executor"], **FETCH}  # pd_ee_delta_pos (9-D)
+JCFG = {**CFG, **AGENT["scripted_executor_fetch"]["joints"]}  # pd_joint_delta_pos (13-D)
 HALF = 0.07  # the juice bottle: 14 cm high, 6 cm across
 
 
-REST = AGENT["scripted_executor_fetch"]["ik_rest"]
+REST = AGENT["scripted_executor_fetch"]["joints"]["ik_rest"]
 
 
 def _obs(tcp, obj, base, width=0.1, goal=None, half=HALF, half_width=0.03, clear_top=0.14, quat=(1.0, 0.0, 0.0, 0.0),
@@ -64,7 +66,7 @@ def test_at_its_stand_the_base_stops_and_the_arm_follows_the_panda_plan_in_the_t
     plan, grip, held = ex.plan(teacher_fields(obs["teacher"]))
     world = plan[0] - torch.tensor(tcp)  # hand-turned: local = (world y, -world x, world z)
     expect = torch.stack([world[1], -world[0], world[2]]) * CFG["gain"] / CFG["action_scale"]
-    assert torch.allclose(a[0, :3], expect.clamp(-0.6, 0.6), atol=1e-5)
+    assert torch.allclose(a[0, :3], expect.clamp(-CFG["max_action"], CFG["max_action"]), atol=1e-5)
     assert a[0, 3] == grip[0]
 
 
@@ -149,10 +151,10 @@ def test_fetch_down_quat_points_the_gripper_down_with_its_fingers_along_the_clos
 def test_with_joint_deltas_the_fetch_closes_along_the_axis_with_more_room_and_opens_just_wider_than_the_object():
     from o3f_maniskill.agents.scripted_fetch import fetch_down_quat
 
-    ex = FetchScriptedExecutor(CFG, JOINTS)
+    ex = FetchScriptedExecutor(JCFG, JOINTS)
     obj = [-0.46, 0.0, HALF]
-    stand = [obj[0] - CFG["base_reach"], 0.0, 0.0]
-    along_y, along_x = CFG["closing_angles"]
+    stand = [obj[0] - JCFG["base_reach"], 0.0, 0.0]
+    along_y, along_x = JCFG["closing_angles"]
     for room, goal in (((0.01, -0.02), along_x), ((-0.02, 0.01), along_y), ((-0.02, -0.02), along_y)):
         s = teacher_fields(_obs([-0.46, 0.0, 0.3], obj, stand, room=room)["teacher"])
         ex.plan(s)
@@ -162,32 +164,42 @@ def test_with_joint_deltas_the_fetch_closes_along_the_axis_with_more_room_and_op
     obs = _obs([-0.46, 0.0, 0.3], obj, stand, quat=down_x, room=(0.01, -0.02), half_length=0.025)
     a = ex(obs)
     assert a.shape == (1, JOINTS)
-    lo, hi = CFG["finger_range"]
-    finger = 0.025 + CFG["open_margin"]
+    lo, hi = JCFG["finger_range"]
+    finger = 0.025 + JCFG["open_margin"]
     assert a[0, 7].item() == pytest.approx(2 * (finger - lo) / (hi - lo) - 1, abs=1e-5)
-    assert a[0, 10].item() == CFG["torso_up"]
+    assert a[0, 10].item() == JCFG["torso_up"]
     assert a[0, 11].abs().item() < 0.05  # at its stand
 
 
-def test_with_joint_deltas_the_arm_step_moves_the_tcp_the_way_the_plan_wants():
-    ex = FetchScriptedExecutor(CFG, JOINTS)
-    obj = [-0.46, 0.0, HALF]
-    yaw = 0.3
-    stand = [obj[0] - CFG["base_reach"], 0.0, yaw]
+def test_with_joint_deltas_the_arm_step_moves_and_turns_the_tcp_the_way_the_plan_wants_in_the_turned_frame():
+    from mani_skill.utils.geometry.rotation_conversions import axis_angle_to_quaternion, quaternion_multiply
+
     from o3f_maniskill.agents.scripted_fetch import fetch_down_quat
 
-    quat = fetch_down_quat(torch.tensor([CFG["closing_angles"][0]]))[0].tolist()
-    obs = _obs([-0.46, 0.0, 0.35], obj, stand, quat=quat)  # right over it, turned as it wants: straight down
-    plan, _, _ = ex.plan(teacher_fields(obs["teacher"]))
-    a = ex(obs)
-    dq = a[:, :7] * CFG["joint_scale"]
-    twist = ex.ik.jacobian(torch.tensor([REST])) @ dq[..., None]  # the root (torso) frame, turned by the yaw
+    ex = FetchScriptedExecutor(JCFG, JOINTS)
+    obj = [-0.46, 0.0, HALF]
+    yaw = 0.3
+    stand = [obj[0] - JCFG["base_reach"], 0.0, yaw]
+    # fingers along y as it wants (a tie in room), but tilted 0.1 rad about world x: a turn back is asked
+    want = fetch_down_quat(torch.tensor([JCFG["closing_angles"][0]]))
+    quat = quaternion_multiply(axis_angle_to_quaternion(torch.tensor([[0.1, 0.0, 0.0]])), want)[0].tolist()
+    tcp = [obj[0] + 0.01, obj[1] - 0.015, 0.3]
+    plan, _, _ = ex.plan(teacher_fields(_obs(tcp, obj, stand, quat=quat)["teacher"]))
+    tcp[2] = plan[0, 2].item() + 0.01  # 1 cm above the funnel: a move within one step's limit on every axis
+    plan, _, _ = ex.plan(teacher_fields(_obs(tcp, obj, stand, quat=quat)["teacher"]))
+    a = ex(_obs(tcp, obj, stand, quat=quat))
+    twist = (ex.ik.jacobian(torch.tensor([REST])) @ (a[:, :7] * JCFG["joint_scale"])[..., None])[0, :, 0]
     c, s = math.cos(yaw), math.sin(yaw)
-    down = plan[0] - torch.tensor([-0.46, 0.0, 0.35])
-    local = torch.tensor([c * down[0] + s * down[1], -s * down[0] + c * down[1], down[2]])
-    move = twist[0, :3, 0]
-    assert torch.dot(move, local) / (move.norm() * local.norm()) > 0.99  # it heads where the plan says
-    assert twist[0, 3:, 0].norm() < 0.05 * move.norm()  # and barely turns (damping's leak): it points the way it wants
+
+    def turned(v):  # world -> the torso's frame (the IK chain's root), turned by the yaw
+        return torch.stack([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+
+    move = turned(plan[0] - torch.tensor(tcp))
+    assert move.abs().max() < JCFG["max_action"] * JCFG["action_scale"]  # not clipped: the direction is the plan's
+    turn = turned(torch.tensor([-0.1 * JCFG["rot_gain"], 0.0, 0.0]))  # back about world x, rot_gain of the way
+    for got, expect in ((twist[:3], move), (twist[3:], turn)):
+        assert torch.dot(got, expect) / (got.norm() * expect.norm()) > 0.98
+        assert got.norm().item() == pytest.approx(JCFG["ik_lead"] * expect.norm().item(), rel=0.2)  # ik_lead times the plan's, less what damping takes
 
 
 def test_on_the_simulator_the_joint_teacher_turns_its_fingers_and_puts_a_blocker_into_the_basket():
@@ -205,6 +217,10 @@ def test_on_the_simulator_the_joint_teacher_turns_its_fingers_and_puts_a_blocker
         ex = scripted_executor_for(AGENT, venv)
         assert isinstance(ex, FetchScriptedExecutor) and ex.action_dim == JOINTS
         scene = venv.scene()
+        agent = env._env.unwrapped.agent  # in process: the arm's joints as ManiSkill names them
+        names = [j.name for j in agent.robot.get_active_joints()]
+        assert agent.arm_joint_names == JCFG["arm_joints"]
+        assert torch.equal(scene["arm_qpos"], scene["qpos"][:, [names.index(n) for n in JCFG["arm_joints"]]])
         slot = 4  # the 7 cm wide cylinder right of the bottle
         half = scene["object_half_sizes"][0, slot, 2].item()
         obs = venv.restart(Option(torch.tensor([slot]), torch.tensor([[-0.54, 0.40, half + 0.02]]), torch.tensor([False])))
@@ -221,6 +237,6 @@ def test_on_the_simulator_the_joint_teacher_turns_its_fingers_and_puts_a_blocker
                 if result is not None:
                     break
         assert result == "reached"
-        assert angles and max(abs(a - CFG["closing_angles"][1]) for a in angles) < 0.2  # carried with fingers along x
+        assert angles and max(abs(a - JCFG["closing_angles"][1]) for a in angles) < 0.2  # carried with fingers along x
     finally:
         env.close()

@@ -173,7 +173,7 @@ scripted_executor_fetch:
   hold_dz: 0.03             # closed fingers hold the object within this of the grasp point in z
   grasp_below_top: 0.03     # the fingers close this far under the object's top (or at its centre, if higher)
   push_height: 0.09         # fingertips this far above the object's bottom while pushing (on the table: the Fetch reaches no lower, pointing down)
-  base_reach: 0.65          # the base stands this far behind (in x) where the arm works
+  base_reach: 0.65          # the base stands this far from where the arm works, in the plane (behind it: in x)
   base_reach_x_min: 0.45    # ... in the plane: in x, sqrt(base_reach^2 - y offset^2), at least this
   base_max_x: -1.08         # and never further forward (world x; the table's edge at -0.74, the base ~0.3 m in radius)
   base_tol: 0.03            # further than this from where it should stand: drive (the tcp rises, then waits at arm_ready)
@@ -181,22 +181,23 @@ scripted_executor_fetch:
   base_gain: 3.0            # forward command per m of that gap (1 = full speed)
   yaw_gain: 2.0             # turning command per rad of yaw (back to facing the table, +x)
   # with pd_joint_delta_pos (13-D actions: the arm's joints; the paper's executor commands joint angles):
-  # the gripper straight down, turned to close along y or x as the Panda's turning teacher, its joint
-  # deltas from the teacher's own differential IK (o3f_maniskill/arm_ik.py). Ours.
-  closing_angles: [1.5708, 0.0]  # world angle of the closing axis: along y (the Fetch as reset: its fingers' axis +y), along x
-  align: 0.006              # funnel (the Panda's block): the Fetch's finger pads reach 4 cm below its tcp and leave ~1.4 cm a side ...
-  funnel_slope: 12.0        # ... around a 6 cm object: the tcp comes down only once centred, the pads above the object's top until then
-  max_action: 0.3           # at most 3 cm a step with empty fingers: faster, the arm's joints lag and the tcp drifts 2-3 cm sideways coming down
-  grasp_below_top_turned: 0.025  # pointing straight down: the tcp this far under the top (its palm sits 3.2 cm above the tcp; the pads reach 3.1 cm below)
-  arm_joints: [shoulder_pan_joint, shoulder_lift_joint, upperarm_roll_joint, elbow_flex_joint, forearm_roll_joint, wrist_flex_joint, wrist_roll_joint]  # ManiSkill's Fetch arm_joint_names, in order
-  ik_links: [torso_lift_link, gripper_link]  # the IK chain's root and end: the Fetch's pd_ee controllers' root_link_name and ee_link_name (its tcp)
-  ik_rest: [0.0, -0.7854, 0.0, 0.7854, 0.0, 1.0472, 0.0]  # null-space posture: ManiSkill's TableSceneBuilder Fetch start (-pi/4, pi/4, pi/3)
-  ik_damping: 0.05          # damped least squares: d (m / rad), keeps steps bounded near singular postures
-  ik_null_gain: 0.3         # pull towards ik_rest per step, in the null space (1 / step)
-  ik_lead: 2.0              # the IK asked for this many times the plan's step: the arm covers ~40 % of a joint target a step
-  joint_scale: 0.1          # arm_pd_joint_delta_pos: one action unit = 0.1 rad (ManiSkill's Fetch), also the largest joint step
-  rot_gain: 0.5             # turn this share of the orientation error a step ...
-  max_turn: 0.15            # ... at most this many rad
-  torso_up: 1.0             # torso command: up to its top (0.386 m, where it starts)
-  open_margin: 0.012        # the fingers open this much wider than the object a side, not all the way
-  finger_range: [-0.01, 0.05]  # ManiSkill's Fetch gripper_pd_joint_pos: each finger's joint at action -1 .. 1 (m)
+  # these keys over all of the above (agents/scripted_fetch.py): the gripper straight down, turned to close
+  # along y or x, its joint deltas from the teacher's own differential IK (o3f_maniskill/arm_ik.py). Ours.
+  joints:
+    closing_angles: [1.5708, 0.0]  # world angle of the closing axis: along y (the Fetch as reset: its fingers' axis +y), along x
+    align: 0.006            # funnel (the Panda's block): the Fetch's finger pads reach 3.1 cm below its tcp and, opened by
+    funnel_slope: 12.0      # open_margin, leave 1.2 cm a side: the tcp comes down only once centred, the pads above the object's top until then
+    max_action: 0.3         # at most 3 cm a step with empty fingers: faster, the arm's joints lag and the tcp drifts 2-3 cm sideways coming down
+    grasp_below_top: 0.025  # pointing straight down: the tcp this far under the top (its palm sits 3.2 cm above the tcp; the pads reach 3.1 cm below)
+    arm_joints: [shoulder_pan_joint, shoulder_lift_joint, upperarm_roll_joint, elbow_flex_joint, forearm_roll_joint, wrist_flex_joint, wrist_roll_joint]  # ManiSkill's Fetch arm_joint_names, in order
+    ik_links: [torso_lift_link, gripper_link]  # the IK chain's root and end: the Fetch's pd_ee controllers' root_link_name and ee_link_name (its tcp)
+    ik_rest: [0.0, -0.7854, 0.0, 0.7854, 0.0, 1.0472, 0.0]  # null-space posture: ManiSkill's TableSceneBuilder Fetch start (-pi/4, pi/4, pi/3)
+    ik_damping: 0.05        # damped least squares: d (m / rad), keeps steps bounded near singular postures
+    ik_null_gain: 0.3       # pull towards ik_rest per step, in the null space (1 / step)
+    ik_lead: 2.0            # the IK is asked for this many times the plan's move and turn: the arm covers ~40 % of a joint target a step (3: 56.2 against 62.5 % of 80 unblock options)
+    joint_scale: 0.1        # arm_pd_joint_delta_pos: one action unit = 0.1 rad (ManiSkill's Fetch), also the largest joint step
+    rot_gain: 0.5           # the turn asked of the plan: this share of the orientation error a step (times ik_lead for the IK) ...
+    max_turn: 0.15          # ... at most this many rad (times ik_lead)
+    torso_up: 1.0           # torso command: up to its top (0.386 m, where it starts)
+    open_margin: 0.012      # the fingers open this much wider than the object a side, not all the way
+    finger_range: [-0.01, 0.05]  # ManiSkill's Fetch gripper_pd_joint_pos: each finger's joint at action -1 .. 1 (m)
