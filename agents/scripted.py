@@ -254,9 +254,17 @@ def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
             raise ValueError("the agent config has no scripted_executor_fetch block (an older run's config.yaml?): "
                              "the Fetch's teacher keys are in configs/agent/o3f.yaml")
         fetch = dict(agent_cfg["scripted_executor_fetch"])
+        if "joints" not in fetch and "ik_rest" in fetch:
+            raise ValueError("this scripted_executor_fetch block keeps the joint mode's keys at its top (a run from "
+                             "2026-12-21 before the `joints` block): its teacher differs from today's; evaluate the run "
+                             "with eval.executor=learned, or retrain")
         joints = fetch.pop("joints", {})
-        mine = joints if venv.num_actions == FetchScriptedExecutor.JOINT_ACTIONS else {}
-        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **fetch, **mine}, venv.num_actions).check(venv)
+        if venv.num_actions != FetchScriptedExecutor.JOINT_ACTIONS:
+            return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **fetch}, venv.num_actions).check(venv)
+        missing = [k for k in FetchScriptedExecutor.JOINT_BLOCK_KEYS if k not in joints]
+        if missing:  # checked in the block itself: the Panda's or the 9-D values would stand in for them silently
+            raise ValueError(f"scripted_executor_fetch.joints lacks {missing}: they are in configs/agent/o3f.yaml")
+        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **fetch, **joints}, venv.num_actions).check(venv)
     cfg = agent_cfg["scripted_executor"]
     if venv.num_actions == 7:  # a run from before the turn never turned: today's turn keys, the only ones there are
         today = load_agent_config("o3f")["scripted_executor"]

@@ -55,6 +55,8 @@ class FetchScriptedExecutor(ScriptedExecutor):
     FETCH_KEYS = ("grasp_below_top", "base_reach", "base_reach_x_min", "base_max_x", "base_tol", "base_gain", "yaw_gain", "arm_ready")
     JOINT_KEYS = ("arm_joints", "ik_links", "ik_rest", "ik_damping", "ik_null_gain", "ik_lead", "joint_scale", "rot_gain",
                   "max_turn", "torso_up", "open_margin", "finger_range")  # pd_joint_delta_pos only (the block's `joints`)
+    # ... and the joint mode's own values of keys the other modes have: all in the block's `joints`
+    JOINT_BLOCK_KEYS = JOINT_KEYS + ("closing_angles", "grasp_below_top", "align", "funnel_slope", "max_action")
     ACTION_DIMS = {9: "pd_ee_delta_pos", 13: "pd_joint_delta_pos"}
     JOINT_ACTIONS = 13
 

@@ -13,12 +13,13 @@ The step, for joints q (B, n), the end effector's 6 x n Jacobian J (linear rows 
 root frame: pytorch_kinematics', the library ManiSkill's GPU IK uses) and a wanted twist e (B, 6):
 
     J# = J^T (J J^T + d^2 I)^-1                       damped pseudo-inverse (d: `damping`)
-    dq = J# e + (I - J# J) k wrap(q_rest - q)          the task, then the posture in what is left
+    dq = J# e + (I - J# J) k d(q_rest, q)              the task, then the posture in what is left
 
 scaled as a whole (its direction kept) so that no joint moves more than `max_step` rad.
 (I - J# J) projects onto the motions that leave the end effector where it is (exactly so for d = 0),
-so the pull towards `rest` (gain k: `null_gain`) does not fight the twist; wrap takes the difference
-into [-pi, pi), so a continuous joint (the Fetch's rolls) is pulled back the short way.
+so the pull towards `rest` (gain k: `null_gain`) does not fight the twist. d is q_rest - q, taken into
+[-pi, pi) for the continuous joints (the Fetch's rolls: no limits in the URDF), so they are pulled
+back the short way; a limited joint is pulled straight, away from its limits.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ class DifferentialIK:
             raise ValueError(f"damping={damping}, null_gain={null_gain}, max_step={max_step}: damping and null_gain "
                              ">= 0, max_step > 0")
         self.rest = torch.tensor(rest, dtype=torch.float32, device=device)
+        low, high = self.chain.get_joint_limits()
+        self.continuous = torch.tensor([lo == hi for lo, hi in zip(low, high)], device=device)  # pk: 0, 0 for no limits
         self.damping, self.null_gain, self.max_step = damping, null_gain, max_step
         self.eye6 = torch.eye(6, device=device)
         self.eye_n = torch.eye(len(joint_names), device=device)
@@ -54,11 +57,16 @@ class DifferentialIK:
         """Move the chain and the constants to `device` (the joints' device: cpu or cuda)."""
         self.chain = self.chain.to(device=device)
         self.rest, self.eye6, self.eye_n = self.rest.to(device), self.eye6.to(device), self.eye_n.to(device)
+        self.continuous = self.continuous.to(device)
         return self
 
     def jacobian(self, q: torch.Tensor) -> torch.Tensor:
         """(B, 6, n): linear then angular velocity of the end effector (its origin) per joint, root frame."""
         return self.chain.jacobian(q)
+
+    def posture_pull(self, q: torch.Tensor) -> torch.Tensor:
+        """(B, n) k d(q_rest, q): the pull towards the rest posture before its projection (module docstring)."""
+        return self.null_gain * torch.where(self.continuous, wrap_angle(self.rest - q), self.rest - q)
 
     def __call__(self, q: torch.Tensor, twist: torch.Tensor) -> torch.Tensor:
         """(B, n) joint step for joints q (B, n) and the wanted end-effector motion `twist` (B, 6: m, then
@@ -70,6 +78,6 @@ class DifferentialIK:
         damped = j @ jt + self.damping ** 2 * self.eye6  # (B, 6, 6), J# = J^T damped^-1: solved, not inverted
         task = (jt @ torch.linalg.solve(damped, twist[..., None]))[..., 0]
         null = self.eye_n - jt @ torch.linalg.solve(damped, j)
-        dq = task + (null @ (self.null_gain * wrap_angle(self.rest - q))[..., None])[..., 0]
+        dq = task + (null @ self.posture_pull(q)[..., None])[..., 0]
         over = (dq.abs().amax(dim=1, keepdim=True) / self.max_step).clamp(min=1.0)
         return dq / over

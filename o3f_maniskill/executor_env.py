@@ -52,9 +52,9 @@ class ExecutorVecEnv(VecEnv):
         # presets: 2 cm voxels on CPU workers (affordable there), the paper's 1 cm on the GPU
         self.cfg = o3f_cfg or load_o3f_config("cpu" if env.backend == "cpu" else "default")
         task = env.task_cfg
-        if "finger_clearance" in task:  # the robot's own fingers (the Fetch's), for the sampler and the teacher group
+        if task.get("finger_clearance") is not None:  # the robot's own fingers (the Fetch's), for the sampler and the teacher group
             clearance = task["finger_clearance"]
-            if len(clearance) != 2 or min(clearance) <= 0:
+            if not isinstance(clearance, (list, tuple)) or len(clearance) != 2 or min(clearance) <= 0:
                 raise ValueError(f"{env.env_id}: finger_clearance={clearance!r}: two positive lengths [x, y] (m)")
             self.cfg = dict(self.cfg, sampler=dict(self.cfg["sampler"], finger_clearance=list(clearance)))
         self.num_envs, self.num_actions, self.device = env.num_envs, env.action_dim, env.device

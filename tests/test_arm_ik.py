@@ -79,3 +79,17 @@ def test_bad_settings_name_what_is_allowed():
         DifferentialIK(Fetch.urdf_arm_ik_path, EE, ROOT, FETCH["arm_joints"], [0.0] * 6, 0, 0, 1)
     with pytest.raises(ValueError, match="max_step > 0"):
         _ik(max_step=0.0)
+
+
+def test_a_continuous_joint_is_pulled_back_the_short_way_a_limited_one_straight():
+    import math
+
+    ik = _ik(null_gain=0.5)
+    assert ik.continuous.tolist() == [False, False, True, False, True, False, True]  # the Fetch's three rolls
+    rest = torch.tensor(FETCH["ik_rest"])
+    q = rest.clone()[None]
+    q[0, 6] += 2 * math.pi - 0.1  # the wrist roll wound once round, 0.1 short of its rest angle
+    assert ik.posture_pull(q)[0, 6].item() == pytest.approx(0.5 * 0.1, abs=1e-5)  # on to rest + 2 pi, not back
+    q = rest.clone()[None]
+    q[0, 5] = -2.1  # wrist flex near its lower limit (-2.16), 3.15 rad from rest: straight back up, no wrap
+    assert ik.posture_pull(q)[0, 5].item() == pytest.approx(0.5 * (rest[5].item() + 2.1), abs=1e-5)

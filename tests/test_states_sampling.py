@@ -162,7 +162,7 @@ def test_nearby_mode_puts_table_goals_at_the_configured_distance_and_direction()
 
 
 def test_finger_room_by_hand_and_its_sign_is_the_finger_test_on_random_scenes():
-    from o3f_maniskill.states import NO_NEIGHBOUR, _finger_blocked, finger_room
+    from o3f_maniskill.states import NO_NEIGHBOUR, finger_room
 
     clearance = (0.015, 0.03)
     # the option object (slot 0) a 5 cm cube at the origin; a 5 cm cube 9 cm away along y, one 20 cm away along x
@@ -197,5 +197,4 @@ def test_finger_room_by_hand_and_its_sign_is_the_finger_test_on_random_scenes():
                             & (d[axis].abs() < half[e, i, axis] + half[e, j, axis] + clearance[1])
                             & (d[2].abs() < half[e, i, 2] + half[e, j, 2]))
             assert bool(room[e] < 0) == hit
-        assert torch.equal(room < 0, _finger_blocked(obs, option, centre, clearance, axis))
         assert (room < 0).any() and (room >= 0).any()  # both kinds of scene drawn

@@ -240,3 +240,31 @@ def test_on_the_simulator_the_joint_teacher_turns_its_fingers_and_puts_a_blocker
         assert angles and max(abs(a - JCFG["closing_angles"][1]) for a in angles) < 0.2  # carried with fingers along x
     finally:
         env.close()
+
+
+def _venv(mode: str, actions: int):
+    """What scripted_executor_for and check() read of an ExecutorVecEnv, without the simulator."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(env=SimpleNamespace(task_cfg=dict(robot_uids="fetch", control_mode=mode),
+                                               env_id="O3FMobileGrasp-v0"), num_actions=actions, teacher_state=True)
+
+
+def test_scripted_executor_for_merges_the_joints_block_only_for_joint_deltas_and_checks_the_control_mode():
+    nine = scripted_executor_for(AGENT, _venv("pd_ee_delta_pos", 9))
+    assert nine.action_dim == 9 and "ik_lead" not in nine.cfg and "joints" not in nine.cfg
+    assert nine.cfg["max_action"] == AGENT["scripted_executor"]["max_action"]  # the Panda's: the block sets none outside joints
+    assert nine.cfg["grasp_below_top"] == AGENT["scripted_executor_fetch"]["grasp_below_top"]
+    joints = scripted_executor_for(AGENT, _venv("pd_joint_delta_pos", 13))
+    for k, v in AGENT["scripted_executor_fetch"]["joints"].items():
+        assert joints.cfg[k] == v
+    with pytest.raises(ValueError, match="'pd_joint_pos' \\(13-D actions\\)"):  # 13-D too, but absolute angles
+        scripted_executor_for(AGENT, _venv("pd_joint_pos", 13))
+    short = {**AGENT, "scripted_executor_fetch": {**AGENT["scripted_executor_fetch"],
+                                                  "joints": {k: v for k, v in AGENT["scripted_executor_fetch"]["joints"].items()
+                                                             if k != "closing_angles"}}}
+    with pytest.raises(ValueError, match="joints lacks \\['closing_angles'\\]"):
+        scripted_executor_for(short, _venv("pd_joint_delta_pos", 13))
+    flat = {**AGENT, "scripted_executor_fetch": {**FETCH, **AGENT["scripted_executor_fetch"]["joints"]}}
+    with pytest.raises(ValueError, match="before the `joints` block"):
+        scripted_executor_for(flat, _venv("pd_joint_delta_pos", 13))
