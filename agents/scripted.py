@@ -244,8 +244,9 @@ class ScriptedExecutor:
 def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
     """The scripted executor for `venv`'s robot, checked against it: the Panda's from the agent config's
     `scripted_executor` block, the Fetch's (agents/scripted_fetch.py) from that block updated with
-    `scripted_executor_fetch` (and, for its 13-D pd_joint_delta_pos actions, that block's `joints`); the Panda's for its 4-D or 7-D actions (pd_ee_delta_pos or _pose) as
-    the env has them (7-D with an older block that has no turn keys: configs/agent/o3f.yaml's)."""
+    `scripted_executor_fetch` (and, for its 13-D pd_joint_delta_pos actions, with that block's
+    `joints`); the Panda's for its 4-D or 7-D actions (pd_ee_delta_pos or _pose) as the env has them
+    (7-D with an older block that has no turn keys: configs/agent/o3f.yaml's)."""
     robot = venv.env.task_cfg.get("robot_uids")
     if robot == "fetch":
         from o3f_maniskill.agents.scripted_fetch import FetchScriptedExecutor

@@ -5,8 +5,9 @@ Fetch teacher (issue 17); the Panda's hard level beside it for comparison.
 No physics: each scene is reset and then solved on its geometry. An object can be taken when nothing
 stands on it and a top-down grasp along one of the allowed axes is free (`states._finger_blocked`,
 the test the teacher group's grasp_turn and push_direction use, with the task's `finger_clearance`
-where it has one (the Fetch's), else the sampler's (the Panda's)). Taking an object only frees others, so a greedy order (take any takeable
-blocker, until the target is takeable or nothing is) finds a way whenever one exists. Pushes,
+where it has one (the Fetch's), else the sampler's (the Panda's)). Taking an object only frees
+others, so a greedy order (take any takeable blocker, until the target is takeable or nothing is)
+finds a way whenever one exists. Pushes,
 the arm's reach and the approach of a pitched gripper are not modelled: this is an upper bound for
 teachers that only grasp from above.
 
