@@ -187,15 +187,17 @@ class StateBuilder:
         radius = obs["object_half_sizes"][..., :2].amax(dim=-1) * 2 ** 0.5
         under = (obs["object_centers"][..., :2] - option.goal[:, None, :2]).norm(dim=-1) < radius
         support = torch.where(under, tops, torch.zeros_like(tops))
-        blocked_y = _finger_blocked(obs, option, centre, finger_clearance, axis=1)
+        # the fingers' room along x and y, once a step: the finger tests below and grasp_room all read it
+        room_x, room_y = (finger_room(obs, option, centre, finger_clearance, axis) for axis in (0, 1))
+        blocked_y = room_y < 0
         push = push_direction(obs, option, centre, finger_clearance, blocked_y)
+        turn = grasp_turn(obs, option, centre, finger_clearance, blocked_y, blocked_x=room_x < 0)
         fields = [obs["tcp_pos"], centre, half_z, option.goal, width, option.is_task[:, None].float(),
                   tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True), push[:, None], obs["tcp_quat"],
-                  grasp_turn(obs, option, centre, finger_clearance, blocked_y)[:, None].float()]
+                  turn[:, None].float()]
         if "base_pose" in obs:  # a mobile robot: where its base stands (TEACHER_BASE)
-            room = [finger_room(obs, option, centre, finger_clearance, axis)[:, None] for axis in (0, 1)]
             half = gather_slot(obs["object_half_sizes"], option.object_index)
-            fields += [obs["base_pose"], half[:, 1:2], obs["arm_qpos"], *room, half[:, 0:1]]
+            fields += [obs["base_pose"], half[:, 1:2], obs["arm_qpos"], room_x[:, None], room_y[:, None], half[:, 0:1]]
         return torch.cat(fields, dim=1)
 
     def planner_obs(self, obs: dict) -> TensorDict:
@@ -257,14 +259,16 @@ NO_NEIGHBOUR = 1.0  # m: finger_room where no object is in a finger's band (more
 
 
 def grasp_turn(obs: dict, option: Option, centre: torch.Tensor, finger_clearance,
-               blocked_y: torch.Tensor | None = None) -> torch.Tensor:
+               blocked_y: torch.Tensor | None = None, blocked_x: torch.Tensor | None = None) -> torch.Tensor:
     """(B,) bool: the fingers should close along world x for this option's object: a grasp closing along
     y (the Panda's as ManiSkill resets it) is blocked and one along x is not (`_finger_blocked`;
-    `blocked_y`: the former, if already known). For the task's own move too: the target is grasped
-    along whichever axis the planner cleared."""
+    `blocked_y`, `blocked_x`: those tests, where already known). For the task's own move too: the
+    target is grasped along whichever axis the planner cleared."""
     if blocked_y is None:
         blocked_y = _finger_blocked(obs, option, centre, finger_clearance, axis=1)
-    return blocked_y & ~_finger_blocked(obs, option, centre, finger_clearance, axis=0)
+    if blocked_x is None:
+        blocked_x = _finger_blocked(obs, option, centre, finger_clearance, axis=0)
+    return blocked_y & ~blocked_x
 
 
 def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clearance,
