@@ -7,7 +7,9 @@ before rsl-rl's MLP head. Default sizes: the authors' networks (docs/sources.md 
 `latent_dropout` (ours, default 0) drops voxel-latent features in training. `group_encoder_cfg`
 (ours): a group's own encoder settings over `encoder_cfg`, e.g. a small unstrided stack for the few
 voxels of the executor's `oet_local` window (states.py), which the whole OET's strides would shrink to one
-voxel (o3f_cpu's encoder) or to nothing (the authors').
+voxel (o3f_cpu's encoder) or to nothing (the authors'). `select_head` (ours, default none): the planner's
+select x, y a categorical choice of one of a voxel group's columns (agents/select_head.py), its
+logits appended to the latent and passed by the MLP to the SelectMapDistribution.
 """
 
 from __future__ import annotations
@@ -20,7 +22,10 @@ import torch.nn as nn
 from tensordict import TensorDict
 
 from rsl_rl.models import MLPModel
+from rsl_rl.modules.distribution import BetaDistribution
 
+from o3f_maniskill.agents.select_head import (SELECT_DIMS, SELECT_HEAD_CHANNELS, SelectHead, SelectMapDistribution,
+                                              SelectMapMLP)
 from o3f_maniskill.oet import NUM_CODES
 
 ENCODINGS = ("scalar", "onehot")
@@ -93,9 +98,10 @@ class VoxelMLPModel(MLPModel):
     def __init__(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str, output_dim: int,
                  hidden_dims=(64, 64), activation: str = "tanh", obs_normalization: bool = False,
                  distribution_cfg: dict | None = None, encoder_cfg: dict | None = None, vector_latent_dim: int = 64,
-                 latent_dropout: float = 0.0, group_encoder_cfg: dict | None = None):
+                 latent_dropout: float = 0.0, group_encoder_cfg: dict | None = None, select_head: dict | None = None):
         check_dropout(latent_dropout, "latent_dropout")
         self._get_obs_dim(obs, obs_groups, obs_set)  # sets the 5-D group attributes first
+        select_cfg = self._check_select_head(select_head, output_dim)
         encoder_cfg, own = dict(encoder_cfg or {}), dict(group_encoder_cfg or {})
         unknown = sorted(set(own) - set(self.obs_groups_3d))
         if unknown:
@@ -105,9 +111,21 @@ class VoxelMLPModel(MLPModel):
                     for g, shape in zip(self.obs_groups_3d, self.grid_shapes)}
         self._voxel_latent = sum(e.latent_dim for e in encoders.values())
         self._vector_latent = vector_latent_dim
-        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
-                         distribution_cfg)
+        # with a select head the MLP gives the Beta of the other outputs only (select z, target xyz)
+        super().__init__(obs, obs_groups, obs_set, output_dim - (SELECT_DIMS if select_cfg else 0), hidden_dims,
+                         activation, obs_normalization, distribution_cfg)
         self.encoders = nn.ModuleDict(encoders)
+        self.select_group, self.select_head = None, None
+        if select_cfg:
+            if not (isinstance(self.distribution, BetaDistribution)
+                    and [float(v) for v in self.distribution.action_range] == [0.0, 1.0]):
+                raise ValueError("select_head needs a BetaDistribution with action_range [0.0, 1.0] (the option's "
+                                 f"unit box), got distribution_cfg={distribution_cfg!r}")
+            self.select_group = select_cfg.pop("group")
+            grid = self.grid_shapes[self.obs_groups_3d.index(self.select_group)]
+            self.select_head = SelectHead(grid, select_cfg.get("channels", SELECT_HEAD_CHANNELS))
+            self.distribution = SelectMapDistribution(self.distribution, grid[:2])
+            self.mlp = SelectMapMLP(self.mlp, grid[0] * grid[1])  # after the Beta's own init of its last layer
         self.vector_encoder = nn.Sequential(nn.Linear(self.obs_dim, vector_latent_dim), nn.ReLU())
         # in training only (rollouts, evaluation and exports run in eval mode); the runner sets `p`
         # per stage (agent.distill.latent_dropout). No parameters: the checkpoint keys and the model
@@ -134,12 +152,31 @@ class VoxelMLPModel(MLPModel):
             raise ValueError("VoxelMLPModel needs at least one 1-D group besides the voxels")
         return groups_1d, dim_1d
 
+    def _check_select_head(self, select_head, output_dim: int) -> dict | None:
+        """select_head's settings, checked: known keys, a voxel group of this model, outputs 0 and 1 (the
+        option's select x, y) to set. Its Beta on [0, 1] is checked once the distribution is built."""
+        if select_head is None:
+            return None
+        cfg = dict(select_head)
+        unknown = sorted(set(cfg) - {"group", "channels"})
+        if unknown:
+            raise ValueError(f"select_head: unknown keys {unknown}; allowed: group, channels")
+        if cfg.get("group") not in self.obs_groups_3d:
+            raise ValueError(f"select_head.group={cfg.get('group')!r}; allowed: this model's voxel groups "
+                             f"{self.obs_groups_3d}")
+        if output_dim <= SELECT_DIMS:
+            raise ValueError(f"select_head sets outputs 0 and 1 (select x, y); output_dim={output_dim}")
+        return cfg
+
     def _get_latent_dim(self) -> int:
+        # the MLP's input; get_latent appends a select head's X * Y logits, which SelectMapMLP takes off again
         return self._voxel_latent + self._vector_latent
 
     def get_latent(self, obs: TensorDict, masks=None, hidden_state=None) -> torch.Tensor:
         vector = self.vector_encoder(super().get_latent(obs))
         voxels = [self.latent_dropout(self.encoders[g](obs[g])) for g in self.obs_groups_3d]
+        if self.select_head is not None:  # last: SelectMapMLP takes them from there
+            voxels.append(self.select_head(obs[self.select_group]))
         return torch.cat([vector, *voxels], dim=-1)
 
     def as_jit(self) -> nn.Module:
@@ -160,6 +197,9 @@ class _JitVoxelModel(nn.Module):
         self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
         self.vector_encoder = copy.deepcopy(model.vector_encoder)
         self.encoders = nn.ModuleList([copy.deepcopy(model.encoders[g]) for g in model.obs_groups_3d])
+        # none or one select head (agents/select_head.py), reading voxel group `select_index`
+        self.select_heads = nn.ModuleList([] if model.select_head is None else [copy.deepcopy(model.select_head)])
+        self.select_index = 0 if model.select_head is None else model.obs_groups_3d.index(model.select_group)
         self.mlp = copy.deepcopy(model.mlp)
         self.deterministic_output = (model.distribution.as_deterministic_output_module()
                                      if model.distribution is not None else nn.Identity())
@@ -171,6 +211,8 @@ class _JitVoxelModel(nn.Module):
         latent = [self.vector_encoder(self.obs_normalizer(obs_1d))]
         for i, encoder in enumerate(self.encoders):
             latent.append(encoder(voxels[i]))
+        for head in self.select_heads:
+            latent.append(head(voxels[self.select_index]))
         return self.deterministic_output(self.mlp(torch.cat(latent, dim=-1)))
 
     @torch.jit.export

@@ -34,6 +34,7 @@ from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import (CheckpointError, check_signature, load_checkpoint, newest_checkpoint,
                                              save_checkpoint)
 from o3f_maniskill.agents.distill import ExecutorDistillation, check_behavior, linear_decay, set_action_std
+from o3f_maniskill.agents.select_head import check_select_frame
 from o3f_maniskill.agents.models import check_dropout
 from o3f_maniskill.agents.modes import distill_options, resolve_stages
 from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signature, obs_shapes
@@ -102,6 +103,7 @@ class O3FRunner(PPORunner):
         p_obs = venv.planner_observations()
         one = p_obs[torch.zeros(self.decisions_per_update, dtype=torch.long, device=p_obs.device)]
         self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
+        check_select_frame(self.planner.actor, venv)
         self.planned = PlannerOptions.for_env(self.planner.actor, venv)
         self.proposer = None  # the stage's, from the first iteration on: sampled or planned
         planner_env = self._planner_env(env_id or venv.env.env_id)
@@ -114,8 +116,8 @@ class O3FRunner(PPORunner):
         # Rows beyond buffer_rows_per_env absorb one rollout's decisions (at most one per step) before
         # the update at the end of the iteration empties it. Only where the planner learns: on the GPU
         # (thousands of envs, 1 cm voxels) it is large.
-        num_params = len(self._planner_params(p_obs[:1]))
-        self.buffer = (DecisionBuffer(p_obs, OPTION_DIM, num_params, self.buffer_rows + self.num_steps + 1, device)
+        param_shapes = [tuple(p.shape[1:]) for p in self._planner_params(p_obs[:1])]
+        self.buffer = (DecisionBuffer(p_obs, OPTION_DIM, param_shapes, self.buffer_rows + self.num_steps + 1, device)
                        if self.mode not in ("executor", "distill") else None)
         self.recording = False  # decisions go into the buffer (the planner learns this iteration)
         self.reward_cfg = venv.cfg["rewards"]["planner"]

@@ -3,7 +3,8 @@
     policy = OptionPolicy.load("runs/.../model_500.pt", venv)   # venv: an ExecutorVecEnv (or a run folder)
     obs = policy.begin(venv)                # new episodes; the planner picks every env's first option
     obs, rewards, option_over, extras = policy.step(venv, obs)   # the executor acts; ended options
-                                            # get the planner's next (deterministic: the Beta mean)
+                                            # get the planner's next (deterministic: the Beta mean,
+                                            # a select map's most likely column)
 
 A flat policy (agent=ppo, on a FlatVecEnv) has no planner: `step` is one action per control step.
 `export` writes ONNX files of both policies.
@@ -22,6 +23,7 @@ from rsl_rl.utils import resolve_class
 from o3f_maniskill.agents.checkpoint import CheckpointError, check_signature, load_checkpoint, newest_checkpoint
 from o3f_maniskill.agents.ppo_runner import obs_shapes, used_groups
 from o3f_maniskill.agents.proposers import PlannerOptions, give_options, start_options
+from o3f_maniskill.agents.select_head import check_select_frame
 from o3f_maniskill.executor_env import ExecutorVecEnv
 from o3f_maniskill.options import OPTION_DIM, Option
 
@@ -77,10 +79,12 @@ class OptionPolicy:
         if not flat:
             planner = _build_actor(cfg["planner"], p_obs, OPTION_DIM).to(device)
             planner.load_state_dict(state["planner"]["actor_state_dict"])
+            check_select_frame(planner, venv)
         return cls(executor, planner, cfg, device)
 
     def proposer(self, venv: ExecutorVecEnv) -> PlannerOptions:
-        """The planner as an option proposer for `venv`: deterministic (the Beta mean)."""
+        """The planner as an option proposer for `venv`: deterministic (the Beta mean; a select map's most
+        likely column)."""
         if self.planner is None:
             raise ValueError("a flat policy (agent=ppo) has no planner: it proposes no options")
         return PlannerOptions.for_env(self.planner, venv, stochastic=False)

@@ -48,8 +48,9 @@ class SampledOptions:
 
 class PlannerOptions:
     """The planner's actor as a proposer: its observations built from the scene (`planner_obs`,
-    the env's StateBuilder.planner_obs), a Beta sample (stochastic) or mean, mapped through the
-    option space. `last` holds the last call's (envs, observations, raw actions) for a runner that
+    the env's StateBuilder.planner_obs), a sample of its distribution (stochastic) or its deterministic
+    output (the Beta's mean; with a select map, the most likely column's centre for select x, y),
+    mapped through the option space. `last` holds the last call's (envs, observations, raw actions) for a runner that
     records decisions."""
 
     def __init__(self, actor, planner_obs, space: OptionSpace, max_decisions: int, stochastic: bool = True):

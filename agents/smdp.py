@@ -53,7 +53,10 @@ class DecisionBuffer:
     only the open decisions, as row 0, for the next round.
     """
 
-    def __init__(self, obs: TensorDict, action_dim: int, num_params: int, capacity: int, device):
+    def __init__(self, obs: TensorDict, action_dim: int, param_shapes, capacity: int, device):
+        """`param_shapes`: one per-decision shape per distribution parameter: a Beta's alpha and beta
+        [(6,), (6,)]; with a select map (agents/select_head.py) [(X * Y,), (4,), (4,)], its columns'
+        log-probabilities then the Beta's."""
         b = obs.batch_size[0]
         if capacity < 2:
             raise ValueError(f"DecisionBuffer capacity={capacity}: need at least 2 decisions per env")
@@ -61,7 +64,7 @@ class DecisionBuffer:
         self.obs = TensorDict({k: torch.zeros(capacity, *v.shape, dtype=v.dtype, device=device) for k, v in obs.items()},
                               batch_size=[capacity, b], device=device)
         self.actions = torch.zeros(capacity, b, action_dim, device=device)
-        self.params = tuple(torch.zeros(capacity, b, action_dim, device=device) for _ in range(num_params))
+        self.params = tuple(torch.zeros(capacity, b, *shape, device=device) for shape in param_shapes)
         self.values, self.log_probs, self.rewards = (torch.zeros(capacity, b, device=device) for _ in range(3))
         self.durations = torch.zeros(capacity, b, dtype=torch.long, device=device)
         self.terminal = torch.zeros(capacity, b, dtype=torch.bool, device=device)

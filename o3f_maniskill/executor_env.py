@@ -93,6 +93,17 @@ class ExecutorVecEnv(VecEnv):
         """The planner's observations of the current scene (OET with the task's marks, joints, task)."""
         return self.states.planner_obs(self._scene)
 
+    def oet_column_units(self) -> torch.Tensor:
+        """(X, Y, 2): the centre of each OET voxel column in the option's unit box (OptionSpace.from_unit's
+        select x, y): where a planner's select head (agents/select_head.py) points when it picks that column."""
+        grid, space = self.states.grid, self.option_space
+        x, y, _ = grid.shape
+        lower, span = space.lower[:2].cpu(), (space.upper - space.lower)[:2].cpu()
+        cx = grid.lower[0] + (torch.arange(x, dtype=torch.float32) + 0.5) * grid.voxel_size
+        cy = grid.lower[1] + (torch.arange(y, dtype=torch.float32) + 0.5) * grid.voxel_size
+        u, v = torch.meshgrid((cx - lower[0]) / span[0], (cy - lower[1]) / span[1], indexing="ij")
+        return torch.stack([u, v], dim=-1)
+
     def set_teacher_state(self, on: bool) -> None:
         """From now on the executor observations carry the teacher group (True) or not; the current
         ones are rebuilt to match (every env's group set stays the same)."""

@@ -472,3 +472,22 @@ def test_load_planner_takes_only_the_trained_planners_networks_and_refuses_other
     (tmp_path / "empty").mkdir()
     with pytest.raises(CheckpointError, match="a folder without any model_"):
         other.load_planner(tmp_path / "empty")
+
+
+def test_a_planner_with_a_select_head_trains_it_and_its_columns_are_the_option_boxs(env, tmp_path):
+    from o3f_maniskill.agents.select_head import column_units
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    grid = venv.planner_observations()["oet"].shape[2:]
+    assert torch.allclose(venv.oet_column_units(), column_units(grid), atol=1e-6)  # margin 0: the same unit box
+    agent = tiny_agent("planner")
+    agent["planner"]["actor"]["select_head"] = {"group": "oet", "channels": [4, 4]}
+    runner = O3FRunner(venv, agent, log_dir=tmp_path, env_id="O3FGrasp-v0")
+    head0 = torch.cat([p.detach().flatten().clone() for p in runner.planner.actor.select_head.parameters()])
+    runner.learn(total_steps=2 * STEPS * env.num_envs, progress=False)
+    assert runner.counters["planner_updates"] > 0
+    assert not torch.equal(torch.cat([p.detach().flatten() for p in runner.planner.actor.select_head.parameters()]),
+                           head0)
+    o3f = load_o3f_config("cpu")
+    o3f["options"]["workspace_margin"] = 0.02
+    with pytest.raises(ValueError, match="workspace_margin=0.02"):
+        O3FRunner(ExecutorVecEnv(env, o3f, seed=0), agent, log_dir=tmp_path / "m", env_id="O3FGrasp-v0")

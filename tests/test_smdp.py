@@ -44,7 +44,7 @@ def test_decision_buffer_per_env_cursors_give_the_hand_computed_advantages():
     the envs decide at different steps, so their cursors move independently."""
     b = 2
     obs = TensorDict(task=torch.zeros(b, 3), batch_size=[b])
-    buf = DecisionBuffer(obs, action_dim=6, num_params=2, capacity=5, device="cpu")
+    buf = DecisionBuffer(obs, action_dim=6, param_shapes=[(6,), (6,)], capacity=5, device="cpu")
     both, env0, env1 = torch.tensor([0, 1]), torch.tensor([0]), torch.tensor([1])
 
     def open_(envs, values):
@@ -81,9 +81,30 @@ def test_decision_buffer_per_env_cursors_give_the_hand_computed_advantages():
     assert buf.values[0].tolist() == pytest.approx([0.4, 1.0])  # the open decisions carry over
 
 
+def test_decision_buffer_keeps_parameters_of_any_shape_through_batch_and_restart():
+    """A select map's decisions carry (X * Y,) column log-probabilities beside the Beta's (4,) parameters."""
+    obs = TensorDict(task=torch.zeros(2, 1), batch_size=[2])
+    buf = DecisionBuffer(obs, action_dim=6, param_shapes=[(12,), (4,), (4,)], capacity=4, device="cpu")
+    both = torch.tensor([0, 1])
+    made = []
+    for step in range(2):
+        params = (torch.randn(2, 12), torch.rand(2, 4), torch.rand(2, 4))
+        made.append(params)
+        buf.open(both, obs, torch.rand(2, 6), torch.zeros(2), torch.zeros(2), params)
+        if step == 0:
+            buf.close(both, torch.zeros(2), torch.ones(2, dtype=torch.long), torch.zeros(2, dtype=torch.bool))
+    batch = buf.batch(gamma=0.9, lam=0.9)
+    assert [tuple(p.shape) for p in batch["params"]] == [(2, 12), (2, 4), (2, 4)]
+    for got, want in zip(batch["params"], made[0]):  # the closed decisions are the first ones
+        assert torch.equal(got, want)
+    buf.restart()
+    for mine, want in zip(buf.params, made[1]):  # the open ones carry over as row 0
+        assert torch.equal(mine[0], want)
+
+
 def test_decision_buffer_refuses_to_overflow():
     obs = TensorDict(task=torch.zeros(1, 2), batch_size=[1])
-    buf = DecisionBuffer(obs, action_dim=6, num_params=1, capacity=2, device="cpu")
+    buf = DecisionBuffer(obs, action_dim=6, param_shapes=[(6,)], capacity=2, device="cpu")
     one = torch.tensor([0])
     for _ in range(2):
         buf.open(one, obs, torch.zeros(1, 6), torch.zeros(1), torch.zeros(1), (torch.zeros(1, 6),))

@@ -86,9 +86,14 @@ planner:
       # pile onto the walls, and no tanh log-det correction.
       class_name: BetaDistribution
       action_range: [0.0, 1.0]
+    # ours, off (null): the select point's x, y a categorical choice of one of the OET's columns
+    # (agents/select_head.py), e.g. agent.planner.actor.select_head={group:oet}; keys group, channels
+    # (two Conv2d widths, default [16, 16]); the Beta keeps select z and the target. Needs workspace_margin 0.
+    select_head: null
   critic:
     <<: *planner_model
     distribution_cfg: null
+    select_head: null
 
 # The distill stage (a sequential run's, or train.mode=distill; agents/distill.py, agents/dagger.py): the
 # executor's actor imitates the scripted executor below (DAgger on rsl-rl's Distillation: the student
