@@ -28,7 +28,6 @@ from rsl_rl.utils.logger import Logger
 
 from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.runner import Runner
-from o3f_maniskill.agents.select_head import SELECT_HEAD_CHANNELS
 
 
 def build_ppo(obs: TensorDict, num_envs: int, num_actions: int, policy_cfg: dict, num_steps: int, device,
@@ -61,10 +60,7 @@ def model_signature(policy_cfg: dict) -> dict:
     keep = ("class_name", "hidden_dims", "activation", "encoder_cfg", "vector_latent_dim", "obs_normalization")
 
     def model(m):  # group_encoder_cfg, select_head only where set: checkpoints from before them keep their signature
-        sig = {k: m.get(k) for k in keep + tuple(k for k in ("group_encoder_cfg", "select_head") if m.get(k))}
-        if sig.get("select_head"):  # its default channels spelt out: the same network, the same signature
-            sig["select_head"] = {"channels": list(SELECT_HEAD_CHANNELS), **dict(sig["select_head"])}
-        return sig
+        return {k: m.get(k) for k in keep + tuple(k for k in ("group_encoder_cfg", "select_head") if m.get(k))}
 
     return json.loads(json.dumps({"actor": model(actor), "critic": model(critic),
                                   "obs_groups": policy_cfg["obs_groups"],

@@ -49,18 +49,17 @@ def test_the_local_window_agent_reads_the_window_and_says_when_the_env_lacks_it(
     assert ex.actor(obs).shape == (2, 7)
 
 
-def test_model_signatures_name_the_select_head_only_where_it_is_set_with_its_default_channels():
+def test_model_signatures_name_the_select_head_only_where_it_is_set():
     from o3f_maniskill.agents.ppo_runner import model_signature
 
     cfg = load_agent_config("o3f_cpu")["planner"]
     plain = model_signature(cfg)
     assert "select_head" not in plain["actor"] and "select_head" not in plain["critic"]
     cfg["actor"]["select_head"] = {"group": "oet"}
-    short = model_signature(cfg)
-    cfg["actor"]["select_head"] = {"group": "oet", "channels": [16, 16]}
-    assert model_signature(cfg) == short != plain  # the same network, the same signature
+    head = model_signature(cfg)
+    assert head["actor"]["select_head"] == {"group": "oet"} and head != plain
     cfg["actor"]["select_head"] = {"group": "oet", "channels": [8, 8]}
-    assert model_signature(cfg) != short
+    assert model_signature(cfg) != head
 
 
 def test_model_signatures_name_the_window_encoder_only_where_it_is_set():
