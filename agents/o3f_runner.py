@@ -34,12 +34,12 @@ from o3f_maniskill.agents import distributed
 from o3f_maniskill.agents.checkpoint import (CheckpointError, check_signature, load_checkpoint, newest_checkpoint,
                                              save_checkpoint)
 from o3f_maniskill.agents.distill import ExecutorDistillation, check_behavior, linear_decay, set_action_std
-from o3f_maniskill.agents.select_head import check_select_frame
 from o3f_maniskill.agents.models import check_dropout
 from o3f_maniskill.agents.modes import distill_options, resolve_stages
 from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signature, obs_shapes
 from o3f_maniskill.agents.proposers import PlannerOptions, SampledOptions, give_options, start_options
 from o3f_maniskill.agents.runner import _fmt, _mean
+from o3f_maniskill.agents.select_head import check_select_frame
 from o3f_maniskill.agents.smdp import DecisionBuffer
 from o3f_maniskill.config import ENV_IDS
 from o3f_maniskill.options import OPTION_DIM

@@ -58,14 +58,12 @@ agent:
   name: o3f_cpu
   method: O3F
   mode: planner
-  total_steps: 270000
+  total_steps: 250000
   stages:
   - - distill
-    - 0.37
-  - - executor
-    - 0.074
+    - 0.55
   - - planner
-    - 0.556
+    - 0.45
   num_steps_per_env: 64
   save_interval: 50
   keep_checkpoints: 5
@@ -154,6 +152,10 @@ agent:
   planner:
     decisions_per_update: 32
     buffer_rows_per_env: 64
+    train_scenes:
+      O3FGrasp-v0:
+        level: easy
+    option_ends: deploy
     obs_groups:
       actor:
       - oet
@@ -208,6 +210,8 @@ agent:
         action_range:
         - 0.0
         - 1.0
+      select_head:
+        group: oet
     critic:
       class_name: o3f_maniskill.agents.models:VoxelMLPModel
       hidden_dims:
@@ -238,16 +242,19 @@ agent:
         batch_norm: false
         latent_dim: 64
       distribution_cfg: null
+      select_head: null
   distill:
     sampler_modes:
     - stack
     - dismantle
     - random
     - unblock
+    options: sampler
+    planner_stochastic: true
     teacher_share:
     - 1.0
     - 0.0
-    teacher_share_until: 0.16
+    teacher_share_until: 0.12
     student_std: 0.05
     latent_dropout: 0.5
     algorithm:
@@ -261,6 +268,10 @@ agent:
     critic_warmup_iterations: 20
     entropy_coef: 0.0
     learning_rate: 0.0001
+    behavior_weight:
+    - 1.0
+    - 0.0
+    behavior_until: 1.0
   scripted_executor:
     grasp_radius: 0.015
     hold_xy: 0.02
@@ -284,21 +295,83 @@ agent:
     max_action: 0.6
     max_action_held: 0.35
     action_scale: 0.1
+    push: true
+    push_gap: 0.015
+    push_height: 0.02
+    push_radius: 0.015
+    push_ahead: 0.04
+    push_close: 0.05
+    closing_angles:
+    - -1.5708
+    - 0.0
+    turn_tol: 0.15
+    rot_scale: -0.1
+  scripted_executor_fetch:
+    open_width: 0.1
+    hold_dz: 0.03
+    grasp_below_top: 0.03
+    push_height: 0.09
+    base_reach: 0.65
+    base_reach_x_min: 0.45
+    base_max_x: -1.08
+    base_tol: 0.03
+    arm_ready: 0.65
+    base_gain: 3.0
+    yaw_gain: 2.0
+    joints:
+      closing_angles:
+      - 1.5708
+      - 0.0
+      align: 0.006
+      funnel_slope: 12.0
+      max_action: 0.3
+      grasp_below_top: 0.025
+      arm_joints:
+      - shoulder_pan_joint
+      - shoulder_lift_joint
+      - upperarm_roll_joint
+      - elbow_flex_joint
+      - forearm_roll_joint
+      - wrist_flex_joint
+      - wrist_roll_joint
+      ik_links:
+      - torso_lift_link
+      - gripper_link
+      ik_rest:
+      - 0.0
+      - -0.7854
+      - 0.0
+      - 0.7854
+      - 0.0
+      - 1.0472
+      - 0.0
+      ik_damping: 0.05
+      ik_null_gain: 0.3
+      ik_lead: 2.0
+      joint_scale: 0.1
+      rot_gain: 0.5
+      max_turn: 0.15
+      torso_up: 1.0
+      open_margin: 0.012
+      finger_range:
+      - -0.01
+      - 0.05
 seed: 0
-resume: false
-run_dir: runs/O3FCollect-v0/planner-c2
+resume: true
+run_dir: runs/O3FCollect-v0/planner-map
 train:
   total_steps: 1000000
   num_envs: 2
   backend: cpu
   device: cpu
   mode: planner
-  executor_checkpoint: runs/O3FGrasp-v0/dagger-e/model_1072.pt
+  executor_checkpoint: pretrained/O3FGrasp-v0
+  planner_checkpoint: null
   executor: learned
   torch_threads: 1
   update_threads: null
   distributed: false
-  time_limit_s: 3000
+  time_limit_s: 2400
   max_worker_restarts: 3
   progress: false
 o3f_preset: cpu
@@ -308,6 +381,7 @@ o3f:
     height: 0.34
     include_robot: true
     include_table: false
+    local_crop: null
   states:
     joint_velocities: false
     velocity_scale: 0.5
@@ -319,6 +393,11 @@ o3f:
     displaced_train: 0.05
     displaced_deploy: 0.1
     workspace_margin: 0.0
+    free_goals:
+      enabled: false
+      clearance: 0.01
+      target_clearance: 0.03
+      spacing: 0.01
   rewards:
     executor:
       variant: paper
@@ -356,5 +435,11 @@ o3f:
     - 0.015
     - 0.03
 expected_steps_per_s:
-  cpu_per_worker: 30
+  cpu_per_worker:
+    executor: 29
+    distill: 12.5
+    planner: 23
+    joint: 31
+    flat: 31
+    vpg: null
   gpu: null
