@@ -2,8 +2,9 @@
 
 The paper's planner regresses its select point (which object to move) from a flattened Conv3d
 latent, as a Beta mean per coordinate. To point at one particular cube, the MLP has to carry that
-cube's position from the latent, and PPO learns that slowly. O3FCollect-v0's planner, after 5k
-decisions, picked nearly the same point whatever the scene: mostly a cube already in the area
+cube's position from the latent, and PPO learns that slowly. The earlier O3FCollect-v0 planner (the
+paper's head), after 5k decisions, picked nearly the same point whatever the scene: mostly a cube
+already in the area
 (docs/results.md "O3FCollect-v0 test set"). A soft-argmax over the columns as the Beta's mean did
 no better in its first 2.4k decisions (docs/results.md "The select map"): its point stayed at the
 table's centre, because PPO's gradient reaches a Beta's mean only in proportion to its
