@@ -261,10 +261,11 @@ def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
                              "with eval.executor=learned, or retrain")
         joints = fetch.pop("joints", {})
         if venv.num_actions != FetchScriptedExecutor.JOINT_ACTIONS:
-            return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **fetch}, venv.num_actions).check(venv)
-        missing = [k for k in FetchScriptedExecutor.JOINT_BLOCK_KEYS if k not in joints]
-        if missing:  # checked in the block itself: the Panda's or the 9-D values would stand in for them silently
-            raise ValueError(f"scripted_executor_fetch.joints lacks {missing}: they are in configs/agent/o3f.yaml")
+            joints = {}  # the joint mode's own keys only for its 13-D actions
+        else:
+            missing = [k for k in FetchScriptedExecutor.JOINT_BLOCK_KEYS if k not in joints]
+            if missing:  # checked in the block itself: the Panda's or the 9-D values would stand in for them silently
+                raise ValueError(f"scripted_executor_fetch.joints lacks {missing}: they are in configs/agent/o3f.yaml")
         return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **fetch, **joints}, venv.num_actions).check(venv)
     cfg = agent_cfg["scripted_executor"]
     if venv.num_actions == 7:  # a run from before the turn never turned: today's turn keys, the only ones there are

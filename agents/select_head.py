@@ -33,6 +33,7 @@ with each decision: 3.5k floats at 1 cm voxels, ~3.7 GB for 2048 envs x 129 buff
 
 from __future__ import annotations
 
+import copy
 from typing import Sequence
 
 import torch
@@ -124,6 +125,9 @@ class SelectMapDistribution(Distribution):
         self.num_columns = self.grid_xy[0] * self.grid_xy[1]
         self.register_buffer("units", column_units((*self.grid_xy, 1)).reshape(-1, SELECT_DIMS), persistent=False)
         self._categorical: Categorical | None = None
+        # the deterministic output, one module for acting and for export (no parameters, no persistent buffers:
+        # the checkpoint keys stay those of the head and the MLP)
+        self._deterministic = _SelectMapDeterministicOutput(self.units, beta.as_deterministic_output_module())
 
     def _split(self, mlp_output: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return mlp_output[..., :self.num_columns], mlp_output[..., self.num_columns:].unflatten(-1, (2, -1))
@@ -138,11 +142,10 @@ class SelectMapDistribution(Distribution):
 
     def deterministic_output(self, mlp_output: torch.Tensor) -> torch.Tensor:
         """The most likely column's centre, the Beta's mean for the rest."""
-        logits, beta_raw = self._split(mlp_output)
-        return torch.cat([self.units[logits.argmax(dim=-1)], self.beta.deterministic_output(beta_raw)], dim=-1)
+        return self._deterministic(mlp_output)
 
     def as_deterministic_output_module(self) -> nn.Module:
-        return _SelectMapDeterministicOutput(self.units, self.beta.as_deterministic_output_module())
+        return copy.deepcopy(self._deterministic)
 
     @property
     def input_dim(self) -> int:
@@ -182,7 +185,7 @@ class _SelectMapDeterministicOutput(nn.Module):
 
     def __init__(self, units: torch.Tensor, beta_mean: nn.Module):
         super().__init__()
-        self.register_buffer("units", units.clone())
+        self.register_buffer("units", units.clone(), persistent=False)
         self.num_columns = units.shape[0]
         self.beta_mean = beta_mean
 

@@ -191,7 +191,7 @@ class StateBuilder:
         room_x, room_y = (finger_room(obs, option, centre, finger_clearance, axis) for axis in (0, 1))
         blocked_y = room_y < 0
         push = push_direction(obs, option, centre, finger_clearance, blocked_y)
-        turn = grasp_turn(obs, option, centre, finger_clearance, blocked_y, blocked_x=room_x < 0)
+        turn = grasp_turn(room_x, room_y)
         fields = [obs["tcp_pos"], centre, half_z, option.goal, width, option.is_task[:, None].float(),
                   tops.amax(dim=1, keepdim=True), support.amax(dim=1, keepdim=True), push[:, None], obs["tcp_quat"],
                   turn[:, None].float()]
@@ -258,21 +258,16 @@ def finger_room(obs: dict, option: Option, centre: torch.Tensor, finger_clearanc
 NO_NEIGHBOUR = 1.0  # m: finger_room where no object is in a finger's band (more room than any scene has)
 
 
-def grasp_turn(obs: dict, option: Option, centre: torch.Tensor, finger_clearance,
-               blocked_y: torch.Tensor | None = None, blocked_x: torch.Tensor | None = None) -> torch.Tensor:
+def grasp_turn(room_x: torch.Tensor, room_y: torch.Tensor) -> torch.Tensor:
     """(B,) bool: the fingers should close along world x for this option's object: a grasp closing along
-    y (the Panda's as ManiSkill resets it) is blocked and one along x is not (`_finger_blocked`;
-    `blocked_y`, `blocked_x`: those tests, where already known). For the task's own move too: the
-    target is grasped along whichever axis the planner cleared."""
-    if blocked_y is None:
-        blocked_y = _finger_blocked(obs, option, centre, finger_clearance, axis=1)
-    if blocked_x is None:
-        blocked_x = _finger_blocked(obs, option, centre, finger_clearance, axis=0)
-    return blocked_y & ~blocked_x
+    y (the Panda's as ManiSkill resets it) is blocked and one along x is not (`finger_room` < 0 along y,
+    not along x: the option's rooms along x and y). For the task's own move too: the target is grasped
+    along whichever axis the planner cleared."""
+    return (room_y < 0) & ~(room_x < 0)
 
 
 def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clearance,
-                   blocked_y: torch.Tensor | None = None) -> torch.Tensor:
+                   blocked_y: torch.Tensor) -> torch.Tensor:
     """(B,) +1 / -1: push the option object along world +x / -x before grasping it; 0: grasp it as it is.
 
     The fingers close along world y, so a top-down grasp needs a finger's column free on both y faces
@@ -282,9 +277,8 @@ def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clear
     (+ reach_x), and whose path ahead (the object's y band, 4 h_i + reach_x) holds no other object.
     +x first where both sides would do: a fixed preference, because one read off the moving object
     (say, toward the goal's side) can flip in mid-push and undo it. Never for the task's own move
-    (the target is not pushed: the planner clears what blocks it). `blocked_y`: the finger test, if
-    already known."""
-    blocked = _finger_blocked(obs, option, centre, finger_clearance, axis=1) if blocked_y is None else blocked_y
+    (the target is not pushed: the planner clears what blocks it). `blocked_y`: the finger test along
+    y (`finger_room` < 0), which the teacher group has computed already."""
     reach_x = finger_clearance[0]
     c, h, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
     b, n = active.shape
@@ -303,4 +297,4 @@ def push_direction(obs: dict, option: Option, centre: torch.Tensor, finger_clear
                 & (d[..., 2].abs() < h_i[:, None, 2] + h[..., 2]) & others)
         ok = ~column.any(dim=1) & ~path.any(dim=1)
         result = torch.where(ok, sx, result)
-    return torch.where(blocked & ~option.is_task, result, torch.zeros_like(result))
+    return torch.where(blocked_y & ~option.is_task, result, torch.zeros_like(result))
