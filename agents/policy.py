@@ -4,7 +4,8 @@
     obs = policy.begin(venv)                # new episodes; the planner picks every env's first option
     obs, rewards, option_over, extras = policy.step(venv, obs)   # the executor acts; ended options
                                             # get the planner's next (deterministic: the Beta mean,
-                                            # a select map's most likely column)
+                                            # a select map's most likely column; or sampled:
+                                            # policy.begin(venv, planner_stochastic=True))
 
 A flat policy (agent=ppo, on a FlatVecEnv) has no planner: `step` is one action per control step.
 `export` writes ONNX files of both policies.
@@ -82,20 +83,21 @@ class OptionPolicy:
             check_select_frame(planner, venv)
         return cls(executor, planner, cfg, device)
 
-    def proposer(self, venv: ExecutorVecEnv) -> PlannerOptions:
+    def proposer(self, venv: ExecutorVecEnv, stochastic: bool = False) -> PlannerOptions:
         """The planner as an option proposer for `venv`: deterministic (the Beta mean; a select map's most
-        likely column)."""
+        likely column), or `stochastic`: options sampled from its distribution, as in training (the
+        authors' success figures are training episodes')."""
         if self.planner is None:
             raise ValueError("a flat policy (agent=ppo) has no planner: it proposes no options")
-        return PlannerOptions.for_env(self.planner, venv, stochastic=False)
+        return PlannerOptions.for_env(self.planner, venv, stochastic=stochastic)
 
-    def begin(self, venv) -> TensorDict:
-        """New episodes in every env and, for an option policy, the planner's first options;
-        returns the observations the executor (or flat policy) acts on."""
+    def begin(self, venv, planner_stochastic: bool = False) -> TensorDict:
+        """New episodes in every env and, for an option policy, the planner's first options (sampled
+        if `planner_stochastic`); returns the observations the executor (or flat policy) acts on."""
         if self.planner is None:
             return venv.reset()
         venv.reset()
-        self._proposer = self.proposer(venv)
+        self._proposer = self.proposer(venv, planner_stochastic)
         return start_options(venv, self._proposer)
 
     def step(self, venv, obs: TensorDict, actions: torch.Tensor | None = None):

@@ -17,8 +17,11 @@ same actions from the same reset), so lengths can differ by a few steps and, rar
 Episodes are handed to envs as they free up and each planned episode is counted once, so short
 episodes are not over-represented.
 
-The policies act deterministically (the planner's Beta mean, the executor's Gaussian mean) with the
-deployment tolerance of the option layer (options.tolerance_deploy).
+The policies act deterministically (the planner's Beta mean or a select map's most likely column,
+the executor's Gaussian mean) with the deployment tolerance of the option layer
+(options.tolerance_deploy). `eval.planner_stochastic` samples the planner's options instead, as
+training does (the authors' figures are training episodes'), and `eval.stochastic` the executor's
+actions; the samples come from torch's generator seeded with the test-set seed before each checkpoint.
 """
 
 from __future__ import annotations
@@ -82,12 +85,13 @@ class O3FAgent:
     has no planner: its one level acts every control step. VPG's agent (agents/vpg.py) answers the
     same two calls."""
 
-    def __init__(self, policy, scripted=None, stochastic: bool = False):
+    def __init__(self, policy, scripted=None, stochastic: bool = False, planner_stochastic: bool = False):
         self.policy, self.scripted, self.stochastic = policy, scripted, stochastic
+        self.planner_stochastic = planner_stochastic
 
     def begin(self, venv):
         """New episodes in every env; the observations to act on."""
-        return self.policy.begin(venv)
+        return self.policy.begin(venv, self.planner_stochastic)
 
     def step(self, venv, obs):
         """One step of every env: (observations, extras)."""
@@ -274,6 +278,12 @@ def make_agent(run: Run, venv, ev: dict, env_id: str):
     from o3f_maniskill.agents.scripted import scripted_executor_for
     from o3f_maniskill.agents.vpg import VPGAgent
 
+    for key in ("stochastic", "planner_stochastic"):
+        if not isinstance(ev[key], bool):
+            raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
+    if ev["planner_stochastic"] and run.agent["mode"] in ("vpg", "flat"):
+        raise ValueError(f"eval.planner_stochastic=true: {run.path} is a {run.agent['mode']} policy, with no option "
+                         f"planner to sample")
     if run.agent["mode"] == "vpg":
         return VPGAgent.load(run.path, venv, run.agent, env_id)
 
@@ -285,7 +295,7 @@ def make_agent(run: Run, venv, ev: dict, env_id: str):
                   f"control_mode); the run trained with {run.control_mode}", flush=True)
     # over the scripted executor the planner alone, whatever actions the run's executor had
     policy = OptionPolicy.load(run.path, venv, planner_only=scripted is not None)  # venv: make_venv's
-    return O3FAgent(policy, scripted, bool(ev["stochastic"]))
+    return O3FAgent(policy, scripted, ev["stochastic"], ev["planner_stochastic"])
 
 
 def make_venv(run: Run, env, seed: int):
@@ -345,6 +355,9 @@ def evaluate(cfg: dict) -> dict:
         raise ValueError("checkpoint=scripted (the scripted teacher) evaluates the executor alone: add eval.options=N")
     env_id = env_cfg["env_id"]
     runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"], env_id)]
+    if ev.get("planner_stochastic") is True and ev.get("method") is None:  # not the deterministic row: said in it
+        for run in runs:
+            run.method += " (sampled options)"
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))
@@ -367,6 +380,7 @@ def evaluate(cfg: dict) -> dict:
             with tqdm(total=len(episodes), desc=f"eval {run.path.parent.name}/{run.path.name}", unit="ep",
                       disable=not ev.get("progress", True)) as bar:
                 records, option_rows = [], []
+                torch.manual_seed(seed)  # sampled actions or options (eval.stochastic, planner_stochastic): one stream a checkpoint
                 try:
                     records[:] = run_episodes(venv, agent, episodes, progress=bar, records=records,
                                               option_rows=option_rows)  # in test-set order, as option_rows
