@@ -35,7 +35,8 @@ def _build_actor(policy_cfg: dict, obs: TensorDict, num_actions: int) -> nn.Modu
 
 
 class OptionPolicy:
-    """Deterministic planner and executor actors from one checkpoint."""
+    """A checkpoint's planner and executor actors, acting deterministically unless asked to sample
+    (`begin(venv, planner_stochastic=True)`, `act(obs, stochastic=True)`)."""
 
     def __init__(self, executor: nn.Module, planner: nn.Module | None, cfg: dict, device):
         # executor None: a planner loaded alone (planner_only), over a scripted executor

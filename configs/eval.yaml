@@ -21,9 +21,10 @@ eval:
   device: null              # policy device; null: the backend's
   executor: auto            # auto: as the run was trained (train.executor) | learned | scripted
   stochastic: false         # sample the executor's actions instead of its mean (then seeded by `seed`, not reproducible across env counts)
-  planner_stochastic: false # sample the planner's options (as in training) instead of its most likely one (seeded the same way).
-                            # The authors' figures are training success (the last 100 training episodes, options sampled;
-                            # docs/sources.md "Evaluation"); the default, deterministic, is the stricter test.
+  planner_stochastic: false # sample the planner's options (as training does) instead of its most likely one (seeded the same way;
+                            # the rows say "(sampled options)" unless eval.method names them). The authors' figures are training
+                            # success (the last 100 training episodes, options sampled; docs/sources.md "Evaluation");
+                            # the default, deterministic, is the stricter test.
   method: null              # row label for all checkpoints; null: each agent config's `method` (O3F)
   out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>/ for one checkpoint, runs/<env>/eval/<time>/ for several
   paper_rows: true          # print the paper's own figures (env.paper_results) under ours

@@ -21,12 +21,14 @@ The policies act deterministically (the planner's Beta mean or a select map's mo
 the executor's Gaussian mean) with the deployment tolerance of the option layer
 (options.tolerance_deploy). `eval.planner_stochastic` samples the planner's options instead, as
 training does (the authors' figures are training episodes'), and `eval.stochastic` the executor's
-actions; the samples come from torch's generator seeded with the test-set seed before each checkpoint.
+actions; the samples come from torch's generator seeded with the test-set seed before each checkpoint
+(and each video suite: videos draw their own samples, not the table episodes').
 """
 
 from __future__ import annotations
 
 import datetime
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -273,17 +275,32 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
     return Run(path, method, cfg["o3f"], executor, agent, cfg["env"].get("task", {}).get("control_mode"))
 
 
-def make_agent(run: Run, venv, ev: dict, env_id: str):
-    from o3f_maniskill.agents.policy import OptionPolicy
-    from o3f_maniskill.agents.scripted import scripted_executor_for
-    from o3f_maniskill.agents.vpg import VPGAgent
-
+def check_sampling(ev: dict, run: Run) -> None:
+    """eval.stochastic and eval.planner_stochastic are booleans; only an option policy has a planner to sample."""
     for key in ("stochastic", "planner_stochastic"):
         if not isinstance(ev[key], bool):
             raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
     if ev["planner_stochastic"] and run.agent["mode"] in ("vpg", "flat"):
         raise ValueError(f"eval.planner_stochastic=true: {run.path} is a {run.agent['mode']} policy, with no option "
                          f"planner to sample")
+
+
+@contextmanager
+def sampling_seed(seed: int):
+    """Sampled actions or options (eval.stochastic, eval.planner_stochastic) drawn from torch's generator
+    seeded with `seed`, the same stream for every checkpoint (and video suite); the caller's generator
+    state is restored after."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        yield
+
+
+def make_agent(run: Run, venv, ev: dict, env_id: str):
+    from o3f_maniskill.agents.policy import OptionPolicy
+    from o3f_maniskill.agents.scripted import scripted_executor_for
+    from o3f_maniskill.agents.vpg import VPGAgent
+
+    check_sampling(ev, run)
     if run.agent["mode"] == "vpg":
         return VPGAgent.load(run.path, venv, run.agent, env_id)
 
@@ -350,13 +367,17 @@ def evaluate(cfg: dict) -> dict:
     env_cfg, ev, seed = cfg["env"], cfg["eval"], cfg["seed"]
     if ev.get("options") is not None:  # the executor alone, on sampled options
         from o3f_maniskill.option_eval import evaluate_options
+        if ev.get("planner_stochastic"):
+            raise ValueError("eval.planner_stochastic=true with eval.options=N: the executor alone, on sampled options, "
+                             "has no planner; leave one of them out")
         return evaluate_options(cfg)
     if cfg["checkpoint"] == "scripted":
         raise ValueError("checkpoint=scripted (the scripted teacher) evaluates the executor alone: add eval.options=N")
     env_id = env_cfg["env_id"]
     runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"], env_id)]
-    if ev.get("planner_stochastic") is True and ev.get("method") is None:  # not the deterministic row: said in it
-        for run in runs:
+    for run in runs:  # before any env is built
+        check_sampling(ev, run)
+        if ev["planner_stochastic"] and ev.get("method") is None:  # not the deterministic row: said in it
             run.method += " (sampled options)"
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
@@ -380,10 +401,10 @@ def evaluate(cfg: dict) -> dict:
             with tqdm(total=len(episodes), desc=f"eval {run.path.parent.name}/{run.path.name}", unit="ep",
                       disable=not ev.get("progress", True)) as bar:
                 records, option_rows = [], []
-                torch.manual_seed(seed)  # sampled actions or options (eval.stochastic, planner_stochastic): one stream a checkpoint
                 try:
-                    records[:] = run_episodes(venv, agent, episodes, progress=bar, records=records,
-                                              option_rows=option_rows)  # in test-set order, as option_rows
+                    with sampling_seed(seed):
+                        records[:] = run_episodes(venv, agent, episodes, progress=bar, records=records,
+                                                  option_rows=option_rows)  # in test-set order, as option_rows
                 except WorkerDied as err:
                     raise _partial(err, out_dir, methods, run, records, episodes) from None
             per_suite = {s: summarize([r for r in records if r["suite"] == s]) for s in suite_names}

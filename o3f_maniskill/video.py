@@ -179,7 +179,7 @@ def record_videos(cfg: dict, run: Run, video_dir: Path, backend: str, device: st
     """The first `eval.video_episodes` test episodes of each video suite, rendered with the options
     drawn in: one mp4 per episode on CPU workers, a grid of envs per suite on the GPU."""
     from o3f_maniskill.batched_env import make_vec_env
-    from o3f_maniskill.evaluation import build_test_set, env_kwargs, make_agent, make_venv, run_episodes
+    from o3f_maniskill.evaluation import build_test_set, env_kwargs, make_agent, make_venv, run_episodes, sampling_seed
 
     env_cfg, ev = cfg["env"], cfg["eval"]
     suites = ev.get("video_suites") or list(env_cfg.get("table_columns", [])) or list(env_cfg["test_suites"])
@@ -197,7 +197,8 @@ def record_videos(cfg: dict, run: Run, video_dir: Path, backend: str, device: st
         venv = make_venv(run, env, cfg["seed"])
         agent = make_agent(run, venv, ev, env_cfg["env_id"])
         for suite in suites:
-            records = run_episodes(venv, agent, [e for e in episodes if e.suite == suite], before_step=_overlay)
+            with sampling_seed(cfg["seed"]):  # sampled options or actions: a suite's videos whatever ran before
+                records = run_episodes(venv, agent, [e for e in episodes if e.suite == suite], before_step=_overlay)
             env.set_wrapper_attr("overlay", [None] * n)  # what runs until the next suite is not kept
             if backend == "gpu":
                 name = env._env.env.finish_grid(f"{suite}_grid")

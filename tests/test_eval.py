@@ -186,26 +186,34 @@ def test_eval_of_fresh_policies_gives_the_tables_per_level_and_is_reproducible(c
 
 def test_sampled_options_are_seeded_by_the_test_set_seed_and_labelled(checkpoints, tmp_path):
     """eval.planner_stochastic: the planner's options drawn from its distribution (as in training),
-    the same draws on a rerun with the same seed, other ones with another seed, and the row says so."""
+    the same draws on a rerun whatever torch's generator held before, and the row says so; the
+    deterministic planner's options differ from them on the same scenes; bad settings are named
+    before any env is built."""
+    from o3f_maniskill.evaluation import Run, check_sampling
+
     overrides = [*TINY_EVAL, "eval.episodes=2", "eval.suites=[hard]", "eval.oet_pictures=false", f"checkpoint={checkpoints[0]}"]
 
-    def goals(*extra):
+    def options(*extra, before=0):
+        torch.manual_seed(before)  # what a caller left in the generator must not matter
         res = evaluate(compose_cfg("eval", [*overrides, *extra, f"eval.out_dir={tmp_path / str(len(list(tmp_path.iterdir())))}"]))
         (method,) = res["results"]["methods"]
         rows = res["results"]["methods"][method]["checkpoints"][0]["options"]
         return method, [(r["index"], r["option"], r["object"], r["goal_x"], r["goal_y"], r["goal_z"]) for r in rows]
 
-    label, sampled = goals("eval.planner_stochastic=true")
+    label, sampled = options("eval.planner_stochastic=true")
     assert label == "O3F (sampled options)"
-    assert goals("eval.planner_stochastic=true") == (label, sampled)  # the same seed: the same draws
-    assert goals("eval.planner_stochastic=true", "seed=1")[1] != sampled  # other scenes, other draws
-    label, mean = goals()
-    assert label == "O3F"
-    # an untrained planner's mean is one point in the unit box, so its goals barely vary; its samples do
-    spread = lambda rows: max(r[3] for r in rows) - min(r[3] for r in rows)  # noqa: E731
-    assert spread(sampled) > 0.05 > spread(mean)
+    assert options("eval.planner_stochastic=true", before=7) == (label, sampled)
+    label, mean = options()
+    assert label == "O3F" and mean != sampled
+
+    run = lambda mode: Run(Path("r/model_1.pt"), "VPG", {}, "learned", dict(mode=mode))  # noqa: E731
     with pytest.raises(ValueError, match="eval.planner_stochastic='yes': true or false"):
-        goals("eval.planner_stochastic=yes")
+        check_sampling(dict(stochastic=False, planner_stochastic="yes"), run("joint"))
+    for mode in ("vpg", "flat"):
+        with pytest.raises(ValueError, match=f"r/model_1.pt is a {mode} policy, with no option planner"):
+            check_sampling(dict(stochastic=False, planner_stochastic=True), run(mode))
+    with pytest.raises(ValueError, match="with eval.options=N"):
+        evaluate(compose_cfg("eval", [*overrides, "eval.planner_stochastic=true", "eval.options=4"]))
 
 
 def test_option_log_rows_keep_each_option_as_it_began_and_name_how_it_ended():

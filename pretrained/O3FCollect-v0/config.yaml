@@ -358,9 +358,9 @@ agent:
       - 0.05
 seed: 0
 resume: true
-run_dir: runs/O3FCollect-v0/planner-map
+run_dir: runs/O3FCollect-v0/planner-map2
 train:
-  total_steps: 1000000
+  total_steps: 1500000
   num_envs: 2
   backend: cpu
   device: cpu
@@ -371,7 +371,7 @@ train:
   torch_threads: 1
   update_threads: null
   distributed: false
-  time_limit_s: 2400
+  time_limit_s: 3600
   max_worker_restarts: 3
   progress: false
 o3f_preset: cpu
