@@ -36,7 +36,7 @@ def _build_actor(policy_cfg: dict, obs: TensorDict, num_actions: int) -> nn.Modu
 
 class OptionPolicy:
     """A checkpoint's planner and executor actors, acting deterministically unless asked to sample
-    (`begin(venv, planner_stochastic=True)`, `act(obs, stochastic=True)`)."""
+    (`begin(venv, planner_stochastic=True)`; `step(venv, obs, policy.act(obs, stochastic=True))`)."""
 
     def __init__(self, executor: nn.Module, planner: nn.Module | None, cfg: dict, device):
         # executor None: a planner loaded alone (planner_only), over a scripted executor
@@ -96,6 +96,8 @@ class OptionPolicy:
         """New episodes in every env and, for an option policy, the planner's first options (sampled
         if `planner_stochastic`); returns the observations the executor (or flat policy) acts on."""
         if self.planner is None:
+            if planner_stochastic:
+                raise ValueError("planner_stochastic=True: a flat policy (agent=ppo) has no planner to sample")
             return venv.reset()
         venv.reset()
         self._proposer = self.proposer(venv, planner_stochastic)

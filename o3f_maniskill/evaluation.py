@@ -351,8 +351,9 @@ def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
 def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int) -> Path:
     if ev["out_dir"]:
         return Path(ev["out_dir"])
-    if len(runs) == 1:
-        return runs[0].path.parent / "eval" / f"{runs[0].path.stem}-seed{seed}"
+    if len(runs) == 1:  # sampled evaluations apart from the deterministic one
+        sampled = "-sampled" * ev["planner_stochastic"] + "-stochastic" * ev["stochastic"]
+        return runs[0].path.parent / "eval" / f"{runs[0].path.stem}-seed{seed}{sampled}"
     return Path("runs") / env_id / "eval" / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
 
 

@@ -189,7 +189,7 @@ def test_sampled_options_are_seeded_by_the_test_set_seed_and_labelled(checkpoint
     the same draws on a rerun whatever torch's generator held before, and the row says so; the
     deterministic planner's options differ from them on the same scenes; bad settings are named
     before any env is built."""
-    from o3f_maniskill.evaluation import Run, check_sampling
+    from o3f_maniskill.evaluation import Run, _out_dir, check_sampling, sampling_seed
 
     overrides = [*TINY_EVAL, "eval.episodes=2", "eval.suites=[hard]", "eval.oet_pictures=false", f"checkpoint={checkpoints[0]}"]
 
@@ -204,7 +204,20 @@ def test_sampled_options_are_seeded_by_the_test_set_seed_and_labelled(checkpoint
     assert label == "O3F (sampled options)"
     assert options("eval.planner_stochastic=true", before=7) == (label, sampled)
     label, mean = options()
-    assert label == "O3F" and mean != sampled
+    # each episode's first option: the planner's alone on the reset scene, before the executor acts
+    first = lambda rows: [r for r in rows if r[1] == 1]  # noqa: E731
+    assert label == "O3F" and len(first(mean)) == 2 and first(mean) != first(sampled)
+    # the generator is seeded inside a fork: the caller's state comes back
+    state = torch.get_rng_state()
+    with sampling_seed(3):
+        assert torch.equal(torch.rand(2), (torch.manual_seed(3), torch.rand(2))[1])
+    assert torch.equal(torch.get_rng_state(), state)
+    # a sampled evaluation's default folder is not the deterministic one's
+    runs = [Run(Path("r/model_1.pt"), "O3F", {}, "learned", dict(mode="joint"))]
+    ev = dict(out_dir=None, stochastic=False, planner_stochastic=False)
+    assert _out_dir(ev, runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0")
+    assert _out_dir(ev | dict(planner_stochastic=True), runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled")
+    assert _out_dir(ev | dict(stochastic=True), runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-stochastic")
 
     run = lambda mode: Run(Path("r/model_1.pt"), "VPG", {}, "learned", dict(mode=mode))  # noqa: E731
     with pytest.raises(ValueError, match="eval.planner_stochastic='yes': true or false"):
