@@ -26,7 +26,7 @@ eval:
                             # success (the last 100 training episodes, options sampled; docs/sources.md "Evaluation");
                             # the default, deterministic, is the stricter test.
   method: null              # row label for all checkpoints; null: each agent config's `method` (O3F)
-  out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>/ for one checkpoint, runs/<env>/eval/<time>/ for several
+  out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>[-sampled][-stochastic]/ for one checkpoint, runs/<env>/eval/<time>/ for several
   paper_rows: true          # print the paper's own figures (env.paper_results) under ours
   oet_pictures: true        # oet_<suite>.png: the planner's OET of each suite's first test scene
   progress: true
