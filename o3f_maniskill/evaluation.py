@@ -296,11 +296,11 @@ def sampling_seed(seed: int):
 
 
 def make_agent(run: Run, venv, ev: dict, env_id: str):
+    """The agent that runs `run`'s episodes on `venv` (`ev` checked by `check_sampling` in evaluate, the one entry)."""
     from o3f_maniskill.agents.policy import OptionPolicy
     from o3f_maniskill.agents.scripted import scripted_executor_for
     from o3f_maniskill.agents.vpg import VPGAgent
 
-    check_sampling(ev, run)
     if run.agent["mode"] == "vpg":
         return VPGAgent.load(run.path, venv, run.agent, env_id)
 
