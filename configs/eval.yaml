@@ -25,8 +25,10 @@ eval:
                             # the rows say "(sampled options)" unless eval.method names them). The authors' figures are training
                             # success (the last 100 training episodes, options sampled; docs/sources.md "Evaluation");
                             # the default, deterministic, is the stricter test.
+  free_goals: null          # null: the option space the run trained in; true / false: free goals (ours, scripted geometry:
+                            # o3f_maniskill/free_goals.py) on / off for this evaluation; rows with them on say "(free goals)"
   method: null              # row label for all checkpoints; null: each agent config's `method` (O3F)
-  out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>[-sampled][-stochastic]/ for one checkpoint, runs/<env>/eval/<time>/ for several
+  out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>[-sampled][-stochastic][-free_goals|-no_free_goals]/ for one checkpoint, runs/<env>/eval/<time>/ for several
   paper_rows: true          # print the paper's own figures (env.paper_results) under ours
   oet_pictures: true        # oet_<suite>.png: the planner's OET of each suite's first test scene
   progress: true

@@ -22,7 +22,9 @@ the executor's Gaussian mean) with the deployment tolerance of the option layer
 (options.tolerance_deploy). `eval.planner_stochastic` samples the planner's options instead, as
 training does (the authors' figures are training episodes'), and `eval.stochastic` the executor's
 actions; the samples come from torch's generator seeded with the test-set seed before each checkpoint
-(and each video suite: videos draw their own samples, not the table episodes').
+(and each video suite: videos draw their own samples, not the table episodes'). `eval.free_goals`
+turns free goals (ours, scripted geometry: free_goals.py) on or off for a run's planner, whatever it
+trained with; a row whose goals go through them says "(free goals)".
 """
 
 from __future__ import annotations
@@ -285,6 +287,29 @@ def check_sampling(ev: dict, run: Run) -> None:
                          f"planner to sample")
 
 
+def apply_free_goals(ev: dict, run: Run) -> bool:
+    """eval.free_goals (null, true or false): null keeps the option space the run trained in; true or
+    false turns free goals (ours, scripted geometry: free_goals.py) on or off for this evaluation, with
+    the run's own free_goals block or, for a run from before it existed, configs/o3f/default.yaml's.
+    -> whether the run's episodes map goals through free goals (as trained or turned on here). A
+    VPG or flat policy has no option space to change."""
+    from o3f_maniskill.config import load_o3f_config
+
+    want = ev.get("free_goals")
+    if want is not None and not isinstance(want, bool):
+        raise ValueError(f"eval.free_goals={want!r}: null (as the run trained), true or false")
+    if run.agent["mode"] in ("vpg", "flat"):
+        if want is not None:
+            raise ValueError(f"eval.free_goals={want}: {run.path} is a {run.agent['mode']} policy, with no option "
+                             f"space to project goals in; leave it null")
+        return False
+    options = run.o3f["options"]
+    if want is not None:
+        block = options.get("free_goals") or load_o3f_config()["options"]["free_goals"]
+        options["free_goals"] = dict(block, enabled=want)
+    return bool((options.get("free_goals") or {}).get("enabled", False))
+
+
 @contextmanager
 def sampling_seed(seed: int):
     """Sampled actions or options (eval.stochastic, eval.planner_stochastic) drawn from torch's generator
@@ -353,6 +378,8 @@ def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int) -> Path:
         return Path(ev["out_dir"])
     if len(runs) == 1:  # sampled evaluations apart from the deterministic one
         sampled = "-sampled" * ev["planner_stochastic"] + "-stochastic" * ev["stochastic"]
+        if ev.get("free_goals") is not None:  # the option space changed here
+            sampled += "-free_goals" if ev["free_goals"] else "-no_free_goals"
         return runs[0].path.parent / "eval" / f"{runs[0].path.stem}-seed{seed}{sampled}"
     return Path("runs") / env_id / "eval" / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
 
@@ -368,9 +395,10 @@ def evaluate(cfg: dict) -> dict:
     env_cfg, ev, seed = cfg["env"], cfg["eval"], cfg["seed"]
     if ev.get("options") is not None:  # the executor alone, on sampled options
         from o3f_maniskill.option_eval import evaluate_options
-        if ev.get("planner_stochastic"):
-            raise ValueError("eval.planner_stochastic=true with eval.options=N: the executor alone, on sampled options, "
-                             "has no planner; leave one of them out")
+        for key in ("planner_stochastic", "free_goals"):  # the sampler's goals go through no planner's option map
+            if ev.get(key):
+                raise ValueError(f"eval.{key}={ev[key]} with eval.options=N: the executor alone, on sampled options, "
+                                 "has no planner; leave one of them out")
         return evaluate_options(cfg)
     if cfg["checkpoint"] == "scripted":
         raise ValueError("checkpoint=scripted (the scripted teacher) evaluates the executor alone: add eval.options=N")
@@ -378,8 +406,9 @@ def evaluate(cfg: dict) -> dict:
     runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"], env_id)]
     for run in runs:  # before any env is built
         check_sampling(ev, run)
-        if ev["planner_stochastic"] and ev.get("method") is None:  # not the deterministic row: said in it
-            run.method += " (sampled options)"
+        tags = ["free goals"] * apply_free_goals(ev, run) + ["sampled options"] * ev["planner_stochastic"]
+        if tags and ev.get("method") is None:  # scripted geometry or sampled options: said in the row
+            run.method += f" ({', '.join(tags)})"
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))

@@ -229,6 +229,42 @@ def test_sampled_options_are_seeded_by_the_test_set_seed_and_labelled(checkpoint
         evaluate(compose_cfg("eval", [*overrides, "eval.planner_stochastic=true", "eval.options=4"]))
 
 
+def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings_named(checkpoints, tmp_path):
+    """eval.free_goals: null keeps the run's option space, true/false override it (a run without the
+    block gets the default one), the row and the default folder say so, and settings that have no
+    option space to change are refused before any env is built."""
+    from o3f_maniskill.config import load_o3f_config
+    from o3f_maniskill.evaluation import Run, _out_dir, apply_free_goals
+
+    default = load_o3f_config()["options"]["free_goals"]
+    run = lambda mode="joint", block=None: Run(  # noqa: E731
+        Path("r/model_1.pt"), "O3F", {"options": {} if block is None else {"free_goals": dict(block)}}, "learned",
+        dict(mode=mode))
+    assert apply_free_goals({}, run()) is False  # null, and no block: the paper's option space
+    on = run(block=dict(default, enabled=True, clearance=0.5))
+    assert apply_free_goals(dict(free_goals=None), on) is True and on.o3f["options"]["free_goals"]["clearance"] == 0.5
+    assert apply_free_goals(dict(free_goals=False), on) is False  # off, the run's own settings kept
+    assert on.o3f["options"]["free_goals"] == dict(default, enabled=False, clearance=0.5)
+    old = run()  # a run from before the block: the default's settings
+    assert apply_free_goals(dict(free_goals=True), old) is True and old.o3f["options"]["free_goals"] == dict(default, enabled=True)
+    with pytest.raises(ValueError, match="eval.free_goals='yes': null"):
+        apply_free_goals(dict(free_goals="yes"), run())
+    for mode in ("vpg", "flat"):
+        with pytest.raises(ValueError, match=f"is a {mode} policy, with no option space"):
+            apply_free_goals(dict(free_goals=True), run(mode))
+        assert apply_free_goals(dict(free_goals=None), run(mode)) is False
+    ev = dict(out_dir=None, stochastic=False, planner_stochastic=True)
+    assert _out_dir(ev | dict(free_goals=True), [run()], "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled-free_goals")
+    assert _out_dir(ev | dict(free_goals=False), [run()], "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled-no_free_goals")
+
+    overrides = [*TINY_EVAL, "eval.episodes=1", "eval.suites=[hard]", "eval.oet_pictures=false", f"checkpoint={checkpoints[0]}"]
+    res = evaluate(compose_cfg("eval", [*overrides, "eval.free_goals=true", "eval.planner_stochastic=true",
+                                        f"eval.out_dir={tmp_path / 'a'}"]))
+    assert list(res["results"]["methods"]) == ["O3F (free goals, sampled options)"]
+    with pytest.raises(ValueError, match="eval.free_goals=True with eval.options=N"):
+        evaluate(compose_cfg("eval", [*overrides, "eval.free_goals=true", "eval.options=4"]))
+
+
 def test_option_log_rows_keep_each_option_as_it_began_and_name_how_it_ended():
     """OptionLog on hand-made options and outcomes, 3 envs: env 0's option reaches its goal while
     env 1's goes on, then env 1's episode fails by a table collision mid-option (a failed option, as
