@@ -20,7 +20,8 @@ eval:
   backend: auto             # auto (physx_cuda when torch sees CUDA) | gpu | cpu
   device: null              # policy device; null: the backend's
   executor: auto            # auto: as the run was trained (train.executor) | learned | scripted
-  stochastic: false         # sample the executor's actions instead of its mean (then seeded by `seed`, not reproducible across env counts)
+  stochastic: false         # sample the executor's actions instead of its mean, on the test set or eval.options (seeded by `seed`,
+                            # not reproducible across env counts); refused for VPG (greedy) and the scripted teacher
   planner_stochastic: false # sample the planner's options (as training does) instead of its most likely one (seeded the same way;
                             # the rows say "(sampled options)" unless eval.method names them). The authors' figures are training
                             # success (the last 100 training episodes, options sampled; docs/sources.md "Evaluation");

@@ -282,6 +282,9 @@ def check_sampling(ev: dict, run: Run) -> None:
     for key in ("stochastic", "planner_stochastic"):
         if not isinstance(ev[key], bool):
             raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
+    if ev["stochastic"] and run.agent["mode"] == "vpg":
+        raise ValueError(f"eval.stochastic=true: {run.path} is a VPG policy, which acts greedily on its Q maps, with "
+                         f"no action distribution to sample")
     if ev["planner_stochastic"] and run.agent["mode"] in ("vpg", "flat"):
         raise ValueError(f"eval.planner_stochastic=true: {run.path} is a {run.agent['mode']} policy, with no option "
                          f"planner to sample")

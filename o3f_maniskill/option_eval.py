@@ -3,7 +3,8 @@ eval.options=300`.
 
 No planner: the executor-training sampler (sampling.py; modes from `eval.option_modes`, else the
 run's O3F config) draws the options on held-out scenes (seeded like the test set, never a training
-seed), and the executor acts deterministically; each env's first ceil(N / envs) options count (so
+seed), and the executor acts deterministically (`eval.stochastic=true`: its actions sampled, seeded
+with the test-set seed; not for the scripted teacher); each env's first ceil(N / envs) options count (so
 N rounded up to a multiple of the env count: counting the first N to end anywhere would favour
 the quick ones). Reported,
 overall, per sampler mode, per goal kind (table spot, stack top, in the air, the task's own
@@ -22,6 +23,7 @@ their episode ending for another reason (the task completing mid-option), and st
 
 from __future__ import annotations
 
+import functools
 import json
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -161,7 +163,8 @@ def evaluate_options(cfg: dict) -> dict:
     from o3f_maniskill.agents.scripted import scripted_executor_for
     from o3f_maniskill.batched_env import make_vec_env
     from o3f_maniskill.config import load_o3f_config, load_agent_config
-    from o3f_maniskill.evaluation import TEST_SEED_BASE, SET_STRIDE, env_kwargs, load_run, resolve_checkpoints
+    from o3f_maniskill.evaluation import (TEST_SEED_BASE, SET_STRIDE, env_kwargs, load_run, resolve_checkpoints,
+                                          sampling_seed)
     from o3f_maniskill.executor_env import ExecutorVecEnv
     from o3f_maniskill.tables import to_csv
 
@@ -176,6 +179,11 @@ def evaluate_options(cfg: dict) -> dict:
     num_envs = min(num_envs, n)
     per_env = -(-n // num_envs)
     scripted = cfg["checkpoint"] == "scripted"
+    if not isinstance(ev["stochastic"], bool):
+        raise ValueError(f"eval.stochastic={ev['stochastic']!r}: true or false")
+    if scripted and ev["stochastic"]:
+        raise ValueError("eval.stochastic=true with checkpoint=scripted: the scripted teacher has no action "
+                         "distribution to sample; leave one of them out")
     if scripted:
         agent, o3f = load_agent_config("o3f"), load_o3f_config("cpu" if backend == "cpu" else "default")
         title, out_dir = "Scripted teacher", Path(ev["out_dir"] or Path("runs") / env_id / "eval" / "scripted")
@@ -191,8 +199,9 @@ def evaluate_options(cfg: dict) -> dict:
                              "learned option executor: eval.options wants an O3F run with a learned executor, "
                              "or checkpoint=scripted")
         agent, o3f = run.agent, run.o3f
-        title = f"{run.method} executor ({path.parent.name}/{path.name})"
-        out_dir = Path(ev["out_dir"] or path.parent / "eval" / f"{path.stem}-options-seed{seed}")
+        title = f"{run.method} executor ({path.parent.name}/{path.name})" + ", sampled actions" * ev["stochastic"]
+        out_dir = Path(ev["out_dir"] or path.parent / "eval" /
+                       f"{path.stem}-options-seed{seed}{'-stochastic' * ev['stochastic']}")
         kwargs = env_kwargs(env_cfg, run, o3f["rewards"]["executor"]["variant"] == "authors")
     if ev["option_modes"]:
         o3f = dict(o3f, sampler=dict(o3f["sampler"], modes=list(ev["option_modes"])))
@@ -204,13 +213,14 @@ def evaluate_options(cfg: dict) -> dict:
             act = scripted_executor_for(agent, venv)
         else:
             from o3f_maniskill.agents.policy import OptionPolicy
-            act = OptionPolicy.load(path, venv).act
+            act = functools.partial(OptionPolicy.load(path, venv).act, stochastic=ev["stochastic"])
         proposer = SampledOptions.for_env(venv, seed=held_out)
         title += f", {venv.env.task_cfg.get('control_mode')} ({venv.num_actions}-D actions)"
         print(f"[o3f] executor on sampled options, {env_id}: {title}, {per_env * num_envs} options ({per_env} per "
               f"env), modes {o3f['sampler']['modes']}, {tolerance} tolerance ({venv.tolerance} m), {num_envs} envs; "
               f"out {out_dir}")
-        with tqdm(total=per_env * num_envs, desc="options", unit="option", disable=not ev["progress"]) as bar:
+        with tqdm(total=per_env * num_envs, desc="options", unit="option", disable=not ev["progress"]) as bar, \
+                sampling_seed(seed):  # eval.stochastic's draws
             records = run_options(venv, act, proposer, per_env, load_agent_config("o3f")["scripted_executor"]["support_gap"],
                                   progress=bar)
     finally:

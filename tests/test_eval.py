@@ -265,6 +265,39 @@ def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings
         evaluate(compose_cfg("eval", [*overrides, "eval.free_goals=true", "eval.options=4"]))
 
 
+def test_eval_stochastic_samples_the_executor_on_sampled_options_and_is_refused_where_nothing_samples(
+        checkpoints, tmp_path, monkeypatch):
+    """eval.stochastic with eval.options=N: the learned executor's actions sampled (not silently its
+    mean), seeded so that a rerun gives the same options whatever the caller's generator held; the
+    scripted teacher and VPG, with nothing to sample, refuse it."""
+    from o3f_maniskill.agents.policy import OptionPolicy
+    from o3f_maniskill.evaluation import Run, check_sampling
+
+    asked = []
+    act = OptionPolicy.act
+    monkeypatch.setattr(OptionPolicy, "act", lambda self, obs, stochastic=False: (asked.append(stochastic),
+                                                                                  act(self, obs, stochastic))[1])
+    overrides = [*TINY_EVAL, "eval.options=4", f"checkpoint={checkpoints[0]}"]
+
+    def options(*extra, before=0):
+        torch.manual_seed(before)
+        res = evaluate(compose_cfg("eval", [*overrides, *extra, f"eval.out_dir={tmp_path / str(len(list(tmp_path.iterdir())))}"]))
+        return res["summary"]
+
+    sampled = options("eval.stochastic=true")
+    assert asked and all(asked) and "sampled actions" in sampled["executor"]
+    asked.clear()
+    assert options("eval.stochastic=true", before=5) == sampled
+    asked.clear()
+    mean = options()
+    assert asked and not any(asked) and "sampled actions" not in mean["executor"]
+    with pytest.raises(ValueError, match="checkpoint=scripted: the scripted teacher has no action distribution"):
+        evaluate(compose_cfg("eval", [*TINY_EVAL, "eval.options=4", "checkpoint=scripted", "eval.stochastic=true"]))
+    with pytest.raises(ValueError, match="is a VPG policy, which acts greedily"):
+        check_sampling(dict(stochastic=True, planner_stochastic=False),
+                       Run(Path("r/model_1.pt"), "VPG", {}, "learned", dict(mode="vpg")))
+
+
 def test_option_log_rows_keep_each_option_as_it_began_and_name_how_it_ended():
     """OptionLog on hand-made options and outcomes, 3 envs: env 0's option reaches its goal while
     env 1's goes on, then env 1's episode fails by a table collision mid-option (a failed option, as
