@@ -21,13 +21,14 @@ eval:
   device: null              # policy device; null: the backend's
   executor: auto            # auto: as the run was trained (train.executor) | learned | scripted
   stochastic: false         # sample the executor's actions instead of its mean, on the test set or eval.options (seeded by `seed`,
-                            # not reproducible across env counts); refused for VPG (greedy) and the scripted teacher
+                            # not reproducible across env counts); refused for VPG (greedy) and a scripted executor
   planner_stochastic: false # sample the planner's options (as training does) instead of its most likely one (seeded the same way;
                             # the rows say "(sampled options)" unless eval.method names them). The authors' figures are training
                             # success (the last 100 training episodes, options sampled; docs/sources.md "Evaluation");
                             # the default, deterministic, is the stricter test.
   free_goals: null          # null: the option space the run trained in; true / false: free goals (ours, scripted geometry:
                             # o3f_maniskill/free_goals.py) on / off for this evaluation; rows with them on say "(free goals)"
+                            # unless eval.method names them (results.json records it per checkpoint); not with eval.options
   method: null              # row label for all checkpoints; null: each agent config's `method` (O3F)
   out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>[-sampled][-stochastic][-free_goals|-no_free_goals]/ for one checkpoint, runs/<env>/eval/<time>/ for several
   paper_rows: true          # print the paper's own figures (env.paper_results) under ours

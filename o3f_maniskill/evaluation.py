@@ -217,6 +217,7 @@ class Run:
     executor: str  # learned | scripted
     agent: dict
     control_mode: str | None = None  # the env's control mode the run trained with (its config.yaml)
+    free_goals: bool = False  # its planner's goals go through free goals (as trained, or eval.free_goals)
 
 
 def newest_run_checkpoint(env_id: str, root: str | Path = "runs") -> Path:
@@ -270,10 +271,8 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
     agent = cfg["agent"]
     if executor == "auto":
         executor = cfg["train"].get("executor", "learned")
-    if method is None:
+    if method is None:  # evaluate() adds what the row must say: a scripted executor, free goals, sampled options
         method = agent.get("method", agent["name"])
-        if executor == "scripted":  # its planner's numbers say nothing about a learned executor
-            method += " (scripted executor)"
     return Run(path, method, cfg["o3f"], executor, agent, cfg["env"].get("task", {}).get("control_mode"))
 
 
@@ -285,6 +284,10 @@ def check_sampling(ev: dict, run: Run) -> None:
     if ev["stochastic"] and run.agent["mode"] == "vpg":
         raise ValueError(f"eval.stochastic=true: {run.path} is a VPG policy, which acts greedily on its Q maps, with "
                          f"no action distribution to sample")
+    if ev["stochastic"] and run.executor == "scripted":
+        raise ValueError(f"eval.stochastic=true: {run.path}'s planner is evaluated over the scripted executor (eval."
+                         f"executor={ev.get('executor', 'auto')}), which has no action distribution to sample; leave it "
+                         f"false, or set eval.executor=learned")
     if ev["planner_stochastic"] and run.agent["mode"] in ("vpg", "flat"):
         raise ValueError(f"eval.planner_stochastic=true: {run.path} is a {run.agent['mode']} policy, with no option "
                          f"planner to sample")
@@ -297,20 +300,30 @@ def apply_free_goals(ev: dict, run: Run) -> bool:
     -> whether the run's episodes map goals through free goals (as trained or turned on here). A
     VPG or flat policy has no option space to change."""
     from o3f_maniskill.config import load_o3f_config
+    from o3f_maniskill.free_goals import FreeGoals
 
-    want = ev.get("free_goals")
-    if want is not None and not isinstance(want, bool):
-        raise ValueError(f"eval.free_goals={want!r}: null (as the run trained), true or false")
+    want = check_free_goals(ev)
     if run.agent["mode"] in ("vpg", "flat"):
         if want is not None:
-            raise ValueError(f"eval.free_goals={want}: {run.path} is a {run.agent['mode']} policy, with no option "
-                             f"space to project goals in; leave it null")
+            raise ValueError(f"eval.free_goals={str(want).lower()}: {run.path} is a {run.agent['mode']} policy, with no "
+                             f"option space to project goals in; leave it null")
         return False
     options = run.o3f["options"]
     if want is not None:
         block = options.get("free_goals") or load_o3f_config()["options"]["free_goals"]
         options["free_goals"] = dict(block, enabled=want)
-    return bool((options.get("free_goals") or {}).get("enabled", False))
+    try:  # the block as the env will read it, checked before any env is built
+        return FreeGoals.from_config(options.get("free_goals")) is not None
+    except ValueError as err:
+        raise ValueError(f"{run.path} with eval.free_goals={'null' if want is None else str(want).lower()}: {err}") from None
+
+
+def check_free_goals(ev: dict) -> bool | None:
+    """eval.free_goals: null, true or false."""
+    want = ev.get("free_goals")
+    if want is not None and not isinstance(want, bool):
+        raise ValueError(f"eval.free_goals={want!r}: null (as the run trained), true or false")
+    return want
 
 
 @contextmanager
@@ -398,10 +411,12 @@ def evaluate(cfg: dict) -> dict:
     env_cfg, ev, seed = cfg["env"], cfg["eval"], cfg["seed"]
     if ev.get("options") is not None:  # the executor alone, on sampled options
         from o3f_maniskill.option_eval import evaluate_options
-        for key in ("planner_stochastic", "free_goals"):  # the sampler's goals go through no planner's option map
-            if ev.get(key):
-                raise ValueError(f"eval.{key}={ev[key]} with eval.options=N: the executor alone, on sampled options, "
-                                 "has no planner; leave one of them out")
+        if check_free_goals(ev) is not None:  # the sampler's goals go through no planner's option map
+            raise ValueError(f"eval.free_goals={str(ev['free_goals']).lower()} with eval.options=N: the executor alone, "
+                             "on sampled options, has no planner whose goals to project; leave it null")
+        if ev.get("planner_stochastic"):
+            raise ValueError("eval.planner_stochastic=true with eval.options=N: the executor alone, on sampled options, "
+                             "has no planner; leave one of them out")
         return evaluate_options(cfg)
     if cfg["checkpoint"] == "scripted":
         raise ValueError("checkpoint=scripted (the scripted teacher) evaluates the executor alone: add eval.options=N")
@@ -409,8 +424,12 @@ def evaluate(cfg: dict) -> dict:
     runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"], env_id)]
     for run in runs:  # before any env is built
         check_sampling(ev, run)
-        tags = ["free goals"] * apply_free_goals(ev, run) + ["sampled options"] * ev["planner_stochastic"]
-        if tags and ev.get("method") is None:  # scripted geometry or sampled options: said in the row
+        run.free_goals = apply_free_goals(ev, run)
+        # an oracle executor, scripted geometry or sampled options: said in the row (its planner's numbers
+        # over a scripted executor say nothing about a learned one)
+        tags = (["scripted executor"] * (run.executor == "scripted") + ["free goals"] * run.free_goals
+                + ["sampled options"] * ev["planner_stochastic"])
+        if tags and ev.get("method") is None:
             run.method += f" ({', '.join(tags)})"
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
@@ -442,7 +461,8 @@ def evaluate(cfg: dict) -> dict:
                     raise _partial(err, out_dir, methods, run, records, episodes) from None
             per_suite = {s: summarize([r for r in records if r["suite"] == s]) for s in suite_names}
             methods.setdefault(run.method, dict(checkpoints=[]))["checkpoints"].append(
-                dict(path=str(run.path), executor=run.executor, suites=per_suite, episodes=records, options=option_rows))
+                dict(path=str(run.path), executor=run.executor, free_goals=run.free_goals, suites=per_suite,
+                     episodes=records, options=option_rows))
             if ev.get("oet_pictures") and run is runs[0]:
                 _oet_pictures(venv, episodes, out_dir)
     finally:

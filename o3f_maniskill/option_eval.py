@@ -179,6 +179,9 @@ def evaluate_options(cfg: dict) -> dict:
     num_envs = min(num_envs, n)
     per_env = -(-n // num_envs)
     scripted = cfg["checkpoint"] == "scripted"
+    if ev.get("executor", "auto") not in ("auto", "learned"):
+        raise ValueError(f"eval.executor={ev['executor']!r} with eval.options=N: a checkpoint's learned executor is "
+                         "evaluated (auto or learned); the scripted teacher is checkpoint=scripted")
     if not isinstance(ev["stochastic"], bool):
         raise ValueError(f"eval.stochastic={ev['stochastic']!r}: true or false")
     if scripted and ev["stochastic"]:

@@ -229,7 +229,8 @@ def test_sampled_options_are_seeded_by_the_test_set_seed_and_labelled(checkpoint
         evaluate(compose_cfg("eval", [*overrides, "eval.planner_stochastic=true", "eval.options=4"]))
 
 
-def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings_named(checkpoints, tmp_path):
+def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings_named(checkpoints, tmp_path,
+                                                                                        monkeypatch):
     """eval.free_goals: null keeps the run's option space, true/false override it (a run without the
     block gets the default one), the row and the default folder say so, and settings that have no
     option space to change are refused before any env is built."""
@@ -257,12 +258,26 @@ def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings
     assert _out_dir(ev | dict(free_goals=True), [run()], "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled-free_goals")
     assert _out_dir(ev | dict(free_goals=False), [run()], "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled-no_free_goals")
 
+    with pytest.raises(ValueError, match=r"r/model_1.pt with eval.free_goals=true: options.free_goals has keys"):
+        apply_free_goals(dict(free_goals=True), run(block=dict(enabled=False, spacing=0.01)))  # a stale block, named
+
+    # end to end: the env's option space projects the planner's goals exactly when asked, and the row says so
+    from o3f_maniskill.free_goals import FreeGoals
+    calls = []
+    project = FreeGoals.project
+    monkeypatch.setattr(FreeGoals, "project", lambda self, *a: (calls.append(1), project(self, *a))[1])
     overrides = [*TINY_EVAL, "eval.episodes=1", "eval.suites=[hard]", "eval.oet_pictures=false", f"checkpoint={checkpoints[0]}"]
     res = evaluate(compose_cfg("eval", [*overrides, "eval.free_goals=true", "eval.planner_stochastic=true",
                                         f"eval.out_dir={tmp_path / 'a'}"]))
-    assert list(res["results"]["methods"]) == ["O3F (free goals, sampled options)"]
-    with pytest.raises(ValueError, match="eval.free_goals=True with eval.options=N"):
-        evaluate(compose_cfg("eval", [*overrides, "eval.free_goals=true", "eval.options=4"]))
+    (label,) = res["results"]["methods"]
+    assert label == "O3F (free goals, sampled options)" and calls
+    assert res["results"]["methods"][label]["checkpoints"][0]["free_goals"] is True
+    calls.clear()
+    res = evaluate(compose_cfg("eval", [*overrides, "eval.free_goals=false", f"eval.out_dir={tmp_path / 'b'}"]))
+    assert list(res["results"]["methods"]) == ["O3F"] and not calls
+    for value in ("true", "false"):
+        with pytest.raises(ValueError, match=f"eval.free_goals={value} with eval.options=N"):
+            evaluate(compose_cfg("eval", [*overrides, f"eval.free_goals={value}", "eval.options=4"]))
 
 
 def test_eval_stochastic_samples_the_executor_on_sampled_options_and_is_refused_where_nothing_samples(
@@ -273,29 +288,40 @@ def test_eval_stochastic_samples_the_executor_on_sampled_options_and_is_refused_
     from o3f_maniskill.agents.policy import OptionPolicy
     from o3f_maniskill.evaluation import Run, check_sampling
 
-    asked = []
+    asked = []  # (stochastic, the actions returned), call by call
     act = OptionPolicy.act
-    monkeypatch.setattr(OptionPolicy, "act", lambda self, obs, stochastic=False: (asked.append(stochastic),
-                                                                                  act(self, obs, stochastic))[1])
+
+    def recorded(self, obs, stochastic=False):
+        actions = act(self, obs, stochastic)
+        asked.append((stochastic, actions.clone()))
+        return actions
+
+    monkeypatch.setattr(OptionPolicy, "act", recorded)
     overrides = [*TINY_EVAL, "eval.options=4", f"checkpoint={checkpoints[0]}"]
 
     def options(*extra, before=0):
-        torch.manual_seed(before)
+        asked.clear()
+        torch.manual_seed(before)  # what a caller left in the generator must not matter
         res = evaluate(compose_cfg("eval", [*overrides, *extra, f"eval.out_dir={tmp_path / str(len(list(tmp_path.iterdir())))}"]))
-        return res["summary"]
+        return res["summary"]["executor"], list(asked)
 
-    sampled = options("eval.stochastic=true")
-    assert asked and all(asked) and "sampled actions" in sampled["executor"]
-    asked.clear()
-    assert options("eval.stochastic=true", before=5) == sampled
-    asked.clear()
-    mean = options()
-    assert asked and not any(asked) and "sampled actions" not in mean["executor"]
+    title, sampled = options("eval.stochastic=true")
+    assert sampled and all(s for s, _ in sampled) and "sampled actions" in title
+    _, again = options("eval.stochastic=true", before=5)
+    assert len(again) == len(sampled) and all(torch.equal(a, b) for (_, a), (_, b) in zip(again, sampled))
+    title, mean = options()
+    assert mean and not any(s for s, _ in mean) and "sampled actions" not in title
+    assert not torch.equal(mean[0][1], sampled[0][1])  # the first step: the same observations, other actions
     with pytest.raises(ValueError, match="checkpoint=scripted: the scripted teacher has no action distribution"):
         evaluate(compose_cfg("eval", [*TINY_EVAL, "eval.options=4", "checkpoint=scripted", "eval.stochastic=true"]))
     with pytest.raises(ValueError, match="is a VPG policy, which acts greedily"):
         check_sampling(dict(stochastic=True, planner_stochastic=False),
                        Run(Path("r/model_1.pt"), "VPG", {}, "learned", dict(mode="vpg")))
+    with pytest.raises(ValueError, match="over the scripted executor .eval.executor=scripted., which has no action"):
+        check_sampling(dict(stochastic=True, planner_stochastic=False, executor="scripted"),
+                       Run(Path("r/model_1.pt"), "O3F", {}, "scripted", dict(mode="planner")))
+    with pytest.raises(ValueError, match="eval.executor='scripted' with eval.options=N"):
+        evaluate(compose_cfg("eval", [*overrides, "eval.executor=scripted"]))
 
 
 def test_option_log_rows_keep_each_option_as_it_began_and_name_how_it_ended():
