@@ -275,6 +275,9 @@ def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings
     calls.clear()
     res = evaluate(compose_cfg("eval", [*overrides, "eval.free_goals=false", f"eval.out_dir={tmp_path / 'b'}"]))
     assert list(res["results"]["methods"]) == ["O3F"] and not calls
+    res = evaluate(compose_cfg("eval", [*overrides, "eval.free_goals=true", "eval.executor=scripted",
+                                        f"eval.out_dir={tmp_path / 'c'}"]))
+    assert list(res["results"]["methods"]) == ["O3F (scripted executor, free goals)"] and calls
     for value in ("true", "false"):
         with pytest.raises(ValueError, match=f"eval.free_goals={value} with eval.options=N"):
             evaluate(compose_cfg("eval", [*overrides, f"eval.free_goals={value}", "eval.options=4"]))
@@ -453,9 +456,10 @@ def test_the_shipped_policy_evaluates_with_its_learned_executor_and_records_a_vi
     assert iio.imread(tmp_path / "videos" / video["file"]).shape[1:] == (128, 160, 3)
 
 
-def test_the_shipped_collect_planner_drives_the_grasping_executor_unchanged(tmp_path):
+def test_the_shipped_collect_planner_drives_the_grasping_executor_unchanged(tmp_path, monkeypatch):
     """pretrained/O3FCollect-v0: a planner trained over the frozen O3FGrasp-v0 executor (paper V:
-    one universal executor), so its executor weights are the grasping policy's own."""
+    one universal executor), so its executor weights are the grasping policy's own; trained with free
+    goals, it is evaluated with them, and labelled so."""
     from o3f_maniskill.agents.checkpoint import load_checkpoint
 
     (grasp,) = (REPO / "pretrained" / "O3FGrasp-v0").glob("model_*.pt")
@@ -467,8 +471,16 @@ def test_the_shipped_collect_planner_drives_the_grasping_executor_unchanged(tmp_
     cfg = compose_cfg("eval", ["env=O3FCollect-v0", *TINY_EVAL, f"checkpoint={shipped}", "eval.episodes=2",
                                "eval.oet_pictures=false", f"eval.out_dir={tmp_path}"])
     res = evaluate(cfg)["results"]
-    assert list(res["methods"]) == ["O3F"]
-    assert res["methods"]["O3F"]["checkpoints"][0]["suites"]["collect"]["episodes"] == 2
+    assert list(res["methods"]) == ["O3F (free goals)"]  # it trained with them: its row says so
+    assert res["methods"]["O3F (free goals)"]["checkpoints"][0]["suites"]["collect"]["episodes"] == 2
+    # turned off, its goals go through no projection (the paper's option space)
+    from o3f_maniskill.free_goals import FreeGoals
+    calls = []
+    project = FreeGoals.project
+    monkeypatch.setattr(FreeGoals, "project", lambda self, *a: (calls.append(1), project(self, *a))[1])
+    cfg["eval"]["free_goals"], cfg["eval"]["out_dir"] = False, str(tmp_path / "off")
+    res = evaluate(cfg)["results"]
+    assert list(res["methods"]) == ["O3F"] and not calls
 
 
 def test_plot_turns_tensorboard_logs_into_curves_with_a_band(tmp_path):

@@ -358,9 +358,9 @@ agent:
       - 0.05
 seed: 0
 resume: true
-run_dir: runs/O3FCollect-v0/planner-map2
+run_dir: runs/O3FCollect-v0/planner-map-fg
 train:
-  total_steps: 1500000
+  total_steps: 3000000
   num_envs: 2
   backend: cpu
   device: cpu
@@ -371,7 +371,7 @@ train:
   torch_threads: 1
   update_threads: null
   distributed: false
-  time_limit_s: 3600
+  time_limit_s: 2700
   max_worker_restarts: 3
   progress: false
 o3f_preset: cpu
@@ -394,7 +394,7 @@ o3f:
     displaced_deploy: 0.1
     workspace_margin: 0.0
     free_goals:
-      enabled: false
+      enabled: true
       clearance: 0.01
       target_clearance: 0.03
       spacing: 0.01
