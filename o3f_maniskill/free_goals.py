@@ -24,7 +24,8 @@ using it on the GPU).
 
 Not covered: fixtures (the mobile task's basket walls) are not obstacles here, and a goal sunk a
 little into another object's top (a stack aimed too low) moves sideways at that height, becoming an
-in-air goal. Tried on O3FGrasp-v0 only.
+in-air goal. Tried on O3FGrasp-v0 (docs/results.md, "Free goals") and O3FCollect-v0 (the shipped
+planner trained with them: "Free goals on the collecting task").
 """
 
 from __future__ import annotations
