@@ -276,11 +276,25 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
     return Run(path, method, cfg["o3f"], executor, agent, cfg["env"].get("task", {}).get("control_mode"))
 
 
-def check_sampling(ev: dict, run: Run) -> None:
-    """eval.stochastic and eval.planner_stochastic are booleans; only an option policy has a planner to sample."""
+def check_switches(ev: dict) -> None:
+    """eval.stochastic and eval.planner_stochastic are booleans, eval.free_goals null or one."""
     for key in ("stochastic", "planner_stochastic"):
         if not isinstance(ev[key], bool):
             raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
+    check_free_goals(ev)
+
+
+def check_free_goals(ev: dict) -> bool | None:
+    """eval.free_goals: null, true or false."""
+    want = ev.get("free_goals")
+    if want is not None and not isinstance(want, bool):
+        raise ValueError(f"eval.free_goals={want!r}: null (as the run trained), true or false")
+    return want
+
+
+def check_sampling(ev: dict, run: Run) -> None:
+    """The switches' types (check_switches); only an option policy has a planner to sample."""
+    check_switches(ev)
     if ev["stochastic"] and run.agent["mode"] == "vpg":
         raise ValueError(f"eval.stochastic=true: {run.path} is a VPG policy, which acts greedily on its Q maps, with "
                          f"no action distribution to sample")
@@ -316,14 +330,6 @@ def apply_free_goals(ev: dict, run: Run) -> bool:
         return FreeGoals.from_config(options.get("free_goals")) is not None
     except ValueError as err:
         raise ValueError(f"{run.path} with eval.free_goals={'null' if want is None else str(want).lower()}: {err}") from None
-
-
-def check_free_goals(ev: dict) -> bool | None:
-    """eval.free_goals: null, true or false."""
-    want = ev.get("free_goals")
-    if want is not None and not isinstance(want, bool):
-        raise ValueError(f"eval.free_goals={want!r}: null (as the run trained), true or false")
-    return want
 
 
 @contextmanager
@@ -393,10 +399,10 @@ def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int) -> Path:
     if ev["out_dir"]:
         return Path(ev["out_dir"])
     if len(runs) == 1:  # sampled evaluations apart from the deterministic one
-        sampled = "-sampled" * ev["planner_stochastic"] + "-stochastic" * ev["stochastic"]
+        suffix = "-sampled" * ev["planner_stochastic"] + "-stochastic" * ev["stochastic"]
         if ev.get("free_goals") is not None:  # the option space changed here
-            sampled += "-free_goals" if ev["free_goals"] else "-no_free_goals"
-        return runs[0].path.parent / "eval" / f"{runs[0].path.stem}-seed{seed}{sampled}"
+            suffix += "-free_goals" if ev["free_goals"] else "-no_free_goals"
+        return runs[0].path.parent / "eval" / f"{runs[0].path.stem}-seed{seed}{suffix}"
     return Path("runs") / env_id / "eval" / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
 
 
@@ -411,12 +417,6 @@ def evaluate(cfg: dict) -> dict:
     env_cfg, ev, seed = cfg["env"], cfg["eval"], cfg["seed"]
     if ev.get("options") is not None:  # the executor alone, on sampled options
         from o3f_maniskill.option_eval import evaluate_options
-        if check_free_goals(ev) is not None:  # the sampler's goals go through no planner's option map
-            raise ValueError(f"eval.free_goals={str(ev['free_goals']).lower()} with eval.options=N: the executor alone, "
-                             "on sampled options, has no planner whose goals to project; leave it null")
-        if ev.get("planner_stochastic"):
-            raise ValueError("eval.planner_stochastic=true with eval.options=N: the executor alone, on sampled options, "
-                             "has no planner; leave one of them out")
         return evaluate_options(cfg)
     if cfg["checkpoint"] == "scripted":
         raise ValueError("checkpoint=scripted (the scripted teacher) evaluates the executor alone: add eval.options=N")

@@ -163,8 +163,8 @@ def evaluate_options(cfg: dict) -> dict:
     from o3f_maniskill.agents.scripted import scripted_executor_for
     from o3f_maniskill.batched_env import make_vec_env
     from o3f_maniskill.config import load_o3f_config, load_agent_config
-    from o3f_maniskill.evaluation import (TEST_SEED_BASE, SET_STRIDE, env_kwargs, load_run, resolve_checkpoints,
-                                          sampling_seed)
+    from o3f_maniskill.evaluation import (TEST_SEED_BASE, SET_STRIDE, check_switches, env_kwargs, load_run,
+                                          resolve_checkpoints, sampling_seed)
     from o3f_maniskill.executor_env import ExecutorVecEnv
     from o3f_maniskill.tables import to_csv
 
@@ -182,8 +182,13 @@ def evaluate_options(cfg: dict) -> dict:
     if ev.get("executor", "auto") not in ("auto", "learned"):
         raise ValueError(f"eval.executor={ev['executor']!r} with eval.options=N: a checkpoint's learned executor is "
                          "evaluated (auto or learned); the scripted teacher is checkpoint=scripted")
-    if not isinstance(ev["stochastic"], bool):
-        raise ValueError(f"eval.stochastic={ev['stochastic']!r}: true or false")
+    check_switches(ev)
+    if ev.get("free_goals") is not None:  # the sampler's goals go through no planner's option map
+        raise ValueError(f"eval.free_goals={str(ev['free_goals']).lower()} with eval.options=N: the executor alone, "
+                         "on sampled options, has no planner whose goals to project; leave it null")
+    if ev["planner_stochastic"]:
+        raise ValueError("eval.planner_stochastic=true with eval.options=N: the executor alone, on sampled options, "
+                         "has no planner; leave one of them out")
     if scripted and ev["stochastic"]:
         raise ValueError("eval.stochastic=true with checkpoint=scripted: the scripted teacher has no action "
                          "distribution to sample; leave one of them out")
