@@ -11,8 +11,8 @@ from omegaconf import DictConfig, OmegaConf
 
 
 def pick_agent(cfg: DictConfig) -> DictConfig:
-    """agent=auto (the default): the paper's agent on a CUDA machine, the CPU recipe elsewhere
-    (configs/agent/auto.yaml); the start-up line says which and why."""
+    """agent=auto (the default): the paper's agent on a CUDA machine, the CPU recipe elsewhere (the
+    env config's `cpu_agent`, default o3f_cpu; configs/agent/auto.yaml); the start-up line says which and why."""
     if cfg.agent.get("name") != "auto":
         return cfg
     from hydra import compose
@@ -21,12 +21,13 @@ def pick_agent(cfg: DictConfig) -> DictConfig:
     from o3f_maniskill.agents.launch import resolve_backend
 
     backend = resolve_backend({k: cfg.train[k] for k in ("backend", "num_envs", "device")})[0]
-    name, why = (("o3f", "CUDA is available: the paper's recipe (PPO from scratch, both levels)") if backend == "gpu"
-                 else ("o3f_cpu", "no CUDA device (or train.backend=cpu): the CPU recipe, the executor distilled "
-                       "from the scripted teacher, then the planner over it"))
-    print(f"[o3f] agent auto -> {name}: {why}; pick one with agent=<name>")
+    name = "o3f" if backend == "gpu" else cfg.env.get("cpu_agent", "o3f_cpu")  # the env's own CPU recipe, if it has one
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("agent=")]
-    return compose(config_name="train", overrides=[*overrides, f"agent={name}"])
+    picked = compose(config_name="train", overrides=[*overrides, f"agent={name}"])
+    why = ("CUDA is available: the paper's recipe (PPO from scratch, both levels)" if backend == "gpu"
+           else f"no CUDA device (or train.backend=cpu): {picked.agent.get('recipe', name)}")
+    print(f"[o3f] agent auto -> {name}: {why}; pick one with agent=<name>")
+    return picked
 
 
 @hydra.main(version_base=None, config_path="pkg://o3f_maniskill.configs", config_name="train")

@@ -95,7 +95,8 @@ def _prepare(cfg: dict, env_id: str, ranks=None) -> dict:
     preset = cfg["o3f_preset"]
     if preset == "auto":
         preset = "cpu" if backend == "cpu" else "default"
-    o3f_cfg = deep_update(load_o3f_config(preset), cfg.get("o3f") or {})
+    # the preset, then what the agent's recipe trains with (agent.o3f), then the command line's o3f.*
+    o3f_cfg = deep_update(deep_update(load_o3f_config(preset), cfg["agent"].get("o3f") or {}), cfg.get("o3f") or {})
     if train_cfg.get("torch_threads"):
         torch.set_num_threads(int(train_cfg["torch_threads"]))
     threads = update_threads(train_cfg, backend, ranks)
@@ -141,6 +142,7 @@ def train(cfg: dict) -> dict:
     if agent.get("name") == "auto":
         raise ValueError("agent 'auto' picks o3f or o3f_cpu in train.py (by CUDA); called directly, pass agent=<name>")
     train_cfg["total_steps"] = resolve_total_steps(train_cfg, agent)
+    train_cfg["executor_checkpoint"] = recipe_executor(train_cfg, agent)
     mode = resolve_mode(train_cfg, agent)  # every mode rule lives there
     if mode == "vpg":
         return train_vpg(cfg)
@@ -157,7 +159,8 @@ def train(cfg: dict) -> dict:
     run_dir = setup["run_dir"]
 
     stages = resolve_stages(agent, mode)
-    expected = expected_text(cfg.get("expected_steps_per_s", {}), backend, num_envs, stages, train_cfg["total_steps"],
+    rates = deep_update(copy.deepcopy(cfg.get("expected_steps_per_s") or {}), agent.get("expected_steps_per_s") or {})
+    expected = expected_text(rates, backend, num_envs, stages, train_cfg["total_steps"],
                              ranks.world_size if ranks is not None else 1)
     sim = "physx_cuda, one process" if backend == "gpu" else f"physx_cpu, {num_envs} worker processes"
     if ranks is not None:
@@ -239,6 +242,23 @@ def _fine_tunes(train_cfg: dict, resume_ckpt) -> bool:
     if resume_ckpt is not None:
         return bool(load_checkpoint(resume_ckpt, "cpu").get("counters", {}).get("fine_tuning"))
     return bool(train_cfg["executor_checkpoint"])
+
+
+def recipe_executor(train_cfg: dict, agent: dict) -> str | None:
+    """train.executor_checkpoint, or, where that is null, the planner's executor learned (not
+    train.executor=scripted) and the mode planner, the agent's recipe's own frozen executor
+    (`agent.executor_checkpoint`, e.g. o3f_cpu_collect's grasping executor: a path from where
+    train.py runs, the repo's root under make). A recipe path that is not there is refused here,
+    naming both keys, before any env starts."""
+    given = train_cfg.get("executor_checkpoint")
+    own = agent.get("executor_checkpoint")
+    if given or not own or train_cfg.get("executor", "learned") != "learned" or train_cfg["mode"] != "planner":
+        return given
+    if not Path(own).exists():
+        raise CheckpointError(f"agent {agent['name']!r} trains a planner over agent.executor_checkpoint={own!r}, "
+                              f"which is not there from {os.getcwd()}: run from the repo's root, or give an executor "
+                              "with train.executor_checkpoint=<run folder or model_<i>.pt>")
+    return own
 
 
 def resolve_total_steps(train_cfg: dict, agent: dict) -> int:

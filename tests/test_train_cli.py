@@ -121,3 +121,60 @@ def test_agent_auto_picks_the_cpu_recipe_without_cuda_and_takes_agent_overrides(
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["agent"]["name"] == "o3f_cpu" and cfg["agent"]["distill"]["student_std"] == 0.07
     assert (run / "command.txt").read_text().strip().endswith("agent=o3f_cpu")  # the pick, to replay it anywhere
+
+
+def test_agent_auto_on_collect_trains_a_planner_over_the_shipped_grasping_executor(tmp_path):
+    """`python train.py env=O3FCollect-v0` without CUDA: the env's CPU recipe (o3f_cpu_collect), a planner with
+    the select map and free goals over pretrained/O3FGrasp-v0's executor, frozen (paper V)."""
+    import torch
+
+    from o3f_maniskill.agents.checkpoint import load_checkpoint, newest_checkpoint
+
+    run = tmp_path / "collect"
+    tiny_planner = [  # the executor is the shipped one: its sizes stay
+        "train.num_envs=1", "train.backend=cpu", "train.progress=false", "agent.save_interval=1",
+        "env.task.option_steps=4", "env.task.max_options=2", "agent.planner.decisions_per_update=2",
+        "agent.planner.buffer_rows_per_env=4", "++agent.planner.algorithm.num_learning_epochs=1",
+        *[f"agent.planner.{part}.encoder_cfg.channels=[2,2,2]" for part in ("actor", "critic")],
+        *[f"agent.planner.{part}.hidden_dims=[16]" for part in ("actor", "critic")],
+    ]
+    proc = subprocess.Popen([sys.executable, str(REPO / "train.py"), "env=O3FCollect-v0", *tiny_planner,
+                             "train.total_steps=48", f"run_dir={run}"], cwd=REPO, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=dict(os.environ, CUDA_VISIBLE_DEVICES=""))
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert "agent auto -> o3f_cpu_collect: no CUDA device" in out and "mode planner (48 env steps)" in out
+    assert "executor from pretrained/O3FGrasp-v0 (frozen)" in out
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["agent"]["name"] == "o3f_cpu_collect" and cfg["train"]["executor_checkpoint"] == "pretrained/O3FGrasp-v0"
+    assert cfg["o3f"]["options"]["free_goals"]["enabled"] is True  # eval.py reads the layer from here
+    assert cfg["agent"]["planner"]["actor"]["select_head"] == {"group": "oet"}
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["mode"] == "planner" and summary["planner_updates"] >= 1
+    trained = load_checkpoint(newest_checkpoint(run))["executor"]["actor_state_dict"]
+    shipped = load_checkpoint(newest_checkpoint(REPO / "pretrained" / "O3FGrasp-v0"))["executor"]["actor_state_dict"]
+    assert trained.keys() == shipped.keys() and all(torch.equal(trained[k], shipped[k]) for k in shipped)
+
+
+def test_a_recipes_own_executor_and_o3f_settings_yield_to_the_command_line(tmp_path, monkeypatch):
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_eval import compose_cfg
+
+    from o3f_maniskill.agents.checkpoint import CheckpointError
+    from o3f_maniskill.agents.launch import _prepare, recipe_executor
+
+    monkeypatch.chdir(REPO)
+    base = ["env=O3FCollect-v0", "agent=o3f_cpu_collect", "train.num_envs=1", "train.backend=cpu", f"run_dir={tmp_path}"]
+    cfg = compose_cfg("train", base)
+    assert recipe_executor(cfg["train"], cfg["agent"]) == "pretrained/O3FGrasp-v0"
+    assert _prepare(cfg, "O3FCollect-v0")["o3f_cfg"]["options"]["free_goals"]["enabled"] is True
+    for given in (["train.executor_checkpoint=runs/mine"], ["train.executor=scripted"], ["train.mode=joint"]):
+        cfg = compose_cfg("train", base + given)  # another executor, the oracle, or a mode where it would learn
+        assert recipe_executor(cfg["train"], cfg["agent"]) == (given[0].split("=")[1] if "checkpoint" in given[0] else None)
+    cfg = compose_cfg("train", base + ["++o3f.options.free_goals.enabled=false"])
+    assert _prepare(cfg, "O3FCollect-v0")["o3f_cfg"]["options"]["free_goals"]["enabled"] is False
+    assert _prepare(cfg, "O3FCollect-v0")["o3f_cfg"]["options"]["tolerance_train"] == 0.05  # the rest of the block stays
+    monkeypatch.chdir(tmp_path)  # the recipe's path is from the repo's root
+    with pytest.raises(CheckpointError, match=r"agent.executor_checkpoint='pretrained/O3FGrasp-v0'.*not there from.*"
+                                              r"train.executor_checkpoint="):
+        recipe_executor(cfg["train"], cfg["agent"])

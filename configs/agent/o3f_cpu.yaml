@@ -6,6 +6,7 @@ defaults:
   - _self_
 
 name: o3f_cpu
+recipe: "the CPU recipe, the executor distilled from the scripted teacher, then the planner over it"
 # The CPU recipe (docs/design.md "The CPU recipe"): PPO alone cannot learn to grasp within a CPU's
 # budget, so the executor is first distilled from the scripted teacher (DAgger), then the planner
 # learns over it, frozen. Shares of total_steps (ours) from speeds measured on 2 cores

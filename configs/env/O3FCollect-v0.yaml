@@ -2,6 +2,9 @@
 # collecting", Fig. 4c, Table III). `task` holds the env's constructor defaults (tasks/collect.py);
 # any gym.make(..., key=value) overrides a key. Sources are named per key; "ours" = our choice.
 env_id: O3FCollect-v0
+# agent=auto without CUDA trains this (train.py): a planner over the grasping task's executor, frozen
+# (paper V: one universal executor), not a new executor distilled on collecting scenes
+cpu_agent: o3f_cpu_collect
 task:
   robot_uids: panda
   control_mode: pd_ee_delta_pos     # as O3FGrasp-v0 (authors' code), so its executor is reusable
