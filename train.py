@@ -24,8 +24,10 @@ def pick_agent(cfg: DictConfig) -> DictConfig:
     name = "o3f" if backend == "gpu" else cfg.env.get("cpu_agent", "o3f_cpu")  # the env's own CPU recipe, if it has one
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("agent=")]
     picked = compose(config_name="train", overrides=[*overrides, f"agent={name}"])
-    why = ("CUDA is available: the paper's recipe (PPO from scratch, both levels)" if backend == "gpu"
-           else f"no CUDA device (or train.backend=cpu): {picked.agent.get('recipe', name)}")
+    recipe = picked.agent.get("recipe", name)
+    if picked.train.mode != picked.agent.mode:  # train.mode overrides the agent's: not its recipe as a whole
+        recipe = f"{name}'s settings in mode {picked.train.mode} (its recipe is mode {picked.agent.mode})"
+    why = f"{'CUDA is available' if backend == 'gpu' else 'no CUDA device (or train.backend=cpu)'}: {recipe}"
     print(f"[o3f] agent auto -> {name}: {why}; pick one with agent=<name>")
     return picked
 

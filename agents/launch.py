@@ -140,9 +140,10 @@ def train(cfg: dict) -> dict:
     cfg = copy.deepcopy(cfg)
     env_id, train_cfg, agent = cfg["env"]["env_id"], cfg["train"], cfg["agent"]
     if agent.get("name") == "auto":
-        raise ValueError("agent 'auto' picks o3f or o3f_cpu in train.py (by CUDA); called directly, pass agent=<name>")
+        raise ValueError("agent 'auto' picks o3f, or the env's cpu_agent, in train.py (by CUDA); called directly, pass "
+                         "agent=<name>")
     train_cfg["total_steps"] = resolve_total_steps(train_cfg, agent)
-    train_cfg["executor_checkpoint"] = recipe_executor(train_cfg, agent)
+    train_cfg["executor_checkpoint"] = recipe_executor(train_cfg, agent, cfg["resume"])
     mode = resolve_mode(train_cfg, agent)  # every mode rule lives there
     if mode == "vpg":
         return train_vpg(cfg)
@@ -159,8 +160,8 @@ def train(cfg: dict) -> dict:
     run_dir = setup["run_dir"]
 
     stages = resolve_stages(agent, mode)
-    rates = deep_update(copy.deepcopy(cfg.get("expected_steps_per_s") or {}), agent.get("expected_steps_per_s") or {})
-    expected = expected_text(rates, backend, num_envs, stages, train_cfg["total_steps"],
+    expected_cfg = deep_update(copy.deepcopy(cfg.get("expected_steps_per_s") or {}), agent.get("expected_steps_per_s") or {})
+    expected = expected_text(expected_cfg, backend, num_envs, stages, train_cfg["total_steps"],
                              ranks.world_size if ranks is not None else 1)
     sim = "physx_cuda, one process" if backend == "gpu" else f"physx_cpu, {num_envs} worker processes"
     if ranks is not None:
@@ -244,15 +245,17 @@ def _fine_tunes(train_cfg: dict, resume_ckpt) -> bool:
     return bool(train_cfg["executor_checkpoint"])
 
 
-def recipe_executor(train_cfg: dict, agent: dict) -> str | None:
-    """train.executor_checkpoint, or, where that is null, the planner's executor learned (not
-    train.executor=scripted) and the mode planner, the agent's recipe's own frozen executor
-    (`agent.executor_checkpoint`, e.g. o3f_cpu_collect's grasping executor: a path from where
-    train.py runs, the repo's root under make). A recipe path that is not there is refused here,
-    naming both keys, before any env starts."""
+def recipe_executor(train_cfg: dict, agent: dict, resume) -> str | None:
+    """The executor a fresh run loads: train.executor_checkpoint, or, where that is null in mode planner
+    with a learned executor, the agent's own (`agent.executor_checkpoint`: o3f_cpu_collect's grasping
+    executor). A resume loads its executor from its checkpoint, so it takes none from the agent.
+
+    The agent's path is read from where train.py runs (the repo's root under make); one that is not
+    there is refused here, naming both keys, before any env starts."""
     given = train_cfg.get("executor_checkpoint")
     own = agent.get("executor_checkpoint")
-    if given or not own or train_cfg.get("executor", "learned") != "learned" or train_cfg["mode"] != "planner":
+    resuming = resume not in (False, None, "false")
+    if given or not own or resuming or train_cfg.get("executor", "learned") != "learned" or train_cfg["mode"] != "planner":
         return given
     if not Path(own).exists():
         raise CheckpointError(f"agent {agent['name']!r} trains a planner over agent.executor_checkpoint={own!r}, "

@@ -144,6 +144,7 @@ def test_agent_auto_on_collect_trains_a_planner_over_the_shipped_grasping_execut
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     assert "agent auto -> o3f_cpu_collect: no CUDA device" in out and "mode planner (48 env steps)" in out
+    assert "the CPU recipe for collecting" in out and "expected ~42 env steps/s (planner)" in out  # the agent's own speed
     assert "executor from pretrained/O3FGrasp-v0 (frozen)" in out
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["agent"]["name"] == "o3f_cpu_collect" and cfg["train"]["executor_checkpoint"] == "pretrained/O3FGrasp-v0"
@@ -166,15 +167,20 @@ def test_a_recipes_own_executor_and_o3f_settings_yield_to_the_command_line(tmp_p
     monkeypatch.chdir(REPO)
     base = ["env=O3FCollect-v0", "agent=o3f_cpu_collect", "train.num_envs=1", "train.backend=cpu", f"run_dir={tmp_path}"]
     cfg = compose_cfg("train", base)
-    assert recipe_executor(cfg["train"], cfg["agent"]) == "pretrained/O3FGrasp-v0"
+    assert recipe_executor(cfg["train"], cfg["agent"], cfg["resume"]) == "pretrained/O3FGrasp-v0"
     assert _prepare(cfg, "O3FCollect-v0")["o3f_cfg"]["options"]["free_goals"]["enabled"] is True
-    for given in (["train.executor_checkpoint=runs/mine"], ["train.executor=scripted"], ["train.mode=joint"]):
-        cfg = compose_cfg("train", base + given)  # another executor, the oracle, or a mode where it would learn
-        assert recipe_executor(cfg["train"], cfg["agent"]) == (given[0].split("=")[1] if "checkpoint" in given[0] else None)
+    cases = [("train.executor_checkpoint=runs/mine", "runs/mine"),  # another executor
+             ("train.executor=scripted", None),  # the oracle
+             ("train.mode=joint", None), ("train.mode=sequential", None)]  # modes where an executor would learn
+    for override, executor in cases:
+        cfg = compose_cfg("train", base + [override])
+        assert recipe_executor(cfg["train"], cfg["agent"], cfg["resume"]) == executor, override
+    cfg = compose_cfg("train", base + ["resume=true"])  # a resume loads the executor its checkpoint holds
+    assert recipe_executor(cfg["train"], cfg["agent"], cfg["resume"]) is None
     cfg = compose_cfg("train", base + ["++o3f.options.free_goals.enabled=false"])
     assert _prepare(cfg, "O3FCollect-v0")["o3f_cfg"]["options"]["free_goals"]["enabled"] is False
     assert _prepare(cfg, "O3FCollect-v0")["o3f_cfg"]["options"]["tolerance_train"] == 0.05  # the rest of the block stays
     monkeypatch.chdir(tmp_path)  # the recipe's path is from the repo's root
     with pytest.raises(CheckpointError, match=r"agent.executor_checkpoint='pretrained/O3FGrasp-v0'.*not there from.*"
                                               r"train.executor_checkpoint="):
-        recipe_executor(cfg["train"], cfg["agent"])
+        recipe_executor(cfg["train"], cfg["agent"], cfg["resume"])

@@ -5,6 +5,8 @@
 # train.executor_checkpoint names another (e.g. the executor of your own `make train` run).
 # The settings of pretrained/O3FCollect-v0's planner (its command.txt), which trained in four starts
 # (181 min, 911,842 env steps), free goals on only in the last 45 min; here they are on from the start.
+# Its runs also had train.num_envs=2 train.torch_threads=1, which an agent config cannot set (add them
+# to ARGS to repeat them; the speed below was measured with them).
 defaults:
   - o3f_cpu
   - _self_
@@ -15,7 +17,7 @@ mode: planner
 total_steps: 750000         # ~2.5 h at the shipped planner's pace (84 env steps/s on 2 CPU workers)
 # the frozen executor when train.executor_checkpoint is null (a path from the repo's root, where make runs)
 executor_checkpoint: pretrained/O3FGrasp-v0
-expected_steps_per_s:       # over train.yaml's, for this recipe: the shipped planner's 84 env steps/s on 2 workers
+expected_steps_per_s:       # replacing train.yaml's, for this recipe: the shipped planner's 84 env steps/s on 2 workers
   cpu_per_worker: {planner: 42}
 # The O3F layer this recipe trains with, over configs/o3f/<preset>.yaml and under the command line's o3f.*:
 o3f:
