@@ -23,7 +23,7 @@ a base that drives and an arm whose commands turn with it.
   paper's executor commands joint angles; the config block's `joints` keys over the others): the
   gripper points straight down and, as the Panda's turning teacher, turns its fingers to close along
   whichever world axis leaves them more room beside the object (the teacher group's grasp_room:
-  along x where x has more, else along y), rising while it turns, and opens them only `open_margin`
+  along x where x has more, else along y; along x where neither leaves room), rising while it turns, and opens them only `open_margin`
   wider than the object. The tcp closes `grasp_below_top` (2.5 cm) under the top. The joint deltas
   come from the teacher's own differential IK (o3f_maniskill/arm_ik.py: one damped step a control
   step from the arm's joints, a rest posture in the null space), which stays on one arm
@@ -91,10 +91,15 @@ class FetchScriptedExecutor(ScriptedExecutor):
         """As the Panda's, except that the fingers close along whichever axis has more room beside the
         object (the teacher group's grasp_room; along y where they tie): the Fetch's scenes put
         neighbours at the finger test's edge, where grasp_turn flips as they move a millimetre and the
-        fingers turned back half way down (the room still jumps where a neighbour enters a finger's band)."""
+        fingers turned back half way down (the room still jumps where a neighbour enters a finger's band).
+        Where neither axis leaves them room, along x: such neighbours often stood as near on both axes,
+        their rooms a fraction of a millimetre apart and flipping order as the arm moved, and the fingers
+        turned to and fro above the object until the option timed out; along x, 60-64 % of such options
+        were reached against 47-55 % (docs/results.md, "Goals out of the basket's walls")."""
         along_y, along_x = self.cfg["closing_angles"]
         room = s["grasp_room"]
-        want = torch.where(room[:, 0] > room[:, 1], along_x, along_y)
+        neither = (room[:, 0] < 0) & (room[:, 1] < 0)
+        want = torch.where((room[:, 0] > room[:, 1]) | neither, along_x, along_y)
         return torch.where(keep, closing_angle(s["tcp_quat"]), want)
 
     def grasped_half(self, s: dict) -> torch.Tensor:

@@ -67,7 +67,8 @@ class OptionSampler:
         random_obj = torch.where(free.any(dim=1), self._pick(free), self._pick(active))
         free_obj = self._pick(free & (torch.arange(active.shape[1], device=self.device) != highest[:, None]))
         can_stack = free_obj >= 0
-        spot, spot_found = self._free_spot(centers, active, half)
+        spot, spot_found = self._free_spot(centers, active, obs["object_half_sizes"][..., :2].amax(dim=-1),
+                                           obs.get("fixture_centers"), obs.get("fixture_half_sizes"))
 
         mode = self.episode_mode
         rows = torch.arange(b, device=self.device)
@@ -166,17 +167,26 @@ class OptionSampler:
         """(B, N) an active object rests on this one (xy overlap, higher)."""
         return OptionSampler._covered_by(centers, active, half).any(dim=2)
 
-    def _free_spot(self, centers, active, half) -> torch.Tensor:
+    def _free_spot(self, centers, active, half_xy, fixture_centers=None, fixture_halves=None) -> torch.Tensor:
         """(B, 3) a table spot clear of every active object (z filled in by the caller), and (B,)
-        whether one was found."""
+        whether one was found. `half_xy` (B, N): each object's larger half size in x and y, whose
+        sqrt(2) multiple bounds its footprint (a cube's: its half size, as the authors' scenes). With
+        fixtures (B, F, 3 centres and half sizes: a basket's floor and walls), the largest object's
+        circle also stays out of the footprint of every fixture box that rises above
+        `fixture_floor`: goals in a wall cannot be reached, while the floor is table to stand on."""
         b, trials = centers.shape[0], self.cfg["placement_trials"]
-        radius = half.amax(dim=1) * math.sqrt(2)  # (B,) bounding circle of the largest object
+        radius = half_xy.amax(dim=1) * math.sqrt(2)  # (B,) bounding circle of the largest object
         lo, hi = self.space.lower[:2], self.space.upper[:2]
         margin = radius[:, None, None]
         cand = lo + margin + self._rand(b, trials, 2) * (hi - lo - 2 * margin)
         d = (cand[:, :, None] - centers[:, None, :, :2]).norm(dim=-1)  # (B, T, N)
         clear = (d > 2 * radius[:, None, None] + self.cfg["spot_clearance"]) | ~active[:, None, :]
         clear = clear.all(dim=-1)
+        if fixture_centers is not None and fixture_centers.shape[1]:
+            walls = fixture_centers[..., 2] + fixture_halves[..., 2] > self.cfg["fixture_floor"]  # (B, F)
+            gap = (cand[:, :, None] - fixture_centers[:, None, :, :2]).abs() - fixture_halves[:, None, :, :2]  # (B, T, F, 2)
+            inside = (gap < margin[..., None]).all(dim=-1) & walls[:, None]  # the circle's box meets the wall's footprint
+            clear = clear & ~inside.any(dim=-1)
         pick = clear.int().argmax(dim=1)  # the first clear trial
         xy = cand[torch.arange(b, device=self.device), pick]
         return torch.cat([xy, torch.zeros((b, 1), device=self.device)], dim=1), clear.any(dim=1)

@@ -198,3 +198,43 @@ def test_finger_room_by_hand_and_its_sign_is_the_finger_test_on_random_scenes():
                             & (d[2].abs() < half[e, i, 2] + half[e, j, 2]))
             assert bool(room[e] < 0) == hit
         assert (room < 0).any() and (room >= 0).any()  # both kinds of scene drawn
+
+
+def test_on_the_mobile_task_free_spots_keep_out_of_the_basket_walls_and_some_are_inside_it():
+    """Goals of the table-spot modes: the largest object's bounding circle (its box) never meets the
+    footprint of a fixture box taller than sampler.fixture_floor (the basket's walls: a goal there
+    cannot be reached), while the basket's floor is a place to put things (brute force over real scenes)."""
+    import gymnasium as gym
+
+    import o3f_maniskill  # noqa: F401  (registers the envs)
+
+    env = gym.make("O3FMobileGrasp-v0", num_envs=1, sim_backend="physx_cpu", render_backend="none")
+    u = env.unwrapped
+    space = OptionSpace.above_table(u.cfg["table_center"], u.cfg["table_size"], CFG["oet"]["height"])
+    cfg = dict(CFG["sampler"], modes=["random", "dismantle"], in_air_probability=0.0)
+    sampler = OptionSampler(cfg, space, 1, "cpu", seed=1)
+    (bx, by), (ix, iy) = u.cfg["basket_center"], u.cfg["basket_inner"]
+    inside = spots = 0
+    try:
+        for seed in range(12):
+            env.reset(seed=seed)
+            obs = u.o3f_observation(u.evaluate())
+            fc, fh = obs["fixture_centers"][0], obs["fixture_half_sizes"][0]
+            walls = (fc[:, 2] + fh[:, 2] > cfg["fixture_floor"]).nonzero().flatten().tolist()
+            assert len(walls) == 4  # the floor is not a wall
+            radius = obs["object_half_sizes"][0, :, :2].amax() * math.sqrt(2)
+            everyone = torch.ones(1, dtype=torch.bool)
+            for _ in range(8):
+                sampler.new_episodes(everyone)
+                opt = sampler.sample(obs, everyone)
+                goal, half_z = opt.goal[0], obs["object_half_sizes"][0, int(opt.object_index), 2]
+                if sampler.last_unplaced[0] or goal[2] > half_z + 1e-6:
+                    continue  # no clear spot found (the best try), or stacked instead: not a free spot
+                spots += 1
+                for w in walls:
+                    gap = (goal[:2] - fc[w, :2]).abs() - fh[w, :2]
+                    assert (gap >= radius - 1e-6).any(), (seed, goal.tolist(), w)
+                inside += int(abs(goal[0] - bx) < ix / 2 and abs(goal[1] - by) < iy / 2)
+        assert spots >= 80 and inside > 0, (spots, inside)
+    finally:
+        env.close()

@@ -155,7 +155,9 @@ def test_with_joint_deltas_the_fetch_closes_along_the_axis_with_more_room_and_op
     obj = [-0.46, 0.0, HALF]
     stand = [obj[0] - JCFG["base_reach"], 0.0, 0.0]
     along_y, along_x = JCFG["closing_angles"]
-    for room, goal in (((0.01, -0.02), along_x), ((-0.02, 0.01), along_y), ((-0.02, -0.02), along_y)):
+    # more room along x / along y / neither axis has room, whichever has less (both ways) / both have room, tied
+    for room, goal in (((0.01, -0.02), along_x), ((-0.02, 0.01), along_y), ((-0.0203, -0.0201), along_x),
+                       ((-0.0201, -0.0203), along_x), ((0.01, 0.01), along_y)):
         s = teacher_fields(_obs([-0.46, 0.0, 0.3], obj, stand, room=room)["teacher"])
         ex.plan(s)
         assert s["closing_goal"][0].item() == pytest.approx(goal)
