@@ -89,7 +89,7 @@ class FetchScriptedExecutor(ScriptedExecutor):
 
     def closing_goal(self, s: dict, keep: torch.Tensor) -> torch.Tensor:
         """As the Panda's, except that the fingers close along whichever axis has more room beside the
-        object (the teacher group's grasp_room; along y where they tie): the Fetch's scenes put
+        object (the teacher group's grasp_room; along y where they tie with room on both): the Fetch's scenes put
         neighbours at the finger test's edge, where grasp_turn flips as they move a millimetre and the
         fingers turned back half way down (the room still jumps where a neighbour enters a finger's band).
         Where neither axis leaves them room, along x: such neighbours often stood as near on both axes,

@@ -172,8 +172,9 @@ class OptionSampler:
         whether one was found. `half_xy` (B, N): each object's larger half size in x and y, whose
         sqrt(2) multiple bounds its footprint (a cube's: its half size, as the authors' scenes). With
         fixtures (B, F, 3 centres and half sizes: a basket's floor and walls), the largest object's
-        circle also stays out of the footprint of every fixture box that rises above
-        `fixture_floor`: goals in a wall cannot be reached, while the floor is table to stand on."""
+        circle (its bounding square) also stays out of the footprint of every fixture box whose top is
+        above `fixture_floor`: goals in a wall cannot be reached, while the floor is table to stand on
+        (a goal there is still at the table's height, the floor's thickness lower: 1 cm in the basket)."""
         b, trials = centers.shape[0], self.cfg["placement_trials"]
         radius = half_xy.amax(dim=1) * math.sqrt(2)  # (B,) bounding circle of the largest object
         lo, hi = self.space.lower[:2], self.space.upper[:2]
@@ -183,6 +184,10 @@ class OptionSampler:
         clear = (d > 2 * radius[:, None, None] + self.cfg["spot_clearance"]) | ~active[:, None, :]
         clear = clear.all(dim=-1)
         if fixture_centers is not None and fixture_centers.shape[1]:
+            if "fixture_floor" not in self.cfg:
+                raise ValueError("sampler.fixture_floor is missing (an older run's config.yaml?): the task has fixtures, "
+                                 "and free spots keep out of those whose top is above it; add fixture_floor: 0.02 "
+                                 "(configs/o3f/default.yaml) under the run's o3f.sampler")
             walls = fixture_centers[..., 2] + fixture_halves[..., 2] > self.cfg["fixture_floor"]  # (B, F)
             gap = (cand[:, :, None] - fixture_centers[:, None, :, :2]).abs() - fixture_halves[:, None, :, :2]  # (B, T, F, 2)
             inside = (gap < margin[..., None]).all(dim=-1) & walls[:, None]  # the circle's box meets the wall's footprint

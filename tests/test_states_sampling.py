@@ -238,3 +238,14 @@ def test_on_the_mobile_task_free_spots_keep_out_of_the_basket_walls_and_some_are
         assert spots >= 80 and inside > 0, (spots, inside)
     finally:
         env.close()
+
+
+def test_a_sampler_config_without_fixture_floor_is_named_where_the_task_has_fixtures():
+    space = OptionSpace.above_table([0.0, 0.0], [0.5, 0.5], 0.3)
+    cfg = {k: v for k, v in CFG["sampler"].items() if k != "fixture_floor"}
+    sampler = OptionSampler(cfg, space, 1, "cpu")
+    centers, active, half = torch.tensor([[[0.1, 0.1, 0.05]]]), torch.tensor([[True]]), torch.full((1, 1), 0.05)
+    sampler._free_spot(centers, active, half)  # no fixtures (the Panda tasks): not needed
+    wall_c, wall_h = torch.tensor([[[0.0, 0.0, 0.05]]]), torch.tensor([[[0.01, 0.1, 0.05]]])
+    with pytest.raises(ValueError, match=r"sampler.fixture_floor is missing \(an older run's config.yaml\?\)"):
+        sampler._free_spot(centers, active, half, wall_c, wall_h)

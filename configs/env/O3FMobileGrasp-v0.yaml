@@ -33,7 +33,7 @@ task:
   basket_center: [-0.54, 0.40]
   basket_inner: [0.24, 0.22]
   basket_height: 0.10
-  basket_wall: 0.01
+  basket_wall: 0.01                 # (also the floor's thickness: below the O3F sampler's fixture_floor, 0.02, which tells floor from walls)
 
   # Robot start (ours): the base this far behind TableSceneBuilder's Fetch pose (x = -1.05, facing
   # +x), so it must drive to the table first (its gripper then starts ~45 cm short of the nearest

@@ -55,5 +55,5 @@ sampler:                  # executor training without a planner (authors' code, 
   nearby_distance: [0.08, 0.15]  # mode "nearby": goal this far (m) from the object (ours: push-sized, for CPU smoke runs)
   nearby_angle: [-3.1416, 3.1416]  # mode "nearby": goal direction (rad from +x, away from the robot) (ours)
   spot_clearance: 0.02    # a free spot keeps this gap to every other object's bounding circle (ours)
-  fixture_floor: 0.02     # free spots also keep out of the footprints of fixture boxes taller than this (m; a basket's walls, not its floor: ours)
+  fixture_floor: 0.02     # free spots also keep out of the footprints of fixture boxes whose top is above this (m over the table: a basket's walls, not its 1 cm floor; ours)
   finger_clearance: [0.015, 0.03]  # mode "unblock": the top-down fingers' reach beside the target, [x: half their width + margin, y: past its faces] (m; ours: Panda fingers ~2 cm wide, ~2 cm thick)
