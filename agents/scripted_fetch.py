@@ -23,9 +23,9 @@ a base that drives and an arm whose commands turn with it.
   paper's executor commands joint angles; the config block's `joints` keys over the others): the
   gripper points straight down and, as the Panda's turning teacher, turns its fingers to close along
   whichever world axis leaves them more room beside the object (the teacher group's grasp_room:
-  along x where x has more, else along y; along x where neither leaves room), rising while it turns, and opens them only `open_margin`
-  wider than the object. The tcp closes `grasp_below_top` (2.5 cm) under the top. The joint deltas
-  come from the teacher's own differential IK (o3f_maniskill/arm_ik.py: one damped step a control
+  along x where x has more, else along y; along x where neither leaves room), rising while it
+  turns, and opens them only `open_margin` wider than the object. The tcp closes `grasp_below_top`
+  (2.5 cm) under the top. The joint deltas come from the teacher's own differential IK (o3f_maniskill/arm_ik.py: one damped step a control
   step from the arm's joints, a rest posture in the null space), which stays on one arm
   configuration where ManiSkill's `pd_ee_delta_pose` on physx_cpu solves each target afresh,
   wanders between configurations and stops at joint limits. The torso goes to its top, where the
@@ -89,8 +89,8 @@ class FetchScriptedExecutor(ScriptedExecutor):
 
     def closing_goal(self, s: dict, keep: torch.Tensor) -> torch.Tensor:
         """As the Panda's, except that the fingers close along whichever axis has more room beside the
-        object (the teacher group's grasp_room; along y where they tie with room on both): the Fetch's scenes put
-        neighbours at the finger test's edge, where grasp_turn flips as they move a millimetre and the
+        object (the teacher group's grasp_room; along y where they tie with room on both): the Fetch's
+        scenes put neighbours at the finger test's edge, where grasp_turn flips as they move a millimetre and the
         fingers turned back half way down (the room still jumps where a neighbour enters a finger's band).
         Where neither axis leaves them room, along x: such neighbours often stood as near on both axes,
         their rooms a fraction of a millimetre apart and flipping order as the arm moved, and the fingers

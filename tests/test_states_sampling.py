@@ -202,7 +202,7 @@ def test_finger_room_by_hand_and_its_sign_is_the_finger_test_on_random_scenes():
 
 def test_on_the_mobile_task_free_spots_keep_out_of_the_basket_walls_and_some_are_inside_it():
     """Goals of the table-spot modes: the largest object's bounding circle (its box) never meets the
-    footprint of a fixture box taller than sampler.fixture_floor (the basket's walls: a goal there
+    footprint of a fixture box whose top is above sampler.fixture_floor (the basket's walls: a goal there
     cannot be reached), while the basket's floor is a place to put things (brute force over real scenes)."""
     import gymnasium as gym
 
