@@ -25,8 +25,9 @@ a base that drives and an arm whose commands turn with it.
   whichever world axis leaves them more room beside the object (the teacher group's grasp_room:
   along x where x has more, else along y; along x where neither leaves room), rising while it
   turns, and opens them only `open_margin` wider than the object. The tcp closes `grasp_below_top`
-  (2.5 cm) under the top. The joint deltas come from the teacher's own differential IK (o3f_maniskill/arm_ik.py: one damped step a control
-  step from the arm's joints, a rest posture in the null space), which stays on one arm
+  (2.5 cm) under the top. The joint deltas come from the teacher's own differential IK
+  (o3f_maniskill/arm_ik.py: one damped step a control step from the arm's joints, a rest posture in
+  the null space), which stays on one arm
   configuration where ManiSkill's `pd_ee_delta_pose` on physx_cpu solves each target afresh,
   wanders between configurations and stops at joint limits. The torso goes to its top, where the
   arm reaches lowest (scripts/probe_fetch_reach.py). A push (the Panda's, `push: true`) happens
