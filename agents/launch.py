@@ -49,11 +49,16 @@ def resolve_backend(train: dict) -> tuple[str, int, str]:
     return backend, num_envs, device
 
 
+def resumes(resume) -> bool:
+    """Whether the `resume` setting continues a run (true, a run folder or a checkpoint) or starts one."""
+    return resume not in (False, None, "false")
+
+
 def resolve_run_dir(cfg: dict, env_id: str) -> tuple[Path, Path | None]:
     """(run folder, checkpoint to resume from or None)."""
     base = Path("runs") / env_id / cfg["agent"]["name"]
     resume = cfg["resume"]
-    if resume in (False, None, "false"):
+    if not resumes(resume):
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run_dir = Path(cfg["run_dir"] or base / stamp)
         if newest_checkpoint(run_dir) is not None:  # a fresh run would mix (and prune) the old one's files
@@ -254,8 +259,7 @@ def recipe_executor(train_cfg: dict, agent: dict, resume) -> str | None:
     there is refused here, naming both keys, before any env starts."""
     given = train_cfg.get("executor_checkpoint")
     own = agent.get("executor_checkpoint")
-    resuming = resume not in (False, None, "false")
-    if given or not own or resuming or train_cfg.get("executor", "learned") != "learned" or train_cfg["mode"] != "planner":
+    if given or not own or resumes(resume) or train_cfg.get("executor", "learned") != "learned" or train_cfg["mode"] != "planner":
         return given
     if not Path(own).exists():
         raise CheckpointError(f"agent {agent['name']!r} trains a planner over agent.executor_checkpoint={own!r}, "
