@@ -12,24 +12,74 @@ from omegaconf import DictConfig, OmegaConf
 
 def pick_agent(cfg: DictConfig) -> DictConfig:
     """agent=auto (the default): the paper's agent on a CUDA machine, the CPU recipe elsewhere (the
-    env config's `cpu_agent`, default o3f_cpu; configs/agent/auto.yaml); the start-up line says which and why."""
-    if cfg.agent.get("name") != "auto":
-        return cfg
-    from hydra import compose
+    env config's `cpu_agent`, default o3f_cpu; configs/agent/auto.yaml); the start-up line says which and why.
+    Then, for any agent, its own env.task settings (`agent.task`), under the command line's: `with_recipe_task`."""
     from hydra.core.hydra_config import HydraConfig
+
+    if cfg.agent.get("name") != "auto":
+        return with_recipe_task(cfg, HydraConfig.get().runtime.choices["agent"])
+    from hydra import compose
 
     from o3f_maniskill.agents.launch import resolve_backend
 
     backend = resolve_backend({k: cfg.train[k] for k in ("backend", "num_envs", "device")})[0]
     name = "o3f" if backend == "gpu" else cfg.env.get("cpu_agent", "o3f_cpu")  # the env's own CPU recipe, if it has one
-    overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("agent=")]
-    picked = compose(config_name="train", overrides=[*overrides, f"agent={name}"])
+    picked = compose(config_name="train", overrides=[*_user_overrides(), f"agent={name}"])
     recipe = picked.agent.get("recipe", name)
     if picked.train.mode != picked.agent.mode:  # train.mode overrides the agent's: not its recipe as a whole
         recipe = f"{name}'s settings in mode {picked.train.mode} (its recipe is mode {picked.agent.mode})"
     why = f"{'CUDA is available' if backend == 'gpu' else 'no CUDA device (or train.backend=cpu)'}: {recipe}"
     print(f"[o3f] agent auto -> {name}: {why}; pick one with agent=<name>")
-    return picked
+    return with_recipe_task(picked, name)
+
+
+def with_recipe_task(cfg: DictConfig, name: str) -> DictConfig:
+    """The config composed again with the agent's `task` (env.task settings its recipe trains with: the
+    Fetch recipe's joint-delta control mode) as overrides before the command line's, so that an
+    env.task.* given there still wins; `cfg` itself where the agent has none."""
+    task = cfg.agent.get("task")
+    if not task:  # None, or an empty block: the agent trains with the env as configured
+        return cfg
+    task = OmegaConf.to_container(task, resolve=True)
+    from hydra import compose
+
+    composed = compose(config_name="train", overrides=[*task_overrides(task), *_user_overrides(), f"agent={name}"])
+    settings = ", ".join(f"{k}={v}" + ("" if OmegaConf.select(composed.env.task, k) == v else " (the command line's "
+                                       f"{OmegaConf.select(composed.env.task, k)!r} instead)")
+                         for k, v in _flatten(task).items())
+    print(f"[o3f] agent {name} trains with env.task {settings} (its `task`; env.task.* on the command line overrides)")
+    return composed
+
+
+def task_overrides(task: dict) -> list[str]:
+    """Hydra overrides `env.task.<key>=<value>` for an agent's `task` block (nested keys dotted; no `+`: a
+    key the env config lacks is an error, not a new setting)."""
+    return [f"env.task.{k}={_hydra_value(v)}" for k, v in _flatten(task).items()]
+
+
+def _flatten(block: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in block.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _hydra_value(v) -> str:
+    import json
+
+    if isinstance(v, str):  # quoted: Hydra's grammar reads it as a string whatever characters it has
+        return "'" + v.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    return json.dumps(v)  # numbers, true / false, null, lists of them
+
+
+def _user_overrides() -> list[str]:
+    """The command line's overrides, less its agent choice (the caller names the agent)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return [o for o in HydraConfig.get().overrides.task if not o.startswith("agent=")]
 
 
 @hydra.main(version_base=None, config_path="pkg://o3f_maniskill.configs", config_name="train")

@@ -157,6 +157,40 @@ def test_agent_auto_on_collect_trains_a_planner_over_the_shipped_grasping_execut
     assert trained.keys() == shipped.keys() and all(torch.equal(trained[k], shipped[k]) for k in shipped)
 
 
+def test_agent_auto_on_mobile_grasp_distills_the_fetch_teacher_on_joint_deltas(tmp_path):
+    """`python train.py env=O3FMobileGrasp-v0` without CUDA: the env's CPU recipe (o3f_cpu_mobile) with its
+    own env.task setting, joint deltas (13-D Fetch actions), which config.yaml records for eval.py."""
+    from o3f_maniskill.agents.checkpoint import load_checkpoint, newest_checkpoint
+
+    run = tmp_path / "mobile"
+    args = [a for a in TINY if a not in ("agent=o3f_cpu", "env.task.level=easy")]  # agent=auto; the Fetch has no levels
+    proc = subprocess.Popen([sys.executable, str(REPO / "train.py"), "env=O3FMobileGrasp-v0", *args,
+                             "train.total_steps=16", f"run_dir={run}"], cwd=REPO, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=dict(os.environ, CUDA_VISIBLE_DEVICES=""))
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert "agent auto -> o3f_cpu_mobile: no CUDA device" in out and "the CPU recipe for the Fetch" in out
+    assert "agent o3f_cpu_mobile trains with env.task control_mode=pd_joint_delta_pos (its `task`" in out
+    assert "mode sequential (distill 9 -> planner 7 env steps)" in out
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["agent"]["name"] == "o3f_cpu_mobile" and cfg["env"]["task"]["control_mode"] == "pd_joint_delta_pos"
+    assert cfg["agent"]["distill"]["sampler_modes"].count("unblock") == 3
+    std = load_checkpoint(newest_checkpoint(run))["executor"]["actor_state_dict"]["distribution.std_param"]
+    assert std.numel() == 13  # one an action: the arm's seven joints, gripper, head pan and tilt, torso, base
+
+
+def test_the_command_lines_env_task_wins_over_a_recipes_task():
+    """An agent's `task` goes in before the command line's overrides: env.task.control_mode given there stays,
+    and the start-up line says so (an invalid seed then stops train.py before any env starts)."""
+    proc = subprocess.Popen([sys.executable, str(REPO / "train.py"), "env=O3FMobileGrasp-v0", "agent=o3f_cpu_mobile",
+                             "env.task.control_mode=pd_ee_delta_pos", "train.backend=cpu", "seed=-1"], cwd=REPO,
+                            text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 2 and "seed=-1" in err, err[-2000:]
+    assert ("agent o3f_cpu_mobile trains with env.task control_mode=pd_joint_delta_pos (the command line's "
+            "'pd_ee_delta_pos' instead)") in out
+
+
 def test_a_recipes_own_executor_and_o3f_settings_yield_to_the_command_line(tmp_path, monkeypatch):
     sys.path.insert(0, str(Path(__file__).parent))
     from test_eval import compose_cfg

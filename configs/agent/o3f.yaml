@@ -8,6 +8,7 @@ recipe: "the paper's recipe (PPO from scratch, both levels)"  # what train.py's 
 # What a recipe needs beside its networks (agents/launch.py), each under the command line's train.* / o3f.*:
 executor_checkpoint: null   # the frozen executor of a planner-only recipe, where train.executor_checkpoint is null
 o3f: {}                     # O3F layer settings it trains with, over configs/o3f/<preset>.yaml (nested keys: ++agent.o3f...)
+task: {}                    # env.task settings it trains with, under the command line's env.task.* (train.py composes them in)
 expected_steps_per_s: {}    # its own speeds for the start-up ETA, replacing train.yaml's where given
 total_steps: 30000000       # paper VI: 30M env steps (all envs, all stages); train.total_steps overrides it
 stages:                     # sequential: [stage, share of total_steps] in order (stages: distill, executor, planner, joint)

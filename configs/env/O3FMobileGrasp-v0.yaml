@@ -4,6 +4,9 @@
 # agent drives the base and the arm and opens / closes the gripper, as the paper's agent drove the
 # XR1's chassis, right arm and hand. "ours" = our choice where the paper is silent.
 env_id: O3FMobileGrasp-v0
+# agent=auto without CUDA trains this (train.py): the executor distilled from the Fetch teacher on joint
+# deltas, then the planner over it
+cpu_agent: o3f_cpu_mobile
 task:
   robot_uids: fetch
   # arm: end-effector delta xyz (gripper orientation held, pointing forward), gripper: open/close,
