@@ -3,10 +3,10 @@
 # reuses one universal executor for every task (paper V), so only a planner learns here, over the
 # grasping task's executor, frozen and deterministic: `executor_checkpoint` below, unless
 # train.executor_checkpoint names another (e.g. the executor of your own `make train` run).
-# The settings of pretrained/O3FCollect-v0's planner (its command.txt), which trained in four starts
-# (181 min, 911,842 env steps), free goals on only in the last 45 min; here they are on from the start.
-# Its runs also had train.num_envs=2 train.torch_threads=1, which an agent config cannot set (add them
-# to ARGS to repeat them; the speed below was measured with them).
+# pretrained/O3FCollect-v0 is this recipe's run (make train ARGS="env=O3FCollect-v0", 67 min, 750k env
+# steps at 7bc9eda: 98.0 % of the test set, 100.0 % with options sampled). Its settings are those of the
+# planner shipped before it (181 min in four starts with train.num_envs=2 train.torch_threads=1, free
+# goals on only in its last 45 min; the speed below was measured on those), here on from the start.
 defaults:
   - o3f_cpu
   - _self_

@@ -1,5 +1,6 @@
 env:
   env_id: O3FCollect-v0
+  cpu_agent: o3f_cpu_collect
   task:
     robot_uids: panda
     control_mode: pd_ee_delta_pos
@@ -55,10 +56,21 @@ env:
       - 3.33
       - null
 agent:
-  name: o3f_cpu
+  name: o3f_cpu_collect
   method: O3F
   mode: planner
-  total_steps: 250000
+  recipe: the CPU recipe for collecting, a planner (select map, free goals) over the
+    grasping executor, frozen (paper V)
+  executor_checkpoint: pretrained/O3FGrasp-v0
+  o3f:
+    options:
+      free_goals:
+        enabled: true
+      tolerance_train: 0.05
+  expected_steps_per_s:
+    cpu_per_worker:
+      planner: 42
+  total_steps: 750000
   stages:
   - - distill
     - 0.55
@@ -357,10 +369,10 @@ agent:
       - -0.01
       - 0.05
 seed: 0
-resume: true
-run_dir: runs/O3FCollect-v0/planner-map-fg
+resume: false
+run_dir: runs/O3FCollect-v0/recipe
 train:
-  total_steps: 3000000
+  total_steps: 750000
   num_envs: 2
   backend: cpu
   device: cpu
@@ -368,10 +380,10 @@ train:
   executor_checkpoint: pretrained/O3FGrasp-v0
   planner_checkpoint: null
   executor: learned
-  torch_threads: 1
+  torch_threads: null
   update_threads: null
   distributed: false
-  time_limit_s: 2700
+  time_limit_s: 8100
   max_worker_restarts: 3
   progress: false
 o3f_preset: cpu
@@ -431,6 +443,7 @@ o3f:
     - -3.1416
     - 3.1416
     spot_clearance: 0.02
+    fixture_floor: 0.02
     finger_clearance:
     - 0.015
     - 0.03
