@@ -43,7 +43,14 @@ def with_recipe_task(cfg: DictConfig, name: str) -> DictConfig:
     task = OmegaConf.to_container(task, resolve=True)
     from hydra import compose
 
-    composed = compose(config_name="train", overrides=[*task_overrides(task), *_user_overrides(), f"agent={name}"])
+    from hydra.errors import ConfigCompositionException
+
+    try:
+        composed = compose(config_name="train", overrides=[*task_overrides(task), *_user_overrides(), f"agent={name}"])
+    except ConfigCompositionException as err:  # a key the env config lacks: name the agent's block, not the override
+        first = str(err).splitlines()[0]  # Hydra's own hint below it names an override nobody typed
+        raise ValueError(f"the task block of agent {name!r}, {task!r}, does not fit the task config of env "
+                         f"{cfg.env.env_id!r} ({first}): every key must be one of env.task's") from None
     settings = ", ".join(f"{k}={v}" + ("" if OmegaConf.select(composed.env.task, k) == v else " (the command line's "
                                        f"{OmegaConf.select(composed.env.task, k)!r} instead)")
                          for k, v in _flatten(task).items())
@@ -53,26 +60,39 @@ def with_recipe_task(cfg: DictConfig, name: str) -> DictConfig:
 
 def task_overrides(task: dict) -> list[str]:
     """Hydra overrides `env.task.<key>=<value>` for an agent's `task` block (nested keys dotted; no `+`: a
-    key the env config lacks is an error, not a new setting)."""
-    return [f"env.task.{k}={_hydra_value(v)}" for k, v in _flatten(task).items()]
+    key the env config lacks is an error, not a new setting). Values: strings without quotes or
+    backslashes, ints, finite floats, booleans, null, and flat lists of those (what a task setting is);
+    anything else is refused, naming it, rather than passed through Hydra's grammar changed."""
+    return [f"env.task.{k}={_hydra_value(k, v)}" for k, v in _flatten(task).items()]
 
 
 def _flatten(block: dict, prefix: str = "") -> dict:
     out = {}
     for k, v in block.items():
-        if isinstance(v, dict):
+        if isinstance(v, dict) and v:
             out.update(_flatten(v, f"{prefix}{k}."))
         else:
             out[f"{prefix}{k}"] = v
     return out
 
 
-def _hydra_value(v) -> str:
+def _hydra_value(key: str, v) -> str:
     import json
+    import math
 
-    if isinstance(v, str):  # quoted: Hydra's grammar reads it as a string whatever characters it has
-        return "'" + v.replace("\\", "\\\\").replace("'", "\\'") + "'"
-    return json.dumps(v)  # numbers, true / false, null, lists of them
+    def scalar(x) -> bool:
+        if isinstance(x, str):
+            return not any(c in x for c in "'\\")
+        return x is None or isinstance(x, (bool, int)) or (isinstance(x, float) and math.isfinite(x))
+
+    if isinstance(v, str) and scalar(v):
+        return f"'{v}'"  # quoted: Hydra's grammar reads it as a string whatever else it holds
+    if scalar(v) or (isinstance(v, list) and all(scalar(x) and not isinstance(x, str) for x in v)):
+        return json.dumps(v)  # numbers, true / false, null, lists of them
+    if isinstance(v, list) and all(scalar(x) for x in v):
+        return "[" + ",".join(f"'{x}'" if isinstance(x, str) else json.dumps(x) for x in v) + "]"
+    raise ValueError(f"agent.task.{key}={v!r}: a task setting an agent may carry is a string without quotes or "
+                     "backslashes, an int, a finite float, a boolean, null, or a flat list of those")
 
 
 def _user_overrides() -> list[str]:

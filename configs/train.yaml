@@ -1,4 +1,4 @@
-# python train.py env=<ID> [agent=auto|o3f|o3f_cpu|o3f_cpu_local|o3f_cpu_collect|o3f_authors|ppo|ppo_cpu|vpg] [key=value ...]
+# python train.py env=<ID> [agent=auto|o3f|o3f_cpu|o3f_cpu_local|o3f_cpu_collect|o3f_cpu_mobile|o3f_authors|ppo|ppo_cpu|vpg] [key=value ...]
 # env/<ID>.yaml holds the task's defaults, agent/<name>.yaml the policy and PPO settings.
 defaults:
   - env: O3FGrasp-v0

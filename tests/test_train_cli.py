@@ -189,6 +189,32 @@ def test_the_command_lines_env_task_wins_over_a_recipes_task():
     assert proc.returncode == 2 and "seed=-1" in err, err[-2000:]
     assert ("agent o3f_cpu_mobile trains with env.task control_mode=pd_joint_delta_pos (the command line's "
             "'pd_ee_delta_pos' instead)") in out
+    # a task key the env config lacks: one line naming the agent's block
+    proc = subprocess.Popen([sys.executable, str(REPO / "train.py"), "env=O3FMobileGrasp-v0", "agent=o3f_cpu_mobile",
+                             "+agent.task.no_such_key=1", "train.backend=cpu"], cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _, err = proc.communicate(timeout=300)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, err[-2000:]
+    assert "the task block of agent 'o3f_cpu_mobile'" in lines[0] and "no_such_key" in lines[0]
+
+
+def test_a_recipes_task_block_becomes_overrides_that_hydra_reads_back_as_they_were():
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    sys.path.insert(0, str(REPO))
+    from train import task_overrides
+
+    task = {"control_mode": "pd_joint_delta_pos", "max_options": 8, "lift_height": 0.1, "scene": None,
+            "report_object_grasps": True, "table_size": [0.4, 0.84], "names": ["a b", "c"], "deep": {"x": -1}}
+    overrides = task_overrides(task)
+    parsed = {o.key_or_group: o.value() for o in OverridesParser.create().parse_overrides(overrides)}
+    assert parsed == {"env.task.control_mode": "pd_joint_delta_pos", "env.task.max_options": 8,
+                      "env.task.lift_height": 0.1, "env.task.scene": None, "env.task.report_object_grasps": True,
+                      "env.task.table_size": [0.4, 0.84], "env.task.names": ["a b", "c"], "env.task.deep.x": -1}
+    for bad in ("it's", "a\\b", float("inf"), [{"a": 1}], {}):
+        with pytest.raises(ValueError, match=r"agent.task.k=.*a string without quotes"):
+            task_overrides({"k": bad})
 
 
 def test_a_recipes_own_executor_and_o3f_settings_yield_to_the_command_line(tmp_path, monkeypatch):

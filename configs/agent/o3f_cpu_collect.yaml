@@ -14,10 +14,10 @@ defaults:
 name: o3f_cpu_collect
 recipe: "the CPU recipe for collecting, a planner (select map, free goals) over the grasping executor, frozen (paper V)"
 mode: planner
-total_steps: 750000         # ~2.5 h at the shipped planner's pace (84 env steps/s on 2 CPU workers)
+total_steps: 750000         # ~2.5 h at the previous shipped planner's pace (84 env steps/s on 2 CPU workers); its own run: 67 min at 186 on a faster day
 # the frozen executor when train.executor_checkpoint is null (a path from the repo's root, where make runs)
 executor_checkpoint: pretrained/O3FGrasp-v0
-expected_steps_per_s:       # replacing train.yaml's, for this recipe: the shipped planner's 84 env steps/s on 2 workers
+expected_steps_per_s:       # replacing train.yaml's, for this recipe: the previous shipped planner's 84 env steps/s on 2 workers
   cpu_per_worker: {planner: 42}
 # The O3F layer this recipe trains with, over configs/o3f/<preset>.yaml and under the command line's o3f.*:
 o3f:

@@ -12,10 +12,12 @@ task:
   # options on joint deltas (docs/results.md, "Goals out of the basket's walls"), where with pd_ee_delta_pos
   # the arm's IK turns the gripper from pointing down near the table
   control_mode: pd_joint_delta_pos
-expected_steps_per_s:
-  cpu_per_worker: {distill: 8.5}  # the first Fetch distillation: 17 env steps/s on 2 workers, with other runs beside it
+expected_steps_per_s:  # this recipe's own run (2026-12-24, 2 workers): distill 160-179 env steps/s, planner 390-480,
+  # on a fast day (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
+  cpu_per_worker: {distill: 80, planner: 200}
 distill:
   # unblock (the planner's kind of option) in half the episodes (ours): on the Panda the turn was learned only
-  # once unblock options were that frequent (0 of 9 turn options reached before, 11 of 14 after: docs/results.md,
-  # "More turn data does teach the turn"), and the Fetch teacher turns its fingers on every option
+  # after a stage with unblock that frequent (with hard scenes only and the teacher driving 30 % of the options,
+  # all changed at once: 0 of 9 turn options reached before, 11 of 14 after; docs/results.md, "More turn data
+  # does teach the turn"), and the Fetch teacher turns its fingers on every option
   sampler_modes: [stack, dismantle, random, unblock, unblock, unblock]
