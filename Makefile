@@ -28,8 +28,9 @@ test: install vulkan
 # make train: without CUDA the CPU recipe (agent o3f_cpu: distill 137.5k -> planner 112.5k env steps,
 # ~2.2 h expected on 2 cores; the first shares, 100k -> 150k, ran 1 h 56 min end to end), with CUDA the
 # paper's (agent o3f); ARGS="resume=true" continues the newest run at any stage; ARGS="env=O3FCollect-v0":
-# its CPU recipe, a planner over pretrained/O3FGrasp-v0's executor (~2.5 h expected, 67 min measured on a fast day); ARGS="env=O3FMobileGrasp-v0": the
-# Fetch's (agent o3f_cpu_mobile: distill on joint deltas -> planner)
+# its CPU recipe, a planner over pretrained/O3FGrasp-v0's executor (~2.5 h expected, 67 min measured on a
+# fast day); ARGS="env=O3FMobileGrasp-v0": the Fetch's (agent o3f_cpu_mobile: distill on joint deltas ->
+# planner, 39 min measured on that day)
 train: install vulkan
 	$(PY) train.py env=O3FGrasp-v0 $(ARGS)
 

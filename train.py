@@ -42,7 +42,6 @@ def with_recipe_task(cfg: DictConfig, name: str) -> DictConfig:
         return cfg
     task = OmegaConf.to_container(task, resolve=True)
     from hydra import compose
-
     from hydra.errors import ConfigCompositionException
 
     try:
