@@ -26,9 +26,14 @@ TINY = [
 ]
 
 
-def train(*args, **kw):
-    return subprocess.Popen([sys.executable, str(REPO / "train.py"), *TINY, *args], cwd=REPO, text=True,
+def train_py(*args, **kw):
+    """train.py with exactly these arguments, as a subprocess with its output piped."""
+    return subprocess.Popen([sys.executable, str(REPO / "train.py"), *args], cwd=REPO, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
+
+
+def train(*args, **kw):
+    return train_py(*TINY, *args, **kw)
 
 
 def _start_and_stop(run, how):
@@ -138,9 +143,8 @@ def test_agent_auto_on_collect_trains_a_planner_over_the_shipped_grasping_execut
         *[f"agent.planner.{part}.encoder_cfg.channels=[2,2,2]" for part in ("actor", "critic")],
         *[f"agent.planner.{part}.hidden_dims=[16]" for part in ("actor", "critic")],
     ]
-    proc = subprocess.Popen([sys.executable, str(REPO / "train.py"), "env=O3FCollect-v0", *tiny_planner,
-                             "train.total_steps=48", f"run_dir={run}"], cwd=REPO, text=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=dict(os.environ, CUDA_VISIBLE_DEVICES=""))
+    proc = train_py("env=O3FCollect-v0", *tiny_planner, "train.total_steps=48", f"run_dir={run}",
+                    env=dict(os.environ, CUDA_VISIBLE_DEVICES=""))
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     assert "agent auto -> o3f_cpu_collect: no CUDA device" in out and "mode planner (48 env steps)" in out
@@ -164,9 +168,8 @@ def test_agent_auto_on_mobile_grasp_distills_the_fetch_teacher_on_joint_deltas(t
 
     run = tmp_path / "mobile"
     args = [a for a in TINY if a not in ("agent=o3f_cpu", "env.task.level=easy")]  # agent=auto; the Fetch has no levels
-    proc = subprocess.Popen([sys.executable, str(REPO / "train.py"), "env=O3FMobileGrasp-v0", *args,
-                             "train.total_steps=16", f"run_dir={run}"], cwd=REPO, text=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=dict(os.environ, CUDA_VISIBLE_DEVICES=""))
+    proc = train_py("env=O3FMobileGrasp-v0", *args, "train.total_steps=16", f"run_dir={run}",
+                    env=dict(os.environ, CUDA_VISIBLE_DEVICES=""))
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     assert "agent auto -> o3f_cpu_mobile: no CUDA device" in out and "the CPU recipe for the Fetch" in out
@@ -182,17 +185,14 @@ def test_agent_auto_on_mobile_grasp_distills_the_fetch_teacher_on_joint_deltas(t
 def test_the_command_lines_env_task_wins_over_a_recipes_task():
     """An agent's `task` goes in before the command line's overrides: env.task.control_mode given there stays,
     and the start-up line says so (an invalid seed then stops train.py before any env starts)."""
-    proc = subprocess.Popen([sys.executable, str(REPO / "train.py"), "env=O3FMobileGrasp-v0", "agent=o3f_cpu_mobile",
-                             "env.task.control_mode=pd_ee_delta_pos", "train.backend=cpu", "seed=-1"], cwd=REPO,
-                            text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = train_py("env=O3FMobileGrasp-v0", "agent=o3f_cpu_mobile", "env.task.control_mode=pd_ee_delta_pos",
+                    "train.backend=cpu", "seed=-1")
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 2 and "seed=-1" in err, err[-2000:]
     assert ("agent o3f_cpu_mobile trains with env.task control_mode=pd_joint_delta_pos (the command line's "
             "'pd_ee_delta_pos' instead)") in out
     # a task key the env config lacks: one line naming the agent's block
-    proc = subprocess.Popen([sys.executable, str(REPO / "train.py"), "env=O3FMobileGrasp-v0", "agent=o3f_cpu_mobile",
-                             "+agent.task.no_such_key=1", "train.backend=cpu"], cwd=REPO, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = train_py("env=O3FMobileGrasp-v0", "agent=o3f_cpu_mobile", "+agent.task.no_such_key=1", "train.backend=cpu")
     _, err = proc.communicate(timeout=300)
     lines = [line for line in err.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1, err[-2000:]
