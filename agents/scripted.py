@@ -244,8 +244,8 @@ class ScriptedExecutor:
 def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
     """The scripted executor for `venv`'s robot, checked against it: the Panda's from the agent config's
     `scripted_executor` block, the Fetch's (agents/scripted_fetch.py) from that block updated with
-    `scripted_executor_fetch` (and, for its 13-D pd_joint_delta_pos actions, with that block's
-    `joints`); the Panda's for its 4-D or 7-D actions (pd_ee_delta_pos or _pose) as the env has them
+    `scripted_executor_fetch` (and, for its 13-D pd_joint_delta_pos actions and 12-D pd_ee_twist ones, with
+    that block's `joints`; the twist's scale from the env's arm_twist block); the Panda's for its 4-D or 7-D actions (pd_ee_delta_pos or _pose) as the env has them
     (7-D with an older block that has no turn keys: configs/agent/o3f.yaml's)."""
     robot = venv.env.task_cfg.get("robot_uids")
     if robot == "fetch":
@@ -260,13 +260,16 @@ def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
                              "2026-12-21 before the `joints` block): its teacher differs from today's; evaluate the run "
                              "with eval.executor=learned, or retrain")
         joints = fetch.pop("joints", {})
-        if venv.num_actions != FetchScriptedExecutor.JOINT_ACTIONS:
-            joints = {}  # the joint mode's own keys only for its 13-D actions
+        twist = venv.num_actions == FetchScriptedExecutor.TWIST_ACTIONS
+        if venv.num_actions not in (FetchScriptedExecutor.JOINT_ACTIONS, FetchScriptedExecutor.TWIST_ACTIONS):
+            joints = {}  # the joint mode's own keys only for its 13-D actions and their twist (12-D)
         else:
             missing = [k for k in FetchScriptedExecutor.JOINT_BLOCK_KEYS if k not in joints]
             if missing:  # checked in the block itself: the Panda's or the 9-D values would stand in for them silently
                 raise ValueError(f"scripted_executor_fetch.joints lacks {missing}: they are in configs/agent/o3f.yaml")
-        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **fetch, **joints}, venv.num_actions).check(venv)
+        scale = venv.env.task_cfg["arm_twist"]["scale"] if twist else None
+        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **fetch, **joints}, venv.num_actions,
+                                     scale).check(venv)
     cfg = agent_cfg["scripted_executor"]
     if venv.num_actions == 7:  # a run from before the turn never turned: today's turn keys, the only ones there are
         today = load_agent_config("o3f")["scripted_executor"]

@@ -32,6 +32,9 @@ a base that drives and an arm whose commands turn with it.
   wanders between configurations and stops at joint limits. The torso goes to its top, where the
   arm reaches lowest (scripts/probe_fetch_reach.py). A push (the Panda's, `push: true`) happens
   where push_dir is set and grasp_turn is not: both axes blocked, along the fingers' current axis.
+- **`pd_ee_twist`** (12-D actions, ours: o3f_maniskill/arm_twist.py): the joint mode's plan, its twist
+  (before the IK) written as the arm's action in units of the env's `arm_twist.scale`; the env's IK, set
+  up as this one, turns it into the same joint deltas.
 
 Stateless and batched like the Panda's, so it labels any state a student visits. Not the paper's
 method: the paper's executor learns from its reward alone.
@@ -49,30 +52,38 @@ from o3f_maniskill.primitives import closing_angle, turn_towards
 
 
 class FetchScriptedExecutor(ScriptedExecutor):
-    """`actions = FetchScriptedExecutor(cfg, action_dim)(obs)`: (B, 9) Fetch pd_ee_delta_pos actions (arm
-    xyz, gripper, head pan, head tilt, torso, base forward, base turn) or (B, 13) pd_joint_delta_pos ones
-    (the arm's seven joints in place of its xyz) from executor observations."""
+    """`actions = FetchScriptedExecutor(cfg, action_dim[, twist_scale])(obs)`: (B, 9) Fetch pd_ee_delta_pos
+    actions (arm xyz, gripper, head pan, head tilt, torso, base forward, base turn), (B, 13)
+    pd_joint_delta_pos ones (the arm's seven joints in place of its xyz) or (B, 12) pd_ee_twist ones (the
+    arm's twist in place of its xyz) from executor observations."""
 
     FETCH_KEYS = ("grasp_below_top", "base_reach", "base_reach_x_min", "base_max_x", "base_tol", "base_gain", "yaw_gain", "arm_ready")
     JOINT_KEYS = ("arm_joints", "ik_links", "ik_rest", "ik_damping", "ik_null_gain", "ik_lead", "joint_scale", "rot_gain",
                   "max_turn", "torso_up", "open_margin", "finger_range")  # pd_joint_delta_pos only (the block's `joints`)
     # ... and the joint mode's own values of keys the other modes have: all in the block's `joints`
     JOINT_BLOCK_KEYS = JOINT_KEYS + ("closing_angles", "grasp_below_top", "align", "funnel_slope", "max_action")
-    ACTION_DIMS = {9: "pd_ee_delta_pos", 13: "pd_joint_delta_pos"}
+    ACTION_DIMS = {9: "pd_ee_delta_pos", 12: "pd_ee_twist", 13: "pd_joint_delta_pos"}
     JOINT_ACTIONS = 13
+    TWIST_ACTIONS = 12  # the joint mode's plan, its twist written as the action (the env's IK: o3f_maniskill/arm_twist.py)
 
-    def __init__(self, cfg: dict, action_dim: int = 9):
+    def __init__(self, cfg: dict, action_dim: int = 9, twist_scale: list | None = None):
         if action_dim not in self.ACTION_DIMS:
             raise ValueError(f"the Fetch's scripted executor writes {list(self.ACTION_DIMS)}-D actions "
                              f"({', '.join(self.ACTION_DIMS.values())}); asked for {action_dim}-D")
-        joints = action_dim == self.JOINT_ACTIONS
+        joints = action_dim in (self.JOINT_ACTIONS, self.TWIST_ACTIONS)
+        if (action_dim == self.TWIST_ACTIONS) != (twist_scale is not None):
+            raise ValueError(f"the Fetch's scripted executor writes a twist (12-D) with the env's arm_twist.scale, and "
+                             f"only then: action_dim={action_dim}, twist_scale={twist_scale!r}")
         missing = [k for k in self.FETCH_KEYS + (self.JOINT_KEYS if joints else ()) if k not in cfg]
         if missing:
             raise ValueError(f"the Fetch's scripted executor config lacks {missing}: they are in configs/agent/o3f.yaml's "
                              "scripted_executor_fetch block (the joint keys in its `joints`)")
         super().__init__(cfg, 7 if joints else 4)  # the Panda's plan, with its turn for the joints' mode
         self.action_dim = action_dim
-        if joints:
+        if twist_scale is not None:
+            lin, ang = twist_scale
+            self.twist_scale = torch.tensor([lin] * 3 + [ang] * 3)
+        elif joints:
             self.ik = DifferentialIK(Fetch.urdf_arm_ik_path, cfg["ik_links"][1], cfg["ik_links"][0], cfg["arm_joints"],
                                      cfg["ik_rest"], cfg["ik_damping"], cfg["ik_null_gain"], cfg["joint_scale"])
 
@@ -166,7 +177,10 @@ class FetchScriptedExecutor(ScriptedExecutor):
         # the same move as a twist for the IK: metres, and the turn, in the torso's frame (the IK chain's root)
         # (times ik_lead: a joint-delta target is only partly reached in a step, as an end-effector one is)
         twist = c["ik_lead"] * torch.cat([move * c["action_scale"], _to_base(self._rotation(s), yaw)], dim=1)
-        arm = self.ik(s["arm_qpos"], twist) / c["joint_scale"]
+        if self.action_dim == self.TWIST_ACTIONS:  # the env's IK does the rest (the same IK as below)
+            arm = twist / self.twist_scale.to(twist.device)
+        else:
+            arm = self.ik(s["arm_qpos"], twist) / c["joint_scale"]
         lo, hi = c["finger_range"]  # the gripper's pd_joint_pos: -1 .. 1 puts each finger at lo .. hi (m)
         opening = 2 * (self.open_width(s) / 2 - lo) / (hi - lo) - 1
         grip = torch.where(grip > 0, opening, grip)

@@ -6,7 +6,8 @@
 
 Both give the same thing: the task's O3F observation dict (`ClutterTableEnv.o3f_observation`,
 batched tensors), auto-reset of finished envs inside `step` with the true final observation of
-the step returned beside the post-reset one. Env i is seeded with seed + i on both backends.
+the step returned beside the post-reset one. Env i is seeded with seed + i on both backends. A task
+whose config says control_mode=pd_ee_twist gets o3f_maniskill.arm_twist's wrapper (its actions a twist).
 `plan_episodes` fixes the seed and reset options of each env's next episodes instead (eval.py's
 test set: the same episodes whatever the number of envs).
 
@@ -29,6 +30,7 @@ import numpy as np
 import torch
 
 import o3f_maniskill  # noqa: F401  (registers the env IDs)
+from o3f_maniskill import arm_twist
 from o3f_maniskill.config import ENV_IDS
 from o3f_maniskill.physx_watch import PhysxOverflowWatch
 
@@ -65,7 +67,7 @@ class SceneObservation(gym.Wrapper):
         """What never changes during a run: joint limits, robot link names, the task's config."""
         u = self.env.unwrapped
         return dict(joint_limits=u.o3f_joint_limits().cpu().numpy(), link_names=list(u.link_names),
-                    task_cfg=u.cfg, action_dim=int(u.single_action_space.shape[0]),
+                    task_cfg=u.cfg, action_dim=int(self.env.get_wrapper_attr("single_action_space").shape[0]),
                     max_episode_steps=int(self.env.spec.max_episode_steps or 0))
 
 
@@ -94,7 +96,7 @@ class _CPUWorker(gym.Wrapper):
             {k: gym.spaces.Box(-np.inf, np.inf, v.shape, v.dtype) if v.dtype.kind == "f"
              else gym.spaces.Box(np.iinfo(v.dtype).min, np.iinfo(v.dtype).max, v.shape, v.dtype)
              for k, v in sample.items()})
-        self.action_space = self.env.unwrapped.single_action_space
+        self.action_space = self.env.get_wrapper_attr("single_action_space")  # ArmTwistActions' where it is on
 
     def reset(self, seed=None, options=None):
         if self.next_episode is not None:
@@ -126,7 +128,7 @@ def _make_cpu_worker(env_id: str, kwargs: dict, wrap=None) -> _CPUWorker:
     # terminates, a worker that does not answer; a worker whose parent died sees its pipe close)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs)
+    env = arm_twist.for_task(gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs))
     return _CPUWorker(wrap(env) if wrap is not None else env)
 
 
@@ -176,7 +178,7 @@ class BatchedEnv:
             sim = "physx_cpu"
             if backend == "gpu":  # on the policy's GPU (a torchrun rank's own, cuda:<local rank>)
                 sim = "physx_cuda" if self.device.index is None else f"physx_cuda:{self.device.index}"
-            env = gym.make(env_id, num_envs=num_envs, sim_backend=sim, **env_kwargs)
+            env = arm_twist.for_task(gym.make(env_id, num_envs=num_envs, sim_backend=sim, **env_kwargs))
             # GPU PhysX reports full contact buffers only on stderr: watched, raised after the step
             self._overflow = PhysxOverflowWatch.acquire() if backend == "gpu" else None
             self._env = SceneObservation(wrap(env) if wrap is not None else env)

@@ -35,6 +35,7 @@ from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs import Actor, Link, Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
+from o3f_maniskill.arm_twist import JOINT_MODE, TWIST_MODE, check_arm_twist
 from o3f_maniskill.config import task_defaults
 from o3f_maniskill.vulkan import vulkan_errors_explained
 
@@ -119,15 +120,18 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         # Per-env RNG streams for everything, the robot's start noise included (TableSceneBuilder
         # otherwise draws it for all envs from env 0's stream): same seed, same scene, any backend.
         kwargs.setdefault("enhanced_determinism", True)
-        super().__init__(
-            *args, robot_uids=self.cfg["robot_uids"], control_mode=self.cfg["control_mode"], **kwargs
-        )
+        # pd_ee_twist (ours): ManiSkill runs pd_joint_delta_pos; make_vec_env's ArmTwistActions turns the
+        # twist into its joint deltas (o3f_maniskill/arm_twist.py)
+        mode = JOINT_MODE if self.cfg["control_mode"] == TWIST_MODE else self.cfg["control_mode"]
+        super().__init__(*args, robot_uids=self.cfg["robot_uids"], control_mode=mode, **kwargs)
 
     # ------------------------------------------------------------------ config
     def _check_cfg(self):
         robot = self.cfg["robot_uids"]
         if robot not in self.SUPPORTED_ROBOTS:
             raise ValueError(f"{self.ENV_ID}: robot_uids={robot!r} is not supported; allowed: {self.SUPPORTED_ROBOTS}")
+        if self.cfg["control_mode"] == TWIST_MODE:
+            check_arm_twist(self.cfg.get("arm_twist"), self.ENV_ID)
         size = self.cfg["table_size"]
         if len(size) != 2 or min(size) <= 0:
             raise ValueError(f"{self.ENV_ID}: table_size={size!r} must be two positive lengths (x, y) in metres")

@@ -161,9 +161,9 @@ def test_agent_auto_on_collect_trains_a_planner_over_the_shipped_grasping_execut
     assert trained.keys() == shipped.keys() and all(torch.equal(trained[k], shipped[k]) for k in shipped)
 
 
-def test_agent_auto_on_mobile_grasp_distills_the_fetch_teacher_on_joint_deltas(tmp_path):
+def test_agent_auto_on_mobile_grasp_distills_the_fetch_teacher_on_arm_twists(tmp_path):
     """`python train.py env=O3FMobileGrasp-v0` without CUDA: the env's CPU recipe (o3f_cpu_mobile) with its
-    own env.task setting, joint deltas (13-D Fetch actions), which config.yaml records for eval.py."""
+    own env.task setting, the arm's twist (12-D Fetch actions), which config.yaml records for eval.py."""
     from o3f_maniskill.agents.checkpoint import load_checkpoint, newest_checkpoint
 
     run = tmp_path / "mobile"
@@ -173,13 +173,13 @@ def test_agent_auto_on_mobile_grasp_distills_the_fetch_teacher_on_joint_deltas(t
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-3000:]
     assert "agent auto -> o3f_cpu_mobile: no CUDA device" in out and "the CPU recipe for the Fetch" in out
-    assert "agent o3f_cpu_mobile trains with env.task control_mode=pd_joint_delta_pos (its `task`" in out
+    assert "agent o3f_cpu_mobile trains with env.task control_mode=pd_ee_twist (its `task`" in out
     assert "mode sequential (distill 9 -> planner 7 env steps)" in out
     cfg = yaml.safe_load((run / "config.yaml").read_text())
-    assert cfg["agent"]["name"] == "o3f_cpu_mobile" and cfg["env"]["task"]["control_mode"] == "pd_joint_delta_pos"
+    assert cfg["agent"]["name"] == "o3f_cpu_mobile" and cfg["env"]["task"]["control_mode"] == "pd_ee_twist"
     assert cfg["agent"]["distill"]["sampler_modes"].count("unblock") == 3
     std = load_checkpoint(newest_checkpoint(run))["executor"]["actor_state_dict"]["distribution.std_param"]
-    assert std.numel() == 13  # one an action: the arm's seven joints, gripper, head pan and tilt, torso, base
+    assert std.numel() == 12  # one an action: the arm's twist (6), gripper, head pan and tilt, torso, base (2)
 
 
 def test_the_command_lines_env_task_wins_over_a_recipes_task():
@@ -189,7 +189,7 @@ def test_the_command_lines_env_task_wins_over_a_recipes_task():
                     "train.backend=cpu", "seed=-1")
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 2 and "seed=-1" in err, err[-2000:]
-    assert ("agent o3f_cpu_mobile trains with env.task control_mode=pd_joint_delta_pos (the command line's "
+    assert ("agent o3f_cpu_mobile trains with env.task control_mode=pd_ee_twist (the command line's "
             "'pd_ee_delta_pos' instead)") in out
     # a task key the env config lacks: one line naming the agent's block
     proc = train_py("env=O3FMobileGrasp-v0", "agent=o3f_cpu_mobile", "+agent.task.no_such_key=1", "train.backend=cpu")

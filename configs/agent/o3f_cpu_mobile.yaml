@@ -1,17 +1,20 @@
 # agent=auto's CPU recipe for O3FMobileGrasp-v0 (the env config's cpu_agent): the Panda recipe's stages
-# (o3f_cpu: distill -> planner) with the Fetch's scripted teacher (agents/scripted_fetch.py) on joint deltas.
-# Ours, not the paper's (its executor learns by PPO from its reward alone).
+# (o3f_cpu: distill -> planner) with the Fetch's scripted teacher (agents/scripted_fetch.py), the arm commanded
+# by an end-effector twist that the env's IK turns into joint deltas. Ours, not the paper's (its executor learns
+# by PPO from its reward alone, on joint angles).
 defaults:
   - o3f_cpu
   - _self_
 
 name: o3f_cpu_mobile
-recipe: "the CPU recipe for the Fetch, the executor distilled from the Fetch teacher on joint deltas, then the planner over it"
+recipe: "the CPU recipe for the Fetch, the executor distilled from the Fetch teacher on arm twists, then the planner over it"
 task:
-  # paper IV-D: the executor commands the joints' angles; the Fetch teacher reaches 82.5-83.8 % of unblock
-  # options on joint deltas (docs/results.md, "Goals out of the basket's walls"), where with pd_ee_delta_pos
-  # the arm's IK turns the gripper from pointing down near the table
-  control_mode: pd_joint_delta_pos
+  # ours: the arm's twist, turned into joint deltas by the teacher's own IK in the env (o3f_maniskill/arm_twist.py).
+  # The Fetch teacher reaches 82.5-83.8 % of unblock options on joint deltas (docs/results.md, "Goals out of the
+  # basket's walls"; with pd_ee_delta_pos ManiSkill's IK turns the gripper from pointing down near the table), and
+  # sends the same deltas through this mode; a student distilled on the joint deltas themselves (the paper's joint
+  # angles, IV-D) reached 1.2 % of held-out options (docs/results.md, "O3FMobileGrasp-v0")
+  control_mode: pd_ee_twist
 expected_steps_per_s:  # this recipe's own run (2026-12-24, 2 workers): distill 160-179 env steps/s, planner 390-480,
   # on a fast day (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
   cpu_per_worker: {distill: 80, planner: 200}

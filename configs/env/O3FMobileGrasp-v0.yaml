@@ -12,6 +12,20 @@ task:
   # arm: end-effector delta xyz (gripper orientation held, pointing forward), gripper: open/close,
   # body: head pan/tilt and torso lift deltas, base: forward and turning velocity (ManiSkill's Fetch)
   control_mode: pd_ee_delta_pos
+  # control_mode=pd_ee_twist (ours; the CPU recipe's, configs/agent/o3f_cpu_mobile.yaml): the arm takes an
+  # end-effector twist, which o3f_maniskill/arm_twist.py turns into ManiSkill's pd_joint_delta_pos targets
+  # with this differential IK (o3f_maniskill/arm_ik.py; the same values as the Fetch teacher's own IK in
+  # configs/agent/o3f.yaml, scripted_executor_fetch.joints, so its joint mode and this one send the same deltas)
+  arm_twist:
+    arm_joints: [shoulder_pan_joint, shoulder_lift_joint, upperarm_roll_joint, elbow_flex_joint, forearm_roll_joint, wrist_flex_joint, wrist_roll_joint]  # ManiSkill's Fetch arm_joint_names, in order
+    ik_links: [torso_lift_link, gripper_link]  # the chain's root and end: ManiSkill's Fetch pd_ee controllers' root_link_name and ee_link_name (its tcp)
+    rest: [0.0, -0.7854, 0.0, 0.7854, 0.0, 1.0472, 0.0]  # null-space posture: ManiSkill's TableSceneBuilder Fetch start (-pi/4, pi/4, pi/3)
+    damping: 0.05           # damped least squares: d (m / rad)
+    null_gain: 0.3          # pull towards `rest` per step, in the null space (1 / step)
+    joint_step: 0.1         # ManiSkill's Fetch arm_pd_joint_delta_pos: one action unit = 0.1 rad, also the largest joint step
+    # one twist action unit, a control step: [m, rad]; the teacher asks at most 2 x 3.5 cm and 2 x 0.15 rad
+    # (its ik_lead x max_action_held x 0.1 m, ik_lead x max_turn), so its twist is never clipped
+    scale: [0.07, 0.3]
   # the Fetch's fingers for the finger test (sampler's unblock mode, the teacher's grasp axis), in place of the
   # O3F config's sampler.finger_clearance (the Panda's): [x: half their width + margin, y: how far past the
   # object's faces they reach] (m; ours: its finger pads are 2.6 cm wide and 1.4 cm thick (fetch.urdf's
