@@ -13,7 +13,8 @@ a base that drives and an arm whose commands turn with it.
   the base is more than `base_tol` from where it should stand, the arm first rises where it is to
   the Panda plan's height, then holds the tcp `arm_ready` straight ahead of the base (behind the
   objects: at its start pose the tcp is ~0.88 m ahead, and riding along it would run into them);
-  then it follows the plan.
+  then it follows the plan. Between base_tol and base_tol + `base_blend` off the stand it aims between
+  the two, in proportion, so that its action changes continuously with the state.
 - **`pd_ee_delta_pos`** (9-D actions: arm xyz, gripper, head pan, head tilt, torso, base forward, base
   turn; the task's default): the orientation is left to the controller's IK, and below ~0.11-0.13 m
   over the table the gripper turns from pointing down towards horizontal and the arm meets the table
@@ -57,7 +58,8 @@ class FetchScriptedExecutor(ScriptedExecutor):
     pd_joint_delta_pos ones (the arm's seven joints in place of its xyz) or (B, 12) pd_ee_twist ones (the
     arm's twist in place of its xyz) from executor observations."""
 
-    FETCH_KEYS = ("grasp_below_top", "base_reach", "base_reach_x_min", "base_max_x", "base_tol", "base_gain", "yaw_gain", "arm_ready")
+    FETCH_KEYS = ("grasp_below_top", "base_reach", "base_reach_x_min", "base_max_x", "base_tol", "base_blend", "base_gain",
+                  "yaw_gain", "arm_ready")
     JOINT_KEYS = ("arm_joints", "ik_links", "ik_rest", "ik_damping", "ik_null_gain", "ik_lead", "joint_scale", "rot_gain",
                   "max_turn", "torso_up", "open_margin", "finger_range")  # pd_joint_delta_pos only (the block's `joints`)
     # ... and the joint mode's own values of keys the other modes have: all in the block's `joints`
@@ -154,7 +156,11 @@ class FetchScriptedExecutor(ScriptedExecutor):
         # one tolerance throughout: a larger one once the fingers are near the object (so that a push
         # or a nudge, which moves the stand, does not pull them away) reached 5.0 % of 40 options
         # against 20.0 % (docs/results.md): the arm then works from a stand it reaches badly
-        driving = gap.abs() > c["base_tol"]
+        # how far off its stand, 0 within base_tol .. 1 past base_tol + base_blend: the arm's aim moves from the
+        # plan to the ready point across that band. A switch at base_tol gave a student two labels for one state
+        # where its base crept along the edge (it stood still, the arm between two aims: docs/results.md)
+        far = ((gap.abs() - c["base_tol"]) / c["base_blend"]).clamp(0, 1)
+        driving = far > 0
         forward = (c["base_gain"] * gap).clamp(-1, 1)
         turn = (-c["yaw_gain"] * yaw).clamp(-1, 1)
         # driving: the tcp `arm_ready` straight ahead of the base at the plan's height, clear of the
@@ -167,7 +173,7 @@ class FetchScriptedExecutor(ScriptedExecutor):
         # and the base waits while the tcp rises: driving off with a just-grasped object still low pushed it
         # into its neighbours (the stand moves from behind the object to behind the goal)
         forward = torch.where(low & driving, 0.0, forward)
-        local = _to_base(torch.where(driving[:, None], ready, target) - tcp, yaw)
+        local = _to_base(target + far[:, None] * (ready - target) - tcp, yaw)
         limit = torch.where(held, c["max_action_held"], c["max_action"])[:, None]
         move = (local * c["gain"] / c["action_scale"]).clamp(-limit, limit)  # pd_ee_delta_pos action units
         body = torch.zeros_like(move)  # head pan, head tilt, torso

@@ -70,6 +70,30 @@ def test_at_its_stand_the_base_stops_and_the_arm_follows_the_panda_plan_in_the_t
     assert a[0, 3] == grip[0]
 
 
+def test_just_past_base_tol_the_arm_aims_between_the_plan_and_the_ready_point_in_proportion():
+    """base_blend: the aim moves continuously from the plan (within base_tol) to the ready point (past
+    base_tol + base_blend); hand-computed at a quarter of the band, with the base facing the table."""
+    ex = FetchScriptedExecutor(CFG)
+    obj = [-0.46, 0.0, HALF]
+    stand = obj[0] - CFG["base_reach"]
+    tcp = [-0.5, 0.0, 0.25]  # above the plan's height: no rise first
+    ends = {}
+    for name, off in (("plan", 0.0), ("ready", CFG["base_tol"] + CFG["base_blend"] + 0.01),
+                      ("quarter", CFG["base_tol"] + CFG["base_blend"] / 4)):
+        obs = _obs(tcp, obj, [stand - off, 0.0, 0.0])
+        ends[name] = ex(obs)[0, :3]
+    plan, _, _ = ex.plan(teacher_fields(_obs(tcp, obj, [stand, 0.0, 0.0])["teacher"]))
+    cap = CFG["max_action"]
+    for name, off in (("plan", 0.0), ("quarter", CFG["base_tol"] + CFG["base_blend"] / 4)):
+        base_x = stand - off
+        ready = torch.tensor([base_x + CFG["arm_ready"], 0.0, plan[0, 2]])
+        w = 0.25 if name == "quarter" else 0.0
+        aim = plan[0] + w * (ready - plan[0])
+        expect = ((aim - torch.tensor(tcp)) * CFG["gain"] / CFG["action_scale"]).clamp(-cap, cap)
+        assert torch.allclose(ends[name], expect, atol=1e-5), (name, ends[name], expect)
+    assert not torch.allclose(ends["quarter"], ends["plan"]) and not torch.allclose(ends["quarter"], ends["ready"])
+
+
 def test_away_from_its_stand_with_the_tcp_below_the_plan_height_it_first_rises_where_it_is_and_the_base_waits():
     ex = FetchScriptedExecutor(CFG)
     low = [-0.95, -0.1, 0.08]  # far below the travel height over the objects

@@ -1,0 +1,103 @@
+"""How well can the executor's model imitate the Fetch teacher, on joint deltas and on its twist?
+
+The Fetch teacher (agents/scripted_fetch.py, joint mode) drives `--steps` steps on each of 2 physx_cpu
+workers (the CPU recipe's option modes, o3f_cpu_mobile's sampler_modes); every state is recorded with
+two labels of the same action: the 13-D pd_joint_delta_pos action it sends, and the 12-D pd_ee_twist
+action that sends the same deltas through the env's IK (o3f_maniskill/arm_twist.py: its twist before
+the IK, over arm_twist.scale). Then one model per label set, the recipe's executor actor (VoxelMLPModel,
+the student's observation groups: OET, joints, option, gripper), regresses the standardised labels on
+the first 80 % of the states (Adam, `--iters` mini-batches of 256) and is scored on the last 20 %
+(other scenes: the episodes run in order): R^2 per action column, 1 - mse / variance.
+
+    python scripts/probe_fetch_imitation.py [--steps 30000] [--iters 3000]
+
+Prints one line per label set; ~4 min of teacher steps and ~2-3 min a fit on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from o3f_maniskill.agents.policy import _build_actor
+from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_options
+from o3f_maniskill.agents.scripted import scripted_executor_for
+from o3f_maniskill.batched_env import make_vec_env
+from o3f_maniskill.config import load_agent_config, load_o3f_config, task_defaults
+from o3f_maniskill.executor_env import ExecutorVecEnv
+
+ENV = "O3FMobileGrasp-v0"
+ARM = 7  # the Fetch arm's joints: the first columns of a pd_joint_delta_pos action
+
+
+def collect(agent: dict, steps: int, seed: int) -> tuple:
+    """(student observations, joint labels (S, 13), twist labels (S, 12)) of the teacher's own states."""
+    env = make_vec_env(ENV, 2, backend="cpu", control_mode="pd_joint_delta_pos")
+    try:
+        venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=seed)
+        teacher = scripted_executor_for(agent, venv)
+        lin, ang = task_defaults(ENV, {})["arm_twist"]["scale"]
+        scale = torch.tensor([lin] * 3 + [ang] * 3)
+        asked = {}
+        ik = teacher.ik
+
+        def recording_ik(q, twist):  # the twist the teacher hands its IK this step
+            asked["twist"] = twist
+            return ik(q, twist)
+
+        teacher.ik = recording_ik
+        proposer = SampledOptions.for_env(venv, seed=seed, modes=agent["distill"]["sampler_modes"])
+        groups = agent["executor"]["obs_groups"]["actor"]
+        obs, states, joints, twists = start_options(venv, proposer), [], [], []
+        for _ in range(steps):
+            action = teacher(obs)
+            states.append(obs.select(*groups).clone())
+            joints.append(action)
+            twists.append(torch.cat([asked["twist"] / scale, action[:, ARM:]], dim=1))
+            obs, _, over, extras = venv.step(action)
+            obs = give_options(venv, proposer, over, extras["outcome"].episode_over)
+        return torch.cat(states), torch.cat(joints), torch.cat(twists)
+    finally:
+        env.close()
+
+
+def fit_r2(agent: dict, obs, labels: torch.Tensor, iters: int, seed: int) -> torch.Tensor:
+    """(A,) held-out R^2 per label column of the executor's actor fit on the first 80 % (module docstring)."""
+    torch.manual_seed(seed)
+    cut = int(0.8 * labels.shape[0])
+    mean, std = labels[:cut].mean(0), labels[:cut].std(0).clamp(min=1e-6)
+    z = (labels - mean) / std
+    actor = _build_actor(agent["executor"], obs[:2], z.shape[1])
+    opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
+    for _ in range(iters):
+        idx = torch.randint(0, cut, (256,))
+        loss = ((actor(obs[idx]) - z[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        pred = torch.cat([actor(obs[i:i + 2048]) for i in range(cut, labels.shape[0], 2048)])
+    return 1 - ((pred - z[cut:]) ** 2).mean(0) / z[cut:].var(0).clamp(min=1e-12)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=30000, help="teacher steps per worker (2 workers)")
+    parser.add_argument("--iters", type=int, default=3000, help="mini-batches of 256 per fit")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    agent = load_agent_config("o3f_cpu_mobile")
+    start = time.time()
+    obs, joints, twists = collect(agent, args.steps, args.seed)
+    print(f"{joints.shape[0]} teacher states in {time.time() - start:.0f} s", flush=True)
+    for name, labels, columns in (("joint deltas (pd_joint_delta_pos)", joints, [f"j{i + 1}" for i in range(ARM)]),
+                                  ("twist (pd_ee_twist)", twists, ["vx", "vy", "vz", "wx", "wy", "wz"])):
+        r2 = fit_r2(agent, obs, labels, args.iters, args.seed)[:len(columns)]
+        print(f"{name}: held-out R^2 on the arm's columns: " + ", ".join(f"{c} {v:.2f}" for c, v in zip(columns, r2)),
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
