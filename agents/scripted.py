@@ -260,6 +260,7 @@ def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
                              "2026-12-21 before the `joints` block): its teacher differs from today's; evaluate the run "
                              "with eval.executor=learned, or retrain")
         joints = fetch.pop("joints", {})
+        fetch.setdefault("base_blend", 0.0)  # a run from before the blend (2026-12-24) had the hard switch, its teacher
         twist = venv.num_actions == FetchScriptedExecutor.TWIST_ACTIONS
         if venv.num_actions not in (FetchScriptedExecutor.JOINT_ACTIONS, FetchScriptedExecutor.TWIST_ACTIONS):
             joints = {}  # the joint mode's own keys only for its 13-D actions and their twist (12-D)

@@ -6,7 +6,9 @@ From one O3F observation dict (`ClutterTableEnv.o3f_observation`, batched tensor
 - task info: the task's own vector;
 - option info: the option object's centre, its goal, and the gripper-object distance;
 - gripper (executor only, `states.gripper_state`): the gripper's position and the option object's
-  offset from it, as the authors' executor state had (their 25-D executor state holds both);
+  offset from it, as the authors' executor state had (their 25-D executor state holds both); with
+  `states.gripper_fine_range` r (ours, off by default) also that offset / r clipped to [-1, 1]: the
+  same offset at the resolution of a grasp (`fine_offset`);
 - oet_local (executor only, with `oet.local_crop`; ours, off by default): the executor's OET around
   the option object, a window of local_crop voxels centred on its voxel (oet.crop): no new
   information, the same voxels at a place fixed to the object, so a model reads how its neighbours
@@ -66,6 +68,21 @@ def _local_crop(size) -> tuple | None:
     return tuple(size)
 
 
+def _fine_range(value) -> float | None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0):
+        raise ValueError(f"states.gripper_fine_range={value!r}: a positive length (m), or null for none")
+    return None if value is None else float(value)
+
+
+def fine_offset(offset: torch.Tensor, fine_range: float) -> torch.Tensor:
+    """(B, 3) the object's offset from the gripper / fine_range, clipped to [-1, 1]. Why: the offset also spans
+    the whole drive up to the table (tens of cm), so the observation normaliser scales it by that, and the
+    last millimetres a grasp needs (the Fetch teacher comes down only within 6 mm of the object's axis)
+    become hundredths of a unit, which a small MLP resolves badly: a student stopped 7 mm off centre
+    where its teacher corrected (docs/results.md, "The arm's twist"). Within fine_range it is linear."""
+    return (offset / fine_range).clamp(-1.0, 1.0)
+
+
 def teacher_fields(teacher: torch.Tensor) -> dict[str, torch.Tensor]:
     """The (B, 20) teacher group (B, 34 on a mobile robot) as its named TEACHER (+ TEACHER_BASE) fields,
     each (B, size)."""
@@ -91,6 +108,7 @@ class StateBuilder:
     teacher_state: bool = True  # the executor obs' privileged "teacher" group (off where no teacher reads it: its
     # cost every step is sim_throughput.py's layer_share_with_teacher against layer_share_of_step)
     local_crop: tuple | None = None  # oet.local_crop: the executor's "oet_local" group, voxels (x, y, z); None: none
+    gripper_fine_range: float | None = None  # states.gripper_fine_range (m): the gripper group's fine offset; None: none
 
     def __post_init__(self):
         # the robot links' codes and the joints' ranges never change: made once, not every step
@@ -107,7 +125,8 @@ class StateBuilder:
         return cls(grid, limits[:, 0], limits[:, 1], fingers, oet["include_robot"], oet["include_table"],
                    st["joint_velocities"], st["velocity_scale"], st.get("gripper_state", True),
                    tuple(o3f_cfg["sampler"]["finger_clearance"]),
-                   local_crop=_local_crop(oet.get("local_crop")))
+                   local_crop=_local_crop(oet.get("local_crop")),
+                   gripper_fine_range=_fine_range(st.get("gripper_fine_range")))
 
     # ------------------------------------------------------------------ the four processed states
     def oet(self, obs: dict, marked_object: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -164,7 +183,11 @@ class StateBuilder:
         if self.local_crop is not None:
             groups["oet_local"] = crop(groups["oet"], self.grid, centre, self.local_crop)
         if self.gripper_state:
-            groups["gripper"] = torch.cat([obs["tcp_pos"], centre - obs["tcp_pos"]], dim=1)
+            offset = centre - obs["tcp_pos"]
+            parts = [obs["tcp_pos"], offset]
+            if self.gripper_fine_range is not None:
+                parts.append(fine_offset(offset, self.gripper_fine_range))
+            groups["gripper"] = torch.cat(parts, dim=1)
         if self.teacher_state:
             groups["teacher"] = self.teacher(obs, option, centre, self.finger_clearance)
         return TensorDict(groups, batch_size=[b])

@@ -10,7 +10,7 @@ from o3f_maniskill.config import load_o3f_config
 from o3f_maniskill.oet import Code
 from o3f_maniskill.options import Option, OptionSpace
 from o3f_maniskill.sampling import OptionSampler
-from o3f_maniskill.states import StateBuilder
+from o3f_maniskill.states import StateBuilder, fine_offset
 
 CFG = load_o3f_config()
 
@@ -68,6 +68,28 @@ def test_the_executor_window_is_the_oet_around_the_option_object_only_when_asked
         for bad in (7, [7, 7], [6, 7, 7], [7, 7, 7.0]):
             with pytest.raises(ValueError, match=r"o3f.oet.local_crop=.*three odd voxel counts"):
                 StateBuilder.from_config(dict(CFG, oet=dict(CFG["oet"], local_crop=bad)), u.cfg,
+                                         u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+    finally:
+        env.close()
+
+
+def test_the_gripper_groups_fine_offset_is_the_offset_over_its_range_clipped_only_when_asked_for():
+    env, u, states = _env_and_builder(layout=1)
+    try:
+        obs = u.o3f_observation(u.evaluate())
+        opt = Option(torch.tensor([0]), torch.tensor([[0.05, 0.25, 0.025]]), torch.tensor([False]))
+        assert states.executor_obs(obs, opt)["gripper"].shape == (1, 6)  # default: off
+        cfg = dict(CFG, states=dict(CFG["states"], gripper_fine_range=0.03))
+        fine = StateBuilder.from_config(cfg, u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+        group = fine.executor_obs(obs, opt)["gripper"]
+        offset = obs["object_centers"][0, 0] - obs["tcp_pos"][0]
+        assert group.shape == (1, 9) and torch.equal(group[0, :6], states.executor_obs(obs, opt)["gripper"][0])
+        assert torch.allclose(group[0, 6:], (offset / 0.03).clamp(-1, 1))
+        near = torch.tensor([[0.006, -0.012, 0.09]])  # hand-computed: 6 mm -> 0.2, -12 mm -> -0.4, 9 cm -> 1
+        assert torch.allclose(fine_offset(near, 0.03), torch.tensor([[0.2, -0.4, 1.0]]))
+        for bad in (0, -0.01, True, "3cm"):
+            with pytest.raises(ValueError, match=r"states.gripper_fine_range=.*a positive length"):
+                StateBuilder.from_config(dict(CFG, states=dict(CFG["states"], gripper_fine_range=bad)), u.cfg,
                                          u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
     finally:
         env.close()

@@ -294,3 +294,27 @@ def test_scripted_executor_for_merges_the_joints_block_only_for_joint_deltas_and
     flat = {**AGENT, "scripted_executor_fetch": {**FETCH, **AGENT["scripted_executor_fetch"]["joints"]}}
     with pytest.raises(ValueError, match="before the `joints` block"):
         scripted_executor_for(flat, _venv("pd_joint_delta_pos", 13))
+
+
+def test_a_twist_teacher_takes_the_envs_scale_and_an_older_block_keeps_its_hard_switch():
+    """12-D pd_ee_twist: the joints block and the env's arm_twist.scale; a block from before base_blend: 0
+    (the switch its run trained with), which aims at the plan within base_tol and at the ready point past it."""
+    scale = [0.07, 0.3]
+    venv = _venv("pd_ee_twist", 12)
+    venv.env.task_cfg["arm_twist"] = {"scale": scale}
+    twist = scripted_executor_for(AGENT, venv)
+    assert twist.action_dim == 12 and not hasattr(twist, "ik")
+    assert torch.equal(twist.twist_scale, torch.tensor([0.07] * 3 + [0.3] * 3))
+    with pytest.raises(ValueError, match="only then"):
+        FetchScriptedExecutor(JCFG, 13, scale)
+    old = {**AGENT, "scripted_executor_fetch": {k: v for k, v in AGENT["scripted_executor_fetch"].items() if k != "base_blend"}}
+    ex = scripted_executor_for(old, _venv("pd_ee_delta_pos", 9))
+    assert ex.cfg["base_blend"] == 0.0
+    obj, tcp = [-0.46, 0.0, HALF], [-0.5, 0.0, 0.25]
+    base_x = obj[0] - CFG["base_reach"] - CFG["base_tol"] - 0.005  # just past base_tol
+    plan, _, _ = ex.plan(teacher_fields(_obs(tcp, obj, [base_x, 0.0, 0.0])["teacher"]))
+    ready = torch.tensor([base_x + CFG["arm_ready"], 0.0, plan[0, 2]])
+    expect = ((ready - torch.tensor(tcp)) * CFG["gain"] / CFG["action_scale"]).clamp(-CFG["max_action"], CFG["max_action"])
+    assert torch.allclose(ex(_obs(tcp, obj, [base_x, 0.0, 0.0]))[0, :3], expect, atol=1e-5)  # all the way to ready
+    blended = FetchScriptedExecutor(CFG)(_obs(tcp, obj, [base_x, 0.0, 0.0]))[0, :3]
+    assert not torch.allclose(blended, expect, atol=1e-3)  # today's teacher only 10 % of the way there

@@ -15,6 +15,12 @@ task:
   # sends the same deltas through this mode; a student distilled on the joint deltas themselves (the paper's joint
   # angles, IV-D) reached 1.2 % of held-out options (docs/results.md, "O3FMobileGrasp-v0")
   control_mode: pd_ee_twist
+o3f:
+  states:
+    # ours: the object's offset from the gripper also at a grasp's resolution (o3f_maniskill/states.py,
+    # fine_offset): a student distilled without it stopped 7 mm off the object's axis, where the teacher
+    # corrects and comes down within 6 mm (docs/results.md, "The arm's twist")
+    gripper_fine_range: 0.03
 expected_steps_per_s:  # this recipe's own run (2026-12-24, 2 workers): distill 160-179 env steps/s, planner 390-480,
   # on a fast day (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
   cpu_per_worker: {distill: 80, planner: 200}

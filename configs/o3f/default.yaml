@@ -14,6 +14,7 @@ states:
   joint_velocities: false # paper IV-B: "higher-order information ... can also be involved" (optional)
   velocity_scale: 0.5     # qvel (rad/s) * this, clipped to [-1, 1], when joint_velocities is on (ours)
   gripper_state: true     # executor group "gripper": gripper position + object offset from it (authors' executor state)
+  gripper_fine_range: null  # ours: also that offset / this (m), clipped to [-1, 1] (states.fine_offset); null: not given
 
 options:
   tolerance_train: 0.02   # authors' code: option success within 0.02 m of the goal in training
