@@ -44,6 +44,7 @@ import torch
 
 from tensordict import TensorDict
 
+from o3f_maniskill.arm_twist import TWIST_MODE, check_arm_twist
 from o3f_maniskill.config import load_agent_config
 from o3f_maniskill.primitives import closing_angle, top_down_quat, turn_towards, wrap_angle
 from o3f_maniskill.states import teacher_fields
@@ -247,35 +248,67 @@ def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
     `scripted_executor_fetch` (and, for its 13-D pd_joint_delta_pos actions and 12-D pd_ee_twist ones, with
     that block's `joints`; the twist's scale from the env's arm_twist block); the Panda's for its 4-D or 7-D actions (pd_ee_delta_pos or _pose) as the env has them
     (7-D with an older block that has no turn keys: configs/agent/o3f.yaml's)."""
-    robot = venv.env.task_cfg.get("robot_uids")
-    if robot == "fetch":
-        from o3f_maniskill.agents.scripted_fetch import FetchScriptedExecutor
-
-        if "scripted_executor_fetch" not in agent_cfg:
-            raise ValueError("the agent config has no scripted_executor_fetch block (an older run's config.yaml?): "
-                             "the Fetch's teacher keys are in configs/agent/o3f.yaml")
-        fetch = dict(agent_cfg["scripted_executor_fetch"])
-        if "joints" not in fetch and "ik_rest" in fetch:
-            raise ValueError("this scripted_executor_fetch block keeps the joint mode's keys at its top (a run from "
-                             "2026-12-21 before the `joints` block): its teacher differs from today's; evaluate the run "
-                             "with eval.executor=learned, or retrain")
-        joints = fetch.pop("joints", {})
-        fetch.setdefault("base_blend", 0.0)  # a run from before the blend (2026-12-24) had the hard switch, its teacher
-        twist = venv.num_actions == FetchScriptedExecutor.TWIST_ACTIONS
-        if venv.num_actions not in (FetchScriptedExecutor.JOINT_ACTIONS, FetchScriptedExecutor.TWIST_ACTIONS):
-            joints = {}  # the joint mode's own keys only for its 13-D actions and their twist (12-D)
-        else:
-            missing = [k for k in FetchScriptedExecutor.JOINT_BLOCK_KEYS if k not in joints]
-            if missing:  # checked in the block itself: the Panda's or the 9-D values would stand in for them silently
-                raise ValueError(f"scripted_executor_fetch.joints lacks {missing}: they are in configs/agent/o3f.yaml")
-        scale = venv.env.task_cfg["arm_twist"]["scale"] if twist else None
-        return FetchScriptedExecutor({**agent_cfg["scripted_executor"], **fetch, **joints}, venv.num_actions,
-                                     scale).check(venv)
+    if venv.env.task_cfg.get("robot_uids") == "fetch":
+        return _fetch_teacher(agent_cfg, venv)
     cfg = agent_cfg["scripted_executor"]
     if venv.num_actions == 7:  # a run from before the turn never turned: today's turn keys, the only ones there are
         today = load_agent_config("o3f")["scripted_executor"]
         cfg = {**{k: today[k] for k in ScriptedExecutor.TURN_KEYS}, **cfg}
     return ScriptedExecutor(cfg, venv.num_actions).check(venv)
+
+
+def _fetch_teacher(agent_cfg: dict, venv):
+    """scripted_executor_for's Fetch: its block over the Panda's, the `joints` block for the turning modes
+    (pd_joint_delta_pos, pd_ee_twist), the twist's scale from the env (checked against the teacher's own IK)."""
+    from o3f_maniskill.agents.scripted_fetch import FetchScriptedExecutor
+
+    if "scripted_executor_fetch" not in agent_cfg:
+        raise ValueError("the agent config has no scripted_executor_fetch block (an older run's config.yaml?): "
+                         "the Fetch's teacher keys are in configs/agent/o3f.yaml")
+    fetch = dict(agent_cfg["scripted_executor_fetch"])
+    if "joints" not in fetch and "ik_rest" in fetch:
+        raise ValueError("this scripted_executor_fetch block keeps the joint mode's keys at its top (a run from "
+                         "2026-12-21 before the `joints` block): its teacher differs from today's; evaluate the run "
+                         "with eval.executor=learned, or retrain")
+    joints = fetch.pop("joints", {})
+    if "base_blend" not in fetch:  # said, not silent: that run's teacher switched at base_tol
+        print("[o3f] scripted_executor_fetch has no base_blend (a run from before 2026-12-24): its teacher's hard "
+              "switch at base_tol, base_blend 0", flush=True)
+        fetch["base_blend"] = 0.0
+    mode = venv.env.task_cfg.get("control_mode")
+    dims = {m: d for d, m in FetchScriptedExecutor.ACTION_DIMS.items()}
+    if mode not in dims:
+        raise ValueError(f"the Fetch's scripted executor drives {list(dims)}; {venv.env.env_id} has control_mode={mode!r}")
+    if mode == "pd_ee_delta_pos":
+        joints = {}  # the joint block's keys only for the turning modes
+    else:
+        missing = [k for k in FetchScriptedExecutor.JOINT_BLOCK_KEYS if k not in joints]
+        if missing:  # checked in the block itself: the Panda's or the 9-D values would stand in for them silently
+            raise ValueError(f"scripted_executor_fetch.joints lacks {missing}: they are in configs/agent/o3f.yaml")
+    cfg = {**agent_cfg["scripted_executor"], **fetch, **joints}
+    scale = _twist_scale(cfg, venv.env.task_cfg, venv.env.env_id) if mode == TWIST_MODE else None
+    return FetchScriptedExecutor(cfg, dims[mode], scale).check(venv)
+
+
+# the teacher's IK keys (its `joints` block) and the env's arm_twist keys that must agree
+_SAME_IK = (("arm_joints", "arm_joints"), ("ik_links", "ik_links"), ("ik_rest", "rest"), ("ik_damping", "damping"),
+            ("ik_null_gain", "null_gain"), ("joint_scale", "joint_step"))
+
+
+def _twist_scale(cfg: dict, task_cfg: dict, env_id: str) -> list:
+    """The env's arm_twist.scale, once its IK is the teacher's own and its largest twist fits the scale (so
+    that the twist mode sends the joint mode's deltas, never clipped)."""
+    twist = check_arm_twist(task_cfg.get("arm_twist"), env_id)
+    differ = [f"joints.{t}={cfg[t]!r} against arm_twist.{e}={twist[e]!r}" for t, e in _SAME_IK if cfg[t] != twist[e]]
+    if differ:
+        raise ValueError(f"{env_id}: the env's arm_twist IK must be the Fetch teacher's own: {'; '.join(differ)}")
+    lin = cfg["ik_lead"] * max(cfg["max_action"], cfg["max_action_held"]) * cfg["action_scale"]
+    ang = cfg["ik_lead"] * cfg["max_turn"]
+    scale = twist["scale"]
+    if lin > scale[0] * (1 + 1e-6) or ang > scale[1] * (1 + 1e-6):
+        raise ValueError(f"{env_id}: the Fetch teacher asks up to {lin:.4g} m and {ang:.4g} rad a step (ik_lead x "
+                         f"max_action(_held) x action_scale, ik_lead x max_turn); arm_twist.scale={scale} would clip them")
+    return scale
 
 
 def _above(xy_from: torch.Tensor, z: torch.Tensor) -> torch.Tensor:

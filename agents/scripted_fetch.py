@@ -61,7 +61,8 @@ class FetchScriptedExecutor(ScriptedExecutor):
     FETCH_KEYS = ("grasp_below_top", "base_reach", "base_reach_x_min", "base_max_x", "base_tol", "base_blend", "base_gain",
                   "yaw_gain", "arm_ready")
     JOINT_KEYS = ("arm_joints", "ik_links", "ik_rest", "ik_damping", "ik_null_gain", "ik_lead", "joint_scale", "rot_gain",
-                  "max_turn", "torso_up", "open_margin", "finger_range")  # pd_joint_delta_pos only (the block's `joints`)
+                  "max_turn", "torso_up", "open_margin", "finger_range")  # the turning modes' (the block's `joints`; the IK's
+    # own keys drive the teacher's IK with pd_joint_delta_pos and, with pd_ee_twist, must match the env's arm_twist)
     # ... and the joint mode's own values of keys the other modes have: all in the block's `joints`
     JOINT_BLOCK_KEYS = JOINT_KEYS + ("closing_angles", "grasp_below_top", "align", "funnel_slope", "max_action")
     ACTION_DIMS = {9: "pd_ee_delta_pos", 12: "pd_ee_twist", 13: "pd_joint_delta_pos"}
@@ -80,6 +81,8 @@ class FetchScriptedExecutor(ScriptedExecutor):
         if missing:
             raise ValueError(f"the Fetch's scripted executor config lacks {missing}: they are in configs/agent/o3f.yaml's "
                              "scripted_executor_fetch block (the joint keys in its `joints`)")
+        if not cfg["base_blend"] >= 0:
+            raise ValueError(f"base_blend={cfg['base_blend']!r}: a length >= 0 (m; 0: a hard switch at base_tol)")
         super().__init__(cfg, 7 if joints else 4)  # the Panda's plan, with its turn for the joints' mode
         self.action_dim = action_dim
         if twist_scale is not None:

@@ -3,12 +3,12 @@
 
 Why: the Fetch teacher plans a twist (a move and a turn of its tcp) and its own IK turns that into
 joint deltas. A student imitating the joint deltas has to learn that IK too, the Jacobian's
-pseudo-inverse at every posture; distilled on joint deltas it explained 57-75 % of their variance on
-the big arm joints and reached 1.2 % of held-out options (docs/results.md, "O3FMobileGrasp-v0").
-On the same teacher states its twist was easier to fit (held out, the same model: 63-78 % on the move,
-69-95 % on the turn). With this mode the IK sits in the env, where the teacher had it: teacher and
-student both write the twist, and the joint deltas the arm gets are exactly those the joint-mode
-teacher would send (tests/test_arm_twist.py).
+pseudo-inverse at every posture; distilled on joint deltas it explained 63-72 % of their variance on
+the big arm joints and reached 1.2 % of held-out options (docs/results.md, "O3FMobileGrasp-v0: the
+learned O3F through `make train`"); on the teacher's own states the twist was easier to fit than the
+joint deltas (scripts/probe_fetch_imitation.py; docs/results.md, "The arm's twist"). With this mode the
+IK sits in the env: teacher and student both write the twist, and the joint deltas the arm gets are
+those the joint-mode teacher would send (tests/test_arm_twist.py).
 
 The action (B, 12): the twist (linear xyz, then a rotation vector) in the IK chain's root frame (the
 Fetch's torso, which turns with the base), one unit = `scale` [m, rad] a control step, then the other
@@ -73,14 +73,20 @@ class ArmTwistActions(gym.ActionWrapper):
         self.joint_step = float(cfg["joint_step"])
         lin, ang = cfg["scale"]
         self.scale = torch.tensor([lin] * 3 + [ang] * 3, dtype=torch.float32, device=u.device)
+        if u.control_mode != JOINT_MODE:
+            raise ValueError(f"{u.ENV_ID}: ManiSkill runs control_mode={u.control_mode!r} underneath; pd_ee_twist needs "
+                             f"{JOINT_MODE} there (the task's config says pd_ee_twist: tasks/table.py)")
+        arm = agent.controller.controllers["arm"].config
+        if not (np.allclose(arm.upper, cfg["joint_step"]) and np.allclose(arm.lower, -cfg["joint_step"])):
+            raise ValueError(f"{u.ENV_ID}: arm_twist.joint_step={cfg['joint_step']} but the arm's {JOINT_MODE} "
+                             f"controller spans {arm.lower} .. {arm.upper} rad an action: they must agree")
         inner = u.single_action_space
-        if inner.shape[0] <= len(cfg["arm_joints"]):
-            raise ValueError(f"{u.ENV_ID}: {inner.shape[0]}-D actions underneath; pd_ee_twist needs {JOINT_MODE}'s")
         self.others = inner.shape[0] - len(cfg["arm_joints"])  # gripper, body, base
         low = np.concatenate([-np.ones(TWIST_DIMS, np.float32), inner.low[-self.others:]])
         high = np.concatenate([np.ones(TWIST_DIMS, np.float32), inner.high[-self.others:]])
         self.single_action_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, u.num_envs)
+        u.twist_actions = True  # the task's step refuses to run in pd_ee_twist without this wrapper
 
     def action(self, action) -> torch.Tensor:
         """(B, 12) twist actions -> (B, 13) pd_joint_delta_pos actions (module docstring)."""

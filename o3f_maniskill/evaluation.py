@@ -217,6 +217,7 @@ class Run:
     executor: str  # learned | scripted
     agent: dict
     control_mode: str | None = None  # the env's control mode the run trained with (its config.yaml)
+    arm_twist: dict | None = None  # with pd_ee_twist, the env's arm_twist block it trained with (its IK, its scale)
     free_goals: bool = False  # its planner's goals go through free goals (as trained, or eval.free_goals)
 
 
@@ -273,7 +274,8 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
         executor = cfg["train"].get("executor", "learned")
     if method is None:  # evaluate() adds what the row must say: a scripted executor, free goals, sampled options
         method = agent.get("method", agent["name"])
-    return Run(path, method, cfg["o3f"], executor, agent, cfg["env"].get("task", {}).get("control_mode"))
+    task = cfg["env"].get("task", {})
+    return Run(path, method, cfg["o3f"], executor, agent, task.get("control_mode"), arm_twist=task.get("arm_twist"))
 
 
 def check_switches(ev: dict) -> None:
@@ -390,6 +392,10 @@ def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
         print(f"[o3f] {run.path}: its learned policy acts with {run.control_mode}, the control mode it trained with "
               f"(not env.task.control_mode={kwargs.get('control_mode')})", flush=True)
         kwargs["control_mode"] = run.control_mode
+    if run.executor != "scripted" and run.control_mode == "pd_ee_twist" and run.arm_twist is not None:
+        if kwargs.get("arm_twist") != run.arm_twist:  # its actions mean that IK and scale, whatever env.task says now
+            print(f"[o3f] {run.path}: its twist actions go through the arm_twist it trained with", flush=True)
+        kwargs["arm_twist"] = run.arm_twist
     if run.agent["mode"] == "flat" and run.agent.get("flat_reward") == "dense":
         kwargs["reward_mode"] = "normalized_dense"  # FlatVecEnv reads it (its episode returns)
     return kwargs

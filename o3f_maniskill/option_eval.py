@@ -13,7 +13,7 @@ lift) and per grasp kind (when the option began, `turn`, for an executor that tu
 y, and none in those of the grasp along x: states.grasp_turn; `push`: the grasp along y (and, for
 a turning executor, the one along x) could not take it, and a side to push it from was free: the
 teacher's push_dir, states.push_direction; `direct`: the rest, including blocked objects with no free side and the
-task's own lift; for the turning Fetch (pd_joint_delta_pos) `push` where its teacher pushes, `tight`
+task's own lift; for the turning Fetch (pd_joint_delta_pos, pd_ee_twist) `push` where its teacher pushes, `tight`
 where neither axis leaves its fingers room (states.finger_room), `turn` where x has more room than
 y, `direct` the rest): option success (beta reached), failures by reason (another object displaced, an object
 dropped off the table, the robot hitting the table), time-outs (T_max steps), options cut short by
@@ -79,11 +79,14 @@ def grasp_kinds(teacher: torch.Tensor, turns: bool) -> list[str]:
             for t, p in zip(s["grasp_turn"][:, 0].tolist(), s["push_dir"][:, 0].tolist())]
 
 
+TURNING_MODES = {"panda": ("pd_ee_delta_pose",), "fetch": ("pd_joint_delta_pos", "pd_ee_twist")}
+
+
 def can_turn(venv) -> bool:
-    """Whether `venv`'s executor can turn its gripper: a Panda with 7-D (pd_ee_delta_pose) actions, a
-    Fetch with 13-D (pd_joint_delta_pos) ones."""
-    robot, size = venv.env.task_cfg.get("robot_uids"), venv.num_actions
-    return (robot, size) in (("panda", 7), ("fetch", 13))
+    """Whether `venv`'s executor can turn its gripper, by its control mode: a Panda on pd_ee_delta_pose, a
+    Fetch on pd_joint_delta_pos or pd_ee_twist (its teacher's two turning modes)."""
+    robot, mode = venv.env.task_cfg.get("robot_uids"), venv.env.task_cfg.get("control_mode")
+    return mode in TURNING_MODES.get(robot, ())
 
 
 def run_options(venv, act, proposer, per_env: int, support_gap: float, progress=None) -> list[dict]:

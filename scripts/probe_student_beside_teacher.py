@@ -5,7 +5,8 @@ control mode it trained with; at every step the Fetch teacher (agents/scripted_f
 same state, as DAgger does. Every `--every` steps a line gives the tcp's height, the option object's
 offset from the tcp, and both actions: the arm's as the tcp motion each asks for (its twist: with
 pd_joint_delta_pos, the arm Jacobian times the joint step), the gripper and the base's forward
-command. Where the two part is where the student goes wrong.
+command. Where the two part is where the student goes wrong. The env is made with the run's own
+env.task settings (config.yaml).
 
     python scripts/probe_student_beside_teacher.py pretrained/O3FMobileGrasp-v0 [--options 4] [--seed 3]
 """
@@ -23,7 +24,6 @@ from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_o
 from o3f_maniskill.agents.scripted import scripted_executor_for
 from o3f_maniskill.arm_twist import JOINT_MODE, TWIST_MODE
 from o3f_maniskill.batched_env import make_vec_env
-from o3f_maniskill.config import task_defaults
 from o3f_maniskill.executor_env import ExecutorVecEnv
 from o3f_maniskill.states import teacher_fields
 
@@ -34,7 +34,7 @@ ARM, GRIP, FORWARD = 7, -6, -2  # action columns: the arm's joints (joint mode),
 def asked_twist(action: torch.Tensor, teacher, q: torch.Tensor, mode: str, scale: torch.Tensor) -> torch.Tensor:
     """(B, 6) the tcp motion an action asks for: a twist action times its scale, or J(q) times the joint step."""
     if mode == TWIST_MODE:
-        return action[:, :6] * scale
+        return action[:, :6].clamp(-1, 1) * scale  # as the env clips it
     return (teacher.ik.jacobian(q) @ (action[:, :ARM] * teacher.cfg["joint_scale"])[..., None])[..., 0]
 
 
@@ -51,12 +51,11 @@ def main():
     mode = cfg["env"]["task"]["control_mode"]
     if mode not in (TWIST_MODE, JOINT_MODE):
         raise ValueError(f"{args.checkpoint}: trained with control_mode={mode!r}; this probe reads {TWIST_MODE} or {JOINT_MODE}")
-    env = make_vec_env(ENV, 1, backend="cpu", in_process=True, control_mode=mode)
+    env = make_vec_env(ENV, 1, backend="cpu", in_process=True, **cfg["env"]["task"])  # as it trained
     try:
         venv = ExecutorVecEnv(env, cfg["o3f"], seed=args.seed, teacher_state=True)
         teacher = scripted_executor_for(cfg["agent"], venv)
-        lin, ang = task_defaults(ENV, {})["arm_twist"]["scale"]
-        scale = torch.tensor([lin] * 3 + [ang] * 3)
+        scale = teacher.twist_scale if mode == TWIST_MODE else None  # the run's own arm_twist.scale
         proposer = SampledOptions.for_env(venv, seed=args.seed, modes=args.modes.split(","))
         obs = start_options(venv, proposer)
         policy = OptionPolicy.load(args.checkpoint, venv)

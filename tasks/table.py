@@ -107,6 +107,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     ENV_ID: str = ""
     SUPPORTED_ROBOTS = ["panda"]
     SUPPORTED_REWARD_MODES = ("dense", "normalized_dense", "sparse", "none")
+    twist_actions = False  # set by o3f_maniskill.arm_twist.ArmTwistActions when it wraps this env (pd_ee_twist)
 
     def __init__(self, *args, robot_uids=None, control_mode=None, **kwargs):
         task_keys = set(task_defaults(self.ENV_ID, {}))
@@ -124,6 +125,15 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         # twist into its joint deltas (o3f_maniskill/arm_twist.py)
         mode = JOINT_MODE if self.cfg["control_mode"] == TWIST_MODE else self.cfg["control_mode"]
         super().__init__(*args, robot_uids=self.cfg["robot_uids"], control_mode=mode, **kwargs)
+
+    def step(self, action):
+        # pd_ee_twist: ManiSkill's actions underneath are joint deltas; without the wrapper a twist would be
+        # refused by shape, or joint deltas taken for it silently
+        if self.cfg["control_mode"] == TWIST_MODE and not self.twist_actions:
+            raise RuntimeError(f"{self.ENV_ID}: control_mode={TWIST_MODE} takes its twist through "
+                               "o3f_maniskill.arm_twist.ArmTwistActions, which make_vec_env puts on; this env was "
+                               "made without it (gym.make alone): wrap it with arm_twist.for_task(env)")
+        return super().step(action)
 
     # ------------------------------------------------------------------ config
     def _check_cfg(self):

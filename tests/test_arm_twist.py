@@ -60,6 +60,31 @@ def test_worker_envs_take_twist_actions():
         env.close()
 
 
+def test_a_twist_env_made_without_the_wrapper_refuses_to_step():
+    """gym.make alone gives ManiSkill's joint deltas underneath: stepping it would take them for the twist."""
+    import gymnasium as gym
+
+    from o3f_maniskill.arm_twist import for_task
+
+    env = gym.make("O3FMobileGrasp-v0", num_envs=1, sim_backend="physx_cpu", obs_mode="none", render_backend="none",
+                   control_mode="pd_ee_twist")
+    try:
+        env.reset(seed=0)
+        assert env.unwrapped.single_action_space.shape == (13,)  # ManiSkill's pd_joint_delta_pos
+        with pytest.raises(RuntimeError, match="made without it .* arm_twist.for_task"):
+            env.step(torch.zeros(1, 13))
+        wrapped = for_task(env)
+        assert wrapped.single_action_space.shape == (12,)
+        wrapped.step(torch.zeros(1, 12))  # through the wrapper it steps
+    finally:
+        env.close()
+
+
+def test_the_grasp_env_has_no_arm_twist_block():
+    with pytest.raises(ValueError, match="needs the task config's arm_twist block"):
+        make_vec_env("O3FGrasp-v0", 1, backend="cpu", in_process=True, control_mode="pd_ee_twist")
+
+
 @pytest.mark.parametrize("change,message", [
     (dict(scale=[0.07]), "arm_twist.scale=[0.07]: two positive numbers"),
     (dict(scale=[0.07, -0.3]), "two positive numbers"),
@@ -68,8 +93,9 @@ def test_worker_envs_take_twist_actions():
 def test_bad_arm_twist_blocks_are_refused(change, message):
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
         check_arm_twist({**TWIST, **change}, "O3FMobileGrasp-v0")
+
+
+def test_an_arm_twist_block_without_a_key_is_named():
     missing = {k: v for k, v in TWIST.items() if k != "rest"}
     with pytest.raises(ValueError, match=r"lacks \['rest'\]"):
         check_arm_twist(missing, "O3FMobileGrasp-v0")
-    with pytest.raises(ValueError, match="needs the task config's arm_twist block"):
-        make_vec_env("O3FGrasp-v0", 1, backend="cpu", in_process=True, control_mode="pd_ee_twist")

@@ -2,7 +2,7 @@
 
 import torch
 
-from o3f_maniskill.option_eval import goal_kinds, grasp_kinds, summarize_options
+from o3f_maniskill.option_eval import can_turn, goal_kinds, grasp_kinds, summarize_options
 from o3f_maniskill.states import TEACHER, TEACHER_BASE
 
 
@@ -52,3 +52,15 @@ def test_summary_counts_every_option_once_per_grouping():
     assert s["overall"]["options"] == 3 and abs(s["overall"]["reached_rate"] - 1 / 3) < 1e-12
     assert s["by_grasp"]["push"]["options"] == 2 and s["by_grasp"]["push"]["reached_rate"] == 0.5
     assert s["by_grasp"]["direct"]["timeout_rate"] == 1.0 and s["by_mode"]["stack"]["mean_steps"] == 70
+
+
+def test_a_turning_executor_is_told_by_its_control_mode_not_its_action_size():
+    from types import SimpleNamespace
+
+    def venv(robot, mode, size):
+        return SimpleNamespace(env=SimpleNamespace(task_cfg=dict(robot_uids=robot, control_mode=mode)), num_actions=size)
+
+    assert can_turn(venv("fetch", "pd_ee_twist", 12)) and can_turn(venv("fetch", "pd_joint_delta_pos", 13))
+    assert can_turn(venv("panda", "pd_ee_delta_pose", 7))
+    assert not can_turn(venv("fetch", "pd_ee_delta_pos", 9)) and not can_turn(venv("fetch", "pd_ee_delta_pose", 12))
+    assert not can_turn(venv("panda", "pd_ee_delta_pos", 4)) and not can_turn(venv("panda", "pd_joint_delta_pos", 8))

@@ -78,16 +78,14 @@ def test_just_past_base_tol_the_arm_aims_between_the_plan_and_the_ready_point_in
     stand = obj[0] - CFG["base_reach"]
     tcp = [-0.5, 0.0, 0.25]  # above the plan's height: no rise first
     ends = {}
-    for name, off in (("plan", 0.0), ("ready", CFG["base_tol"] + CFG["base_blend"] + 0.01),
-                      ("quarter", CFG["base_tol"] + CFG["base_blend"] / 4)):
-        obs = _obs(tcp, obj, [stand - off, 0.0, 0.0])
-        ends[name] = ex(obs)[0, :3]
+    cases = {"plan": (0.0, 0.0), "quarter": (CFG["base_tol"] + CFG["base_blend"] / 4, 0.25),
+             "ready": (CFG["base_tol"] + CFG["base_blend"] + 0.01, 1.0)}  # name: (distance off the stand, share)
+    for name, (off, _) in cases.items():
+        ends[name] = ex(_obs(tcp, obj, [stand - off, 0.0, 0.0]))[0, :3]
     plan, _, _ = ex.plan(teacher_fields(_obs(tcp, obj, [stand, 0.0, 0.0])["teacher"]))
     cap = CFG["max_action"]
-    for name, off in (("plan", 0.0), ("quarter", CFG["base_tol"] + CFG["base_blend"] / 4)):
-        base_x = stand - off
-        ready = torch.tensor([base_x + CFG["arm_ready"], 0.0, plan[0, 2]])
-        w = 0.25 if name == "quarter" else 0.0
+    for name, (off, w) in cases.items():
+        ready = torch.tensor([stand - off + CFG["arm_ready"], 0.0, plan[0, 2]])
         aim = plan[0] + w * (ready - plan[0])
         expect = ((aim - torch.tensor(tcp)) * CFG["gain"] / CFG["action_scale"]).clamp(-cap, cap)
         assert torch.allclose(ends[name], expect, atol=1e-5), (name, ends[name], expect)
@@ -284,7 +282,7 @@ def test_scripted_executor_for_merges_the_joints_block_only_for_joint_deltas_and
     joints = scripted_executor_for(AGENT, _venv("pd_joint_delta_pos", 13))
     for k, v in AGENT["scripted_executor_fetch"]["joints"].items():
         assert joints.cfg[k] == v
-    with pytest.raises(ValueError, match="'pd_joint_pos' \\(13-D actions\\)"):  # 13-D too, but absolute angles
+    with pytest.raises(ValueError, match="control_mode='pd_joint_pos'"):  # 13-D too, but absolute angles
         scripted_executor_for(AGENT, _venv("pd_joint_pos", 13))
     short = {**AGENT, "scripted_executor_fetch": {**AGENT["scripted_executor_fetch"],
                                                   "joints": {k: v for k, v in AGENT["scripted_executor_fetch"]["joints"].items()
@@ -299,14 +297,22 @@ def test_scripted_executor_for_merges_the_joints_block_only_for_joint_deltas_and
 def test_a_twist_teacher_takes_the_envs_scale_and_an_older_block_keeps_its_hard_switch():
     """12-D pd_ee_twist: the joints block and the env's arm_twist.scale; a block from before base_blend: 0
     (the switch its run trained with), which aims at the plan within base_tol and at the ready point past it."""
-    scale = [0.07, 0.3]
+    from o3f_maniskill.config import task_defaults
+
+    env_block = task_defaults("O3FMobileGrasp-v0", {})["arm_twist"]
     venv = _venv("pd_ee_twist", 12)
-    venv.env.task_cfg["arm_twist"] = {"scale": scale}
+    venv.env.task_cfg["arm_twist"] = dict(env_block, scale=[0.08, 0.35])  # wider than the env's own: read from it
     twist = scripted_executor_for(AGENT, venv)
     assert twist.action_dim == 12 and not hasattr(twist, "ik")
-    assert torch.equal(twist.twist_scale, torch.tensor([0.07] * 3 + [0.3] * 3))
+    assert torch.allclose(twist.twist_scale, torch.tensor([0.08] * 3 + [0.35] * 3))
     with pytest.raises(ValueError, match="only then"):
-        FetchScriptedExecutor(JCFG, 13, scale)
+        FetchScriptedExecutor(JCFG, 13, [0.08, 0.35])
+    venv.env.task_cfg["arm_twist"] = dict(env_block, damping=0.1)  # another IK than the teacher's
+    with pytest.raises(ValueError, match="joints.ik_damping=0.05 against arm_twist.damping=0.1"):
+        scripted_executor_for(AGENT, venv)
+    venv.env.task_cfg["arm_twist"] = dict(env_block, scale=[0.05, 0.3])  # the teacher asks up to 7 cm a step
+    with pytest.raises(ValueError, match=r"asks up to 0.07 m .* would clip them"):
+        scripted_executor_for(AGENT, venv)
     old = {**AGENT, "scripted_executor_fetch": {k: v for k, v in AGENT["scripted_executor_fetch"].items() if k != "base_blend"}}
     ex = scripted_executor_for(old, _venv("pd_ee_delta_pos", 9))
     assert ex.cfg["base_blend"] == 0.0

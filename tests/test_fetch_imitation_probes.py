@@ -1,0 +1,43 @@
+"""scripts/probe_fetch_imitation.py and scripts/probe_student_beside_teacher.py: what they compute, on
+synthetic data (docs/results.md, "The arm's twist")."""
+
+import torch
+from tensordict import TensorDict
+
+from conftest import load_script
+from o3f_maniskill.config import load_agent_config
+
+
+def _obs(n: int, generator) -> TensorDict:
+    return TensorDict(oet=torch.randint(0, 6, (n, 1, 9, 9, 5), dtype=torch.uint8, generator=generator),
+                      joints=torch.randn(n, 8, generator=generator), option=torch.randn(n, 7, generator=generator),
+                      gripper=torch.randn(n, 6, generator=generator), batch_size=[n])
+
+
+def test_the_imitation_probe_scores_a_learnable_label_high_and_noise_at_or_below_zero():
+    probe = load_script("probe_fetch_imitation")
+    agent = load_agent_config("o3f_cpu_mobile")
+    g = torch.Generator().manual_seed(0)
+    obs = _obs(3000, g)
+    smooth = obs["joints"][:, :2] @ torch.tensor([[1.0, -0.5], [0.5, 2.0]])  # a linear map of what it sees
+    noise = torch.randn(3000, 2, generator=g)  # nothing it sees predicts it
+    r2 = probe.fit_r2(agent, obs, torch.cat([smooth, noise], dim=1), iters=400, seed=0)
+    assert r2.shape == (4,)
+    assert (r2[:2] > 0.8).all(), r2
+    assert (r2[2:] < 0.05).all(), r2  # held out: a fit of noise does not carry over
+
+
+def test_the_side_by_side_probe_reads_a_twist_as_scaled_and_clipped_and_joint_steps_through_the_jacobian():
+    probe = load_script("probe_student_beside_teacher")
+    scale = torch.tensor([0.07] * 3 + [0.3] * 3)
+    twist = torch.tensor([[0.5, -2.0, 0.0, 1.0, 0.0, -0.5, 0.9, 0, 0, 0, 0, 0]])
+    got = probe.asked_twist(twist, None, None, "pd_ee_twist", scale)
+    assert torch.allclose(got, torch.tensor([[0.035, -0.07, 0.0, 0.3, 0.0, -0.15]]))  # -2 clipped to -1
+
+    class Teacher:  # J: joint i moves the tcp along axis i % 6 by 1 m per rad
+        cfg = {"joint_scale": 0.1}
+        ik = type("IK", (), {"jacobian": staticmethod(lambda q: torch.eye(6, 7).expand(q.shape[0], 6, 7))})
+
+    joints = torch.tensor([[1.0, -0.5, 0.0, 0.0, 0.2, 0.0, 1.0, 0.9, 0, 0, 0, 0, 0]])
+    got = probe.asked_twist(joints, Teacher(), torch.zeros(1, 7), "pd_joint_delta_pos", scale)
+    assert torch.allclose(got, torch.tensor([[0.1, -0.05, 0.0, 0.0, 0.02, 0.0]]))  # 0.1 rad an action unit
