@@ -29,8 +29,8 @@ test: install vulkan
 # ~2.2 h expected on 2 cores; the first shares, 100k -> 150k, ran 1 h 56 min end to end), with CUDA the
 # paper's (agent o3f); ARGS="resume=true" continues the newest run at any stage; ARGS="env=O3FCollect-v0":
 # its CPU recipe, a planner over pretrained/O3FGrasp-v0's executor (~2.5 h expected, 67 min measured on a
-# fast day); ARGS="env=O3FMobileGrasp-v0": the Fetch's (agent o3f_cpu_mobile: distill on joint deltas ->
-# planner, 39 min measured on that day)
+# fast day); ARGS="env=O3FMobileGrasp-v0": the Fetch's (agent o3f_cpu_mobile: distill on the arm's twist ->
+# planner, 24 min measured on a fast day)
 train: install vulkan
 	$(PY) train.py env=O3FGrasp-v0 $(ARGS)
 

@@ -161,7 +161,8 @@ class FetchScriptedExecutor(ScriptedExecutor):
         # against 20.0 % (docs/results.md): the arm then works from a stand it reaches badly
         # how far off its stand, 0 within base_tol .. 1 past base_tol + base_blend: the arm's aim moves from the
         # plan to the ready point across that band. A switch at base_tol gave a student two labels for one state
-        # where its base crept along the edge (it stood still, the arm between two aims: docs/results.md)
+        # where its base crept along the edge (it stood still, the arm between two aims: docs/results.md,
+        # "O3FMobileGrasp-v0: the arm's twist")
         over = gap.abs() - c["base_tol"]
         far = (over / c["base_blend"]).clamp(0, 1) if c["base_blend"] > 0 else (over > 0).float()  # 0: the switch
         driving = far > 0

@@ -6,9 +6,9 @@ joint deltas. A student imitating the joint deltas has to learn that IK too, the
 pseudo-inverse at every posture; distilled on joint deltas it explained 63-72 % of their variance on
 the big arm joints and reached 1.2 % of held-out options (docs/results.md, "O3FMobileGrasp-v0: the
 learned O3F through `make train`"); on the teacher's own states the twist was easier to fit than the
-joint deltas (scripts/probe_fetch_imitation.py; docs/results.md, "The arm's twist"). With this mode the
-IK sits in the env: teacher and student both write the twist, and the joint deltas the arm gets are
-those the joint-mode teacher would send (tests/test_arm_twist.py).
+joint deltas (scripts/probe_fetch_imitation.py; docs/results.md, "O3FMobileGrasp-v0: the arm's
+twist"). With this mode the IK sits in the env: teacher and student both write the twist, and the
+joint deltas the arm gets are those the joint-mode teacher would send (tests/test_arm_twist.py).
 
 The action (B, 12): the twist (linear xyz, then a rotation vector) in the IK chain's root frame (the
 Fetch's torso, which turns with the base), one unit = `scale` [m, rad] a control step, then the other

@@ -78,8 +78,9 @@ def fine_offset(offset: torch.Tensor, fine_range: float) -> torch.Tensor:
     """(B, 3) the object's offset from the gripper / fine_range, clipped to [-1, 1]. Why: the offset also spans
     the whole drive up to the table (tens of cm), so the observation normaliser scales it by that, and the
     last millimetres a grasp needs (the Fetch teacher comes down only within 6 mm of the object's axis)
-    become hundredths of a unit, which a small MLP resolves badly: a student stopped 7 mm off centre
-    where its teacher corrected (docs/results.md, "The arm's twist"). Within fine_range it is linear."""
+    become hundredths of a unit, which a small MLP resolves badly: a student stopped 4-7 mm off centre
+    where its teacher corrected (docs/results.md, "O3FMobileGrasp-v0: the arm's twist"). Linear within
+    fine_range."""
     return (offset / fine_range).clamp(-1.0, 1.0)
 
 

@@ -483,17 +483,17 @@ def test_the_shipped_collect_planner_drives_the_grasping_executor_unchanged(tmp_
     assert list(res["methods"]) == ["O3F"] and not calls
 
 
-def test_the_shipped_fetch_policy_acts_with_joint_deltas_on_table_i_scenes(tmp_path, capsys):
-    """pretrained/O3FMobileGrasp-v0: both levels learned by the Fetch's CPU recipe (o3f_cpu_mobile) on joint
-    deltas; eval.py takes its control mode from its config (the task's default is pd_ee_delta_pos) and
-    prints Table I's columns with the paper's row."""
+def test_the_shipped_fetch_policy_acts_with_arm_twists_on_table_i_scenes(tmp_path, capsys):
+    """pretrained/O3FMobileGrasp-v0: both levels learned by the Fetch's CPU recipe (o3f_cpu_mobile) on the arm's
+    twist; eval.py takes its control mode from its config (the task's default is pd_ee_delta_pos), so the env
+    gets the twist wrapper, and prints Table I's columns with the paper's row."""
     shipped = REPO / "pretrained" / "O3FMobileGrasp-v0"
     (ckpt,) = shipped.glob("model_*.pt")
     assert ckpt.stat().st_size < 5e6
     cfg = compose_cfg("eval", ["env=O3FMobileGrasp-v0", *TINY_EVAL, f"checkpoint={shipped}", "eval.fixed_episodes=1",
                                "eval.suites=[scene2]", "eval.oet_pictures=false", f"eval.out_dir={tmp_path}"])
     res = evaluate(cfg)["results"]
-    assert "acts with pd_joint_delta_pos, the control mode it trained with" in capsys.readouterr().out
+    assert "acts with pd_ee_twist, the control mode it trained with" in capsys.readouterr().out
     suite = res["methods"]["O3F"]["checkpoints"][0]["suites"]["scene2"]
     assert suite["episodes"] == 1
     table = (tmp_path / "results.md").read_text()

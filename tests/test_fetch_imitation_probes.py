@@ -1,5 +1,5 @@
 """scripts/probe_fetch_imitation.py and scripts/probe_student_beside_teacher.py: what they compute, on
-synthetic data (docs/results.md, "The arm's twist")."""
+synthetic data (docs/results.md, "O3FMobileGrasp-v0: the arm's twist")."""
 
 import torch
 from tensordict import TensorDict

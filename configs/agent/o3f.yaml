@@ -188,7 +188,7 @@ scripted_executor_fetch:
   base_reach_x_min: 0.45    # ... in the plane: in x, sqrt(base_reach^2 - y offset^2), at least this
   base_max_x: -1.08         # and never further forward (world x; the table's edge at -0.74, the base ~0.3 m in radius)
   base_tol: 0.03            # further than this from where it should stand: drive (the tcp rises, then waits at arm_ready)
-  base_blend: 0.05          # ... past base_tol the arm's aim moves from the plan to arm_ready's point over this much more (ours: a student's base crept along a hard switch, 2026-12-24)
+  base_blend: 0.05          # ... past base_tol the arm's aim moves from the plan to arm_ready's point over this much more (ours: a student's base crept along a hard switch: docs/results.md, "O3FMobileGrasp-v0: the arm's twist")
   arm_ready: 0.65           # the tcp this far straight ahead of the base while it drives (m): right over the objects when it stops; 0.55 dipped it to 7 cm while retracting
   base_gain: 3.0            # forward command per m of that gap (1 = full speed)
   yaw_gain: 2.0             # turning command per rad of yaw (back to facing the table, +x)

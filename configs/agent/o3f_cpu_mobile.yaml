@@ -10,19 +10,19 @@ name: o3f_cpu_mobile
 recipe: "the CPU recipe for the Fetch, the executor distilled from the Fetch teacher on arm twists, then the planner over it"
 task:
   # ours: the arm's twist, turned into joint deltas by the teacher's own IK in the env (o3f_maniskill/arm_twist.py).
-  # The Fetch teacher reaches 82.5-83.8 % of unblock options on joint deltas (docs/results.md, "Goals out of the
-  # basket's walls"; with pd_ee_delta_pos ManiSkill's IK turns the gripper from pointing down near the table), and
-  # sends the same deltas through this mode; a student distilled on the joint deltas themselves (the paper's joint
-  # angles, IV-D) reached 1.2 % of held-out options (docs/results.md, "O3FMobileGrasp-v0")
+  # The Fetch teacher sends the same deltas through this mode as on joint deltas (86.2 % of unblock options, seed
+  # 0; with pd_ee_delta_pos ManiSkill's IK turns the gripper from pointing down near the table); a student distilled
+  # on the joint deltas themselves (the paper's joint angles, IV-D) reached 1.2 % of held-out options, on this
+  # mode (with the fine offset below) 5.0 % (docs/results.md, "O3FMobileGrasp-v0: the arm's twist")
   control_mode: pd_ee_twist
 o3f:
   states:
     # ours: the object's offset from the gripper also at a grasp's resolution (o3f_maniskill/states.py,
-    # fine_offset): a student distilled without it stopped 7 mm off the object's axis, where the teacher
-    # corrects and comes down within 6 mm (docs/results.md, "The arm's twist")
+    # fine_offset): a student distilled without it stopped 4-7 mm off the object's axis, where the teacher
+    # corrects and comes down within 6 mm (docs/results.md, "O3FMobileGrasp-v0: the arm's twist")
     gripper_fine_range: 0.03
-expected_steps_per_s:  # this recipe's own run (2026-12-24, 2 workers): distill 160-179 env steps/s, planner 390-480,
-  # on a fast day (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
+expected_steps_per_s:  # this recipe's own runs on a fast day (2026-12-24, 2 workers): distill 160-185 env steps/s (joint
+  # deltas 160-179), planner 180-480 (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
   cpu_per_worker: {distill: 80, planner: 200}
 distill:
   # unblock (the planner's kind of option) in half the episodes (ours): on the Panda the turn was learned only

@@ -3,7 +3,33 @@ env:
   cpu_agent: o3f_cpu_mobile
   task:
     robot_uids: fetch
-    control_mode: pd_joint_delta_pos
+    control_mode: pd_ee_twist
+    arm_twist:
+      arm_joints:
+      - shoulder_pan_joint
+      - shoulder_lift_joint
+      - upperarm_roll_joint
+      - elbow_flex_joint
+      - forearm_roll_joint
+      - wrist_flex_joint
+      - wrist_roll_joint
+      ik_links:
+      - torso_lift_link
+      - gripper_link
+      rest:
+      - 0.0
+      - -0.7854
+      - 0.0
+      - 0.7854
+      - 0.0
+      - 1.0472
+      - 0.0
+      damping: 0.05
+      null_gain: 0.3
+      joint_step: 0.1
+      scale:
+      - 0.07
+      - 0.3
     finger_clearance:
     - 0.02
     - 0.03
@@ -194,14 +220,17 @@ agent:
   method: O3F
   mode: sequential
   recipe: the CPU recipe for the Fetch, the executor distilled from the Fetch teacher
-    on joint deltas, then the planner over it
+    on arm twists, then the planner over it
   executor_checkpoint: null
-  o3f: {}
+  o3f:
+    states:
+      gripper_fine_range: 0.03
   task:
-    control_mode: pd_joint_delta_pos
+    control_mode: pd_ee_twist
   expected_steps_per_s:
     cpu_per_worker:
-      distill: 8.5
+      distill: 80
+      planner: 200
   total_steps: 250000
   stages:
   - - distill
@@ -460,6 +489,7 @@ agent:
     base_reach_x_min: 0.45
     base_max_x: -1.08
     base_tol: 0.03
+    base_blend: 0.05
     arm_ready: 0.65
     base_gain: 3.0
     yaw_gain: 2.0
@@ -503,7 +533,7 @@ agent:
       - 0.05
 seed: 0
 resume: false
-run_dir: runs/O3FMobileGrasp-v0/recipe
+run_dir: runs/O3FMobileGrasp-v0/twist
 train:
   total_steps: 250000
   num_envs: 2
@@ -531,6 +561,7 @@ o3f:
     joint_velocities: false
     velocity_scale: 0.5
     gripper_state: true
+    gripper_fine_range: 0.03
   options:
     tolerance_train: 0.02
     tolerance_deploy: 0.05
