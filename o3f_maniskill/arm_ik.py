@@ -4,7 +4,7 @@ effector by a small twist, with a preferred posture in the arm's null space.
 Why not the controller's: ManiSkill's `pd_ee_delta_pose` on physx_cpu solves each step's target pose
 from scratch (pinocchio, up to 100 iterations from the current joints) and, where that fails, keeps
 the step's start joints as the target. On the Fetch's 7-DoF arm such solves wander between the arm's
-configurations and stop at its joint limits (docs/results.md, "O3FMobileGrasp-v0"). One damped
+configurations and stop at its joint limits (docs/results.md, "O3FMobileGrasp-v0: a Fetch teacher on joint deltas"). One damped
 least-squares step from the current joints, with the redundancy spent on a posture, stays on one
 configuration: the teacher that uses it commands joint deltas (`pd_joint_delta_pos`, the paper's
 "joint angle of all controllable joints").

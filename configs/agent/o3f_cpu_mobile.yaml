@@ -13,7 +13,7 @@ task:
   # The Fetch teacher sends the same deltas through this mode as on joint deltas (86.2 % of unblock options, seed
   # 0; with pd_ee_delta_pos ManiSkill's IK turns the gripper from pointing down near the table); a student distilled
   # on the joint deltas themselves (the paper's joint angles, IV-D) reached 1.2 % of held-out options, on this
-  # mode (with the fine offset below) 5.0 % (docs/results.md, "O3FMobileGrasp-v0: the arm's twist")
+  # mode (with the teacher's base_blend and the fine offset below) 5.0 % (docs/results.md, "O3FMobileGrasp-v0: the arm's twist")
   control_mode: pd_ee_twist
 o3f:
   states:
@@ -22,8 +22,8 @@ o3f:
     # corrects and comes down within 6 mm (docs/results.md, "O3FMobileGrasp-v0: the arm's twist")
     gripper_fine_range: 0.03
 expected_steps_per_s:  # this recipe's own runs on a fast day (2026-12-24, 2 workers): distill 160-185 env steps/s (joint
-  # deltas 160-179), planner 180-480 (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
-  cpu_per_worker: {distill: 80, planner: 200}
+  # deltas 160-179), planner 150-290 (joint deltas 390-480) (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
+  cpu_per_worker: {distill: 80, planner: 110}
 distill:
   # unblock (the planner's kind of option) in half the episodes (ours): on the Panda the turn was learned only
   # after a stage with unblock that frequent (with hard scenes only and the teacher driving 30 % of the options,
