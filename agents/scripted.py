@@ -246,8 +246,9 @@ def scripted_executor_for(agent_cfg: dict, venv) -> ScriptedExecutor:
     """The scripted executor for `venv`'s robot, checked against it: the Panda's from the agent config's
     `scripted_executor` block, the Fetch's (agents/scripted_fetch.py) from that block updated with
     `scripted_executor_fetch` (and, for its 13-D pd_joint_delta_pos actions and 12-D pd_ee_twist ones, with
-    that block's `joints`; the twist's scale from the env's arm_twist block); the Panda's for its 4-D or 7-D actions (pd_ee_delta_pos or _pose) as the env has them
-    (7-D with an older block that has no turn keys: configs/agent/o3f.yaml's)."""
+    that block's `joints`; the twist's scale from the env's arm_twist block); the Panda's for its 4-D or
+    7-D actions (pd_ee_delta_pos or _pose) as the env has them (7-D with an older block that has no turn
+    keys: configs/agent/o3f.yaml's)."""
     if venv.env.task_cfg.get("robot_uids") == "fetch":
         return _fetch_teacher(agent_cfg, venv)
     cfg = agent_cfg["scripted_executor"]
