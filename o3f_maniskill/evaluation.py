@@ -37,6 +37,7 @@ from pathlib import Path
 import torch
 import yaml
 
+from o3f_maniskill.arm_twist import TWIST_MODE
 from o3f_maniskill.batched_env import WorkerDied
 from o3f_maniskill.options import gather_slot
 from o3f_maniskill.tables import aggregate, markdown, summarize, to_csv, write_results
@@ -392,7 +393,7 @@ def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
         print(f"[o3f] {run.path}: its learned policy acts with {run.control_mode}, the control mode it trained with "
               f"(not env.task.control_mode={kwargs.get('control_mode')})", flush=True)
         kwargs["control_mode"] = run.control_mode
-    if run.executor != "scripted" and run.control_mode == "pd_ee_twist" and run.arm_twist is not None:
+    if run.executor != "scripted" and run.control_mode == TWIST_MODE and run.arm_twist is not None:
         if kwargs.get("arm_twist") != run.arm_twist:  # its actions mean that IK and scale, whatever env.task says now
             print(f"[o3f] {run.path}: its twist actions go through the arm_twist it trained with", flush=True)
         kwargs["arm_twist"] = run.arm_twist

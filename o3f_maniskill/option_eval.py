@@ -30,6 +30,7 @@ from pathlib import Path
 
 import torch
 
+from o3f_maniskill.arm_twist import JOINT_MODE, TWIST_MODE
 from o3f_maniskill.states import teacher_fields
 
 RESULTS = ("reached", "displaced", "dropped", "table_collision", "timeout", "cut")
@@ -79,7 +80,7 @@ def grasp_kinds(teacher: torch.Tensor, turns: bool) -> list[str]:
             for t, p in zip(s["grasp_turn"][:, 0].tolist(), s["push_dir"][:, 0].tolist())]
 
 
-TURNING_MODES = {"panda": ("pd_ee_delta_pose",), "fetch": ("pd_joint_delta_pos", "pd_ee_twist")}
+TURNING_MODES = {"panda": ("pd_ee_delta_pose",), "fetch": (JOINT_MODE, TWIST_MODE)}
 
 
 def can_turn(venv) -> bool:
