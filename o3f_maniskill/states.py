@@ -8,7 +8,8 @@ From one O3F observation dict (`ClutterTableEnv.o3f_observation`, batched tensor
 - gripper (executor only, `states.gripper_state`): the gripper's position and the option object's
   offset from it, as the authors' executor state had (their 25-D executor state holds both); with
   `states.gripper_fine_range` r (ours, off by default) also that offset / r clipped to [-1, 1]: the
-  same offset at the resolution of a grasp (`fine_offset`);
+  same offset at the resolution of a grasp (`fine_offset`), and with `states.goal_fine_range` g (ours,
+  off by default) the option goal's offset from the object / g, clipped: the same for setting it down;
 - oet_local (executor only, with `oet.local_crop`; ours, off by default): the executor's OET around
   the option object, a window of local_crop voxels centred on its voxel (oet.crop): no new
   information, the same voxels at a place fixed to the object, so a model reads how its neighbours
@@ -68,19 +69,23 @@ def _local_crop(size) -> tuple | None:
     return tuple(size)
 
 
-def _fine_range(value) -> float | None:
+def _fine_range(value, key: str) -> float | None:
+    """states.<key> checked: a positive length (m) or None."""
     if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0):
-        raise ValueError(f"states.gripper_fine_range={value!r}: a positive length (m), or null for none")
+        raise ValueError(f"states.{key}={value!r}: a positive length (m), or null for none")
     return None if value is None else float(value)
 
 
 def fine_offset(offset: torch.Tensor, fine_range: float) -> torch.Tensor:
-    """(B, 3) the object's offset from the gripper / fine_range, clipped to [-1, 1]. Why: the offset also spans
+    """(B, 3) an offset (the object's from the gripper, or the goal's from the object) / fine_range, clipped
+    to [-1, 1]. Why: the offset also spans
     the whole drive up to the table (tens of cm), so the observation normaliser scales it by that, and the
     last millimetres a grasp needs (the Fetch teacher comes down only within 6 mm of the object's axis)
     become hundredths of a unit, which a small MLP resolves badly: a student stopped 4-7 mm off centre
-    where its teacher corrected (docs/results.md, "O3FMobileGrasp-v0: the arm's twist"). Linear within
-    fine_range."""
+    where its teacher corrected (docs/results.md, "O3FMobileGrasp-v0: the arm's twist"). The same holds
+    for the goal: the Fetch teacher lowers a carried object only within 6 mm of its goal in xy (its
+    funnel's `align`), and the option group gives the object and the goal apart, each at table scale.
+    Linear within fine_range."""
     return (offset / fine_range).clamp(-1.0, 1.0)
 
 
@@ -110,6 +115,7 @@ class StateBuilder:
     # cost every step is sim_throughput.py's layer_share_with_teacher against layer_share_of_step)
     local_crop: tuple | None = None  # oet.local_crop: the executor's "oet_local" group, voxels (x, y, z); None: none
     gripper_fine_range: float | None = None  # states.gripper_fine_range (m): the gripper group's fine offset; None: none
+    goal_fine_range: float | None = None  # states.goal_fine_range (m): the gripper group's fine goal offset; None: none
 
     def __post_init__(self):
         # the robot links' codes and the joints' ranges never change: made once, not every step
@@ -127,7 +133,8 @@ class StateBuilder:
                    st["joint_velocities"], st["velocity_scale"], st.get("gripper_state", True),
                    tuple(o3f_cfg["sampler"]["finger_clearance"]),
                    local_crop=_local_crop(oet.get("local_crop")),
-                   gripper_fine_range=_fine_range(st.get("gripper_fine_range")))
+                   gripper_fine_range=_fine_range(st.get("gripper_fine_range"), "gripper_fine_range"),
+                   goal_fine_range=_fine_range(st.get("goal_fine_range"), "goal_fine_range"))
 
     # ------------------------------------------------------------------ the four processed states
     def oet(self, obs: dict, marked_object: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -188,6 +195,8 @@ class StateBuilder:
             parts = [obs["tcp_pos"], offset]
             if self.gripper_fine_range is not None:
                 parts.append(fine_offset(offset, self.gripper_fine_range))
+            if self.goal_fine_range is not None:
+                parts.append(fine_offset(option.goal - centre, self.goal_fine_range))
             groups["gripper"] = torch.cat(parts, dim=1)
         if self.teacher_state:
             groups["teacher"] = self.teacher(obs, option, centre, self.finger_clearance)

@@ -3,7 +3,7 @@
 The checkpoint's executor (its mean action) drives sampled options on one in-process env, with the
 control mode it trained with; at every step the Fetch teacher (agents/scripted_fetch.py) labels the
 same state, as DAgger does. Every `--every` steps a line gives the tcp's height, the option object's
-offset from the tcp, and both actions: the arm's as the tcp motion each asks for (its twist: with
+offset from the tcp, the option's goal's offset from the object, and both actions: the arm's as the tcp motion each asks for (its twist: with
 pd_joint_delta_pos, the arm Jacobian times the joint step), the gripper and the base's forward
 command. Where the two part is where the student goes wrong. The env is made with the run's own
 env.task settings (config.yaml).
@@ -66,9 +66,11 @@ def main():
             if step % args.every == 0:
                 t_tw, s_tw = (asked_twist(a, teacher, s["arm_qpos"], mode, scale)[0] for a in (label, act))
                 off = (s["object"] - s["tcp"])[0] * 100
+                to_goal = (s["goal"] - s["object"])[0] * 100
                 mm = lambda v: " ".join(f"{float(x) * 1000:+5.0f}" for x in v)  # noqa: E731
                 print(f"option {done} step {step:3d}  tcp z {float(s['tcp'][0, 2]):.3f}  object - tcp "
-                      f"{float(off[0]):+5.1f} {float(off[1]):+5.1f} {float(off[2]):+5.1f} cm | move (mm) teacher "
+                      f"{float(off[0]):+5.1f} {float(off[1]):+5.1f} {float(off[2]):+5.1f} cm  goal - object "
+                      f"{float(to_goal[0]):+5.1f} {float(to_goal[1]):+5.1f} {float(to_goal[2]):+5.1f} cm | move (mm) teacher "
                       f"{mm(t_tw[:3])} student {mm(s_tw[:3])} | grip {float(label[0, GRIP]):+.2f} / "
                       f"{float(act[0, GRIP]):+.2f} | forward {float(label[0, FORWARD]):+.2f} / {float(act[0, FORWARD]):+.2f}",
                       flush=True)

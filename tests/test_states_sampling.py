@@ -87,10 +87,35 @@ def test_the_gripper_groups_fine_offset_is_the_offset_over_its_range_clipped_onl
         assert torch.allclose(group[0, 6:], (offset / 0.03).clamp(-1, 1))
         near = torch.tensor([[0.006, -0.012, 0.09]])  # hand-computed: 6 mm -> 0.2, -12 mm -> -0.4, 9 cm -> 1
         assert torch.allclose(fine_offset(near, 0.03), torch.tensor([[0.2, -0.4, 1.0]]))
-        for bad in (0, -0.01, True, "3cm"):
-            with pytest.raises(ValueError, match=r"states.gripper_fine_range=.*a positive length"):
-                StateBuilder.from_config(dict(CFG, states=dict(CFG["states"], gripper_fine_range=bad)), u.cfg,
-                                         u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+        for key in ("gripper_fine_range", "goal_fine_range"):
+            for bad in (0, -0.01, True, "3cm"):
+                with pytest.raises(ValueError, match=rf"states.{key}=.*a positive length"):
+                    StateBuilder.from_config(dict(CFG, states=dict(CFG["states"], **{key: bad})), u.cfg,
+                                             u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+    finally:
+        env.close()
+
+
+def test_the_goal_fine_offset_is_the_goals_offset_from_the_option_object_after_the_objects():
+    """states.goal_fine_range g: the gripper group ends with (goal - object centre) / g clipped to [-1, 1],
+    after the object's own fine offset where both are on; it follows the goal, not the tcp."""
+    env, u, _ = _env_and_builder(layout=1)
+    try:
+        obs = u.o3f_observation(u.evaluate())
+        centre = obs["object_centers"][0, 0]
+        both = StateBuilder.from_config(dict(CFG, states=dict(CFG["states"], gripper_fine_range=0.03, goal_fine_range=0.02)),
+                                        u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+        only = StateBuilder.from_config(dict(CFG, states=dict(CFG["states"], goal_fine_range=0.02)),
+                                        u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+        # the goal 4 mm, -30 mm, +1 mm from the object: / 2 cm -> 0.2, -1 (clipped), 0.05
+        goal = centre + torch.tensor([0.004, -0.030, 0.001])
+        group = both.executor_obs(obs, Option(torch.tensor([0]), goal[None], torch.tensor([False])))["gripper"]
+        assert group.shape == (1, 12) and torch.allclose(group[0, 9:], torch.tensor([0.2, -1.0, 0.05]), atol=1e-5)
+        assert torch.allclose(group[0, 6:9], ((centre - obs["tcp_pos"][0]) / 0.03).clamp(-1, 1))
+        alone = only.executor_obs(obs, Option(torch.tensor([0]), goal[None], torch.tensor([False])))["gripper"]
+        assert alone.shape == (1, 9) and torch.equal(alone[0, 6:], group[0, 9:])
+        moved = only.executor_obs(obs, Option(torch.tensor([0]), (centre - 0.01)[None], torch.tensor([False])))["gripper"]
+        assert torch.allclose(moved[0, 6:], torch.full((3,), -0.5), atol=1e-5) and torch.equal(moved[0, :6], alone[0, :6])
     finally:
         env.close()
 

@@ -178,7 +178,8 @@ def test_agent_auto_on_mobile_grasp_distills_the_fetch_teacher_on_arm_twists(tmp
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["agent"]["name"] == "o3f_cpu_mobile" and cfg["env"]["task"]["control_mode"] == "pd_ee_twist"
     assert cfg["agent"]["distill"]["sampler_modes"].count("unblock") == 3
-    assert cfg["o3f"]["states"]["gripper_fine_range"] == 0.03  # the recipe's o3f block, in the run's O3F config
+    states = cfg["o3f"]["states"]  # the recipe's o3f block, in the run's O3F config
+    assert states["gripper_fine_range"] == 0.03 and states["goal_fine_range"] == 0.03
     std = load_checkpoint(newest_checkpoint(run))["executor"]["actor_state_dict"]["distribution.std_param"]
     assert std.numel() == 12  # one an action: the arm's twist (6), gripper, head pan and tilt, torso, base (2)
 

@@ -21,6 +21,9 @@ o3f:
     # fine_offset): a student distilled without it stopped 4-7 mm off the object's axis, where the teacher
     # corrects and comes down within 6 mm (docs/results.md, "O3FMobileGrasp-v0: the arm's twist")
     gripper_fine_range: 0.03
+    # ours: the goal's offset from the carried object at the same resolution: the student without it carried the
+    # object over its goal and held it there, where the teacher lowers it once within 6 mm in xy (its funnel's align)
+    goal_fine_range: 0.03
 expected_steps_per_s:  # this recipe's own runs on a fast day (2026-12-24, 2 workers): distill 160-185 env steps/s (joint
   # deltas 160-179), planner 150-290 (joint deltas 390-480) (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
   cpu_per_worker: {distill: 80, planner: 110}

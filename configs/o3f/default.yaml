@@ -15,6 +15,7 @@ states:
   velocity_scale: 0.5     # qvel (rad/s) * this, clipped to [-1, 1], when joint_velocities is on (ours)
   gripper_state: true     # executor group "gripper": gripper position + object offset from it (authors' executor state)
   gripper_fine_range: null  # ours: also that offset / this (m), clipped to [-1, 1] (states.fine_offset); null: not given
+  goal_fine_range: null     # ours: also the goal's offset from the option object / this (m), clipped likewise; null: not given
 
 options:
   tolerance_train: 0.02   # authors' code: option success within 0.02 m of the goal in training
