@@ -69,7 +69,8 @@ class ExecutorVecEnv(VecEnv):
         self.option_space = OptionSpace.above_table(task["table_center"], task["table_size"],
                                                     self.cfg["oet"]["height"], opt["workspace_margin"],
                                                     device=self.device,
-                                                    free_goals=FreeGoals.from_config(opt.get("free_goals")))
+                                                    free_goals=FreeGoals.from_config(opt.get("free_goals")),
+                                                    rest_goals=opt.get("rest_goals", False))  # older configs: the paper's
         self.states = StateBuilder.from_config(self.cfg, task, env.joint_limits, env.link_names, self.device)
         self.reward_cfg = self.cfg["rewards"]
         # r_task (paper IV-C) is the task's progress at the option's end (grasping: the target is

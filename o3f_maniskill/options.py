@@ -4,7 +4,9 @@
 object whose centre is nearest the select point, and the target point clipped to the workspace.
 Choosing the task's target object means "bring the target to the task goal" (for grasping: the
 lift goal), as the authors' code did. With `free_goals` (ours, off by default: free_goals.py) a
-relocation goal inside another object or the target's column moves to the nearest free point.
+relocation goal inside another object or the target's column moves to the nearest free point; with
+`rest_goals` (ours, off by default: `resting_height`) a relocation goal's height is where its object
+would rest at that xy, so the planner chooses only where to put it down.
 `terminated` is the paper's beta(s, o).
 """
 
@@ -46,13 +48,18 @@ class OptionSpace:
     lower: torch.Tensor  # (3,)
     upper: torch.Tensor  # (3,)
     free_goals: FreeGoals | None = None  # ours: relocation goals projected onto free space (None: the paper's)
+    rest_goals: bool = False  # ours: a relocation goal's height set to where its object rests there (False: the paper's)
 
     @classmethod
-    def above_table(cls, center_xy, size_xy, height, margin=0.0, device=None, free_goals: FreeGoals | None = None):
+    def above_table(cls, center_xy, size_xy, height, margin=0.0, device=None, free_goals: FreeGoals | None = None,
+                    rest_goals: bool = False):
         (cx, cy), (sx, sy) = center_xy, size_xy
         lower = torch.tensor([cx - sx / 2 + margin, cy - sy / 2 + margin, 0.0], device=device)
         upper = torch.tensor([cx + sx / 2 - margin, cy + sy / 2 - margin, height], device=device)
-        return cls(lower, upper, free_goals)
+        if not isinstance(rest_goals, bool):
+            raise ValueError(f"options.rest_goals={rest_goals!r}: true (a relocation goal rests on what is under it) "
+                             "or false (the planner's own height, the paper's)")
+        return cls(lower, upper, free_goals, rest_goals)
 
     def check(self, options: torch.Tensor, num_envs: int) -> None:
         if options.shape != (num_envs, OPTION_DIM):
@@ -75,10 +82,29 @@ class OptionSpace:
         index = dist.argmin(dim=1)
         is_task = index == obs["target_index"]
         goal = target.clamp(self.lower, self.upper)
+        if self.rest_goals:  # before free_goals: it tests the height the object will rest at
+            goal = torch.cat([goal[:, :2], resting_height(goal[:, :2], index, obs)[:, None]], dim=1)
         if self.free_goals is not None:
             goal, _ = self.free_goals.project(goal, index, obs, self.lower, self.upper)
         goal = torch.where(is_task[:, None], obs["task_goal"], goal)
         return Option(index, goal, is_task)
+
+
+def resting_height(xy: torch.Tensor, index: torch.Tensor, obs: dict) -> torch.Tensor:
+    """(B,) the centre height at which object i (`index`) would rest with its centre over `xy` (B, 2):
+    h_i + the highest top z_j + h_j of the other active objects j whose bounding circle (radius
+    |(hx_j, hy_j)|) holds xy, or h_i on the table top (z = 0) where none does. The basket's floor
+    (1 cm) is taken as table, as the sampler's goals take it; an object held in the air over xy would
+    count as a support (the planner decides between options, when objects rest). Why (ours): a planner
+    trained on the CPU's budget left its relocation heights near the middle of the option box (0.18 m
+    over the table), in the air, where the executor holds the obstacle instead of putting it down
+    (docs/results.md, "O3FMobileGrasp-v0: the goal's offset at a grasp's resolution")."""
+    centers, halves, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
+    n = active.shape[1]
+    others = active & (cached_arange(n, xy.device)[None] != index[:, None])
+    under = (centers[..., :2] - xy[:, None]).norm(dim=-1) < halves[..., :2].norm(dim=-1)
+    tops = torch.where(others & under, centers[..., 2] + halves[..., 2], torch.zeros_like(centers[..., 2]))
+    return tops.amax(dim=1).clamp(min=0) + gather_slot(halves, index)[:, 2]
 
 
 @shared_constant

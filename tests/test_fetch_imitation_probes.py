@@ -1,6 +1,7 @@
 """scripts/probe_fetch_imitation.py and scripts/probe_student_beside_teacher.py: what they compute, on
 synthetic data (docs/results.md, "O3FMobileGrasp-v0: the arm's twist")."""
 
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -25,6 +26,22 @@ def test_the_imitation_probe_scores_a_learnable_label_high_and_noise_at_or_below
     assert r2.shape == (4,)
     assert (r2[:2] > 0.8).all(), r2
     assert (r2[2:] < 0.05).all(), r2  # held out: a fit of noise does not carry over
+
+
+def test_the_imitation_probe_cuts_the_gripper_group_and_takes_the_recipes_fine_offsets():
+    probe = load_script("probe_fetch_imitation")
+    obs = _obs(4, torch.Generator().manual_seed(1))
+    obs["gripper"] = torch.arange(48.0).reshape(4, 12)
+    cut = probe.cut_gripper(obs, 9)
+    assert torch.equal(cut["gripper"], obs["gripper"][:, :9]) and obs["gripper"].shape == (4, 12)  # a copy
+    assert torch.equal(cut["joints"], obs["joints"])
+    agent = load_agent_config("o3f_cpu_mobile")
+    states = probe.recipe_o3f(agent)["states"]
+    assert states["gripper_fine_range"] == agent["o3f"]["states"]["gripper_fine_range"] and states["goal_fine_range"] > 0
+    assert [n for _, n in probe.GRIPPER_CUTS] == [6, 9, 12]
+    plain = dict(agent, o3f={"states": {"goal_fine_range": None}})
+    with pytest.raises(ValueError, match=r"goal_fine_range=None: both lengths needed"):
+        probe.recipe_o3f(plain)
 
 
 def test_the_side_by_side_probe_reads_a_twist_as_scaled_and_clipped_and_joint_steps_through_the_jacobian():

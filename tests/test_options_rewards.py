@@ -38,6 +38,34 @@ def test_map_picks_the_nearest_active_object_never_an_inactive_one():
     assert torch.allclose(opt.goal, torch.tensor([[-0.2, 0.1, 0.05]]))
 
 
+def test_rest_goals_put_a_relocation_down_on_what_is_under_it_and_leave_the_task_goal():
+    """options.rest_goals: the goal's height is h_i over the table, or h_i over the top of another object
+    whose bounding circle (radius |(0.025, 0.025)| = 3.54 cm here) holds the goal's xy; the moved object
+    itself and inactive slots hold nothing up; the task's own goal stays; xy as asked (clipped)."""
+    rest = OptionSpace.above_table((-0.1, 0.0), (0.5, 0.7), 0.34, rest_goals=True)
+    h = 0.025
+    # 0: the target; 1: the moved cube; 2: a cube at (0.1, -0.1); 3: a stack top at (-0.2, 0.1), z 0.075;
+    # 4: inactive at (0.0, 0.2)
+    obs = scene([[0.0, 0.0, h], [0.1, 0.1, h], [0.1, -0.1, h], [-0.2, 0.1, 3 * h], [0.0, 0.2, h]],
+                [True, True, True, True, False])
+    select = [0.1, 0.1, h]
+    cases = [([-0.3, -0.2, 0.3], h),              # on the table: h, whatever height was asked
+             ([0.1 + 0.03, -0.1, 0.0], 2 * h + h),  # 3 cm off cube 2's centre: within 3.54 cm, on its top (0.05)
+             ([0.1 + 0.04, -0.1, 0.2], h),        # 4 cm off: outside its circle, the table
+             ([-0.2, 0.1, 0.01], 4 * h + h),      # on the stack's top (0.1)
+             ([0.1, 0.1, 0.2], h),                # where the moved cube itself stands: not a support
+             ([0.0, 0.2, 0.2], h)]                # over the inactive slot: the table
+    for xyz, z in cases:
+        opt = rest.map(torch.tensor([select + xyz]), obs)
+        assert opt.object_index.tolist() == [1] and not opt.is_task.item()
+        assert torch.allclose(opt.goal, torch.tensor([[xyz[0], xyz[1], z]]), atol=1e-6), (xyz, opt.goal)
+        assert torch.allclose(SPACE.map(torch.tensor([select + xyz]), obs).goal[:, 2], torch.tensor([xyz[2]]))  # off: as asked
+    task = rest.map(torch.tensor([[0.0, 0.0, h, -0.3, -0.2, 0.3]]), obs)
+    assert task.is_task.item() and torch.allclose(task.goal, obs["task_goal"])
+    with pytest.raises(ValueError, match=r"options.rest_goals='yes': true .* or false"):
+        OptionSpace.above_table((-0.1, 0.0), (0.5, 0.7), 0.34, rest_goals="yes")
+
+
 def test_choosing_the_target_means_the_task_goal_and_goals_are_clipped():
     obs = scene([[0.0, 0.0, 0.025], [0.1, 0.1, 0.025]], [True, True], target_index=0, goal=(0.0, 0.0, 0.135))
     opt = SPACE.map(torch.tensor([[0.0, 0.0, 0.0, 5.0, 5.0, 5.0]]), obs)

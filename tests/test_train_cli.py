@@ -180,6 +180,7 @@ def test_agent_auto_on_mobile_grasp_distills_the_fetch_teacher_on_arm_twists(tmp
     assert cfg["agent"]["distill"]["sampler_modes"].count("unblock") == 3
     states = cfg["o3f"]["states"]  # the recipe's o3f block, in the run's O3F config
     assert states["gripper_fine_range"] == 0.03 and states["goal_fine_range"] == 0.03
+    assert cfg["o3f"]["options"]["rest_goals"] is True
     std = load_checkpoint(newest_checkpoint(run))["executor"]["actor_state_dict"]["distribution.std_param"]
     assert std.numel() == 12  # one an action: the arm's twist (6), gripper, head pan and tilt, torso, base (2)
 

@@ -29,6 +29,7 @@ options:
     clearance: 0.01       # m between bounding circles of the moved object and any other
     target_clearance: 0.03  # m kept from the target's bounding circle at any height: room for the gripper's fingers
     spacing: 0.01         # m between candidate points
+  rest_goals: false       # ours (options.resting_height): a relocation goal's height is where its object rests at that xy
 
 rewards:
   executor:               # paper IV-D: r = r_success + 0.001 r_time + 0.1 r_handnear + 0.1 r_objnear
