@@ -25,6 +25,7 @@ actions; the samples come from torch's generator seeded with the test-set seed b
 (and each video suite: videos draw their own samples, not the table episodes'). `eval.free_goals`
 turns free goals (ours, scripted geometry: free_goals.py) on or off for a run's planner, whatever it
 trained with; a row whose goals go through them says "(free goals)".
+A run whose planner's goals rest (options.rest_goals, ours, as it trained) says "(rest goals)".
 """
 
 from __future__ import annotations
@@ -435,6 +436,7 @@ def evaluate(cfg: dict) -> dict:
         # an oracle executor, scripted geometry or sampled options: said in the row (its planner's numbers
         # over a scripted executor say nothing about a learned one)
         tags = (["scripted executor"] * (run.executor == "scripted") + ["free goals"] * run.free_goals
+                + ["rest goals"] * bool(run.o3f["options"].get("rest_goals", False))
                 + ["sampled options"] * ev["planner_stochastic"])
         if tags and ev.get("method") is None:
             run.method += f" ({', '.join(tags)})"

@@ -83,22 +83,32 @@ class OptionSpace:
         is_task = index == obs["target_index"]
         goal = target.clamp(self.lower, self.upper)
         if self.rest_goals:  # before free_goals: it tests the height the object will rest at
-            goal = torch.cat([goal[:, :2], resting_height(goal[:, :2], index, obs)[:, None]], dim=1)
+            goal = self._rest(goal, index, obs)
         if self.free_goals is not None:
             goal, _ = self.free_goals.project(goal, index, obs, self.lower, self.upper)
+            if self.rest_goals:  # and after: a goal it moved aside (off a stack, out of the target's column) rests again
+                goal = self._rest(goal, index, obs)
         goal = torch.where(is_task[:, None], obs["task_goal"], goal)
         return Option(index, goal, is_task)
+
+    def _rest(self, goal: torch.Tensor, index: torch.Tensor, obs: dict) -> torch.Tensor:
+        """`goal` (B, 3) with its height where object `index` rests at its xy (`resting_height`), within the box."""
+        z = resting_height(goal[:, :2], index, obs).clamp(self.lower[2], self.upper[2])
+        return torch.cat([goal[:, :2], z[:, None]], dim=1)
 
 
 def resting_height(xy: torch.Tensor, index: torch.Tensor, obs: dict) -> torch.Tensor:
     """(B,) the centre height at which object i (`index`) would rest with its centre over `xy` (B, 2):
     h_i + the highest top z_j + h_j of the other active objects j whose bounding circle (radius
-    |(hx_j, hy_j)|) holds xy, or h_i on the table top (z = 0) where none does. The basket's floor
-    (1 cm) is taken as table, as the sampler's goals take it; an object held in the air over xy would
-    count as a support (the planner decides between options, when objects rest). Why (ours): a planner
+    |(hx_j, hy_j)|: its footprint's circumscribed circle at any yaw; the teacher's goal_support takes a
+    wider sqrt(2) max(hx_j, hy_j), so between the two it sees j under a goal set on the table, and
+    releases there) holds xy, or h_i on the table top (z = 0) where none does. Fixtures are not
+    looked at: the basket's floor (1 cm) is taken as table, as the sampler's goals take it, and a goal
+    on one of its walls rests at h_i, in the wall; an object held in the air over xy would count as a
+    support (the planner decides between options, when objects rest). Why (ours): a planner
     trained on the CPU's budget left its relocation heights near the middle of the option box (0.18 m
     over the table), in the air, where the executor holds the obstacle instead of putting it down
-    (docs/results.md, "O3FMobileGrasp-v0: the goal's offset at a grasp's resolution")."""
+    (docs/results.md, "O3FMobileGrasp-v0: the goal's offset at a grasp's resolution, and goals that rest")."""
     centers, halves, active = obs["object_centers"], obs["object_half_sizes"], obs["object_active"]
     n = active.shape[1]
     others = active & (cached_arange(n, xy.device)[None] != index[:, None])

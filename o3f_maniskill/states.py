@@ -118,6 +118,10 @@ class StateBuilder:
     goal_fine_range: float | None = None  # states.goal_fine_range (m): the gripper group's fine goal offset; None: none
 
     def __post_init__(self):
+        if not self.gripper_state and (self.gripper_fine_range is not None or self.goal_fine_range is not None):
+            raise ValueError(f"states.gripper_fine_range={self.gripper_fine_range!r}, states.goal_fine_range="
+                             f"{self.goal_fine_range!r}: both go into the gripper group, which states.gripper_state=false "
+                             "turns off; set them to null, or gripper_state to true")
         # the robot links' codes and the joints' ranges never change: made once, not every step
         self.link_codes = torch.where(self.finger_links.bool(), Code.FINGER, Code.ARM)
         self.joint_span = self.joint_high - self.joint_low

@@ -9,7 +9,9 @@ o3f_cpu_mobile's `o3f` block: the gripper group with its fine offsets). Then one
 the recipe's executor actor (VoxelMLPModel, the student's observation groups: OET, joints, option,
 gripper), regresses the standardised labels on the first 80 % of the states (Adam, `--iters`
 mini-batches of 256) and is scored on the last 20 % (other scenes: the episodes run in order): R^2
-per action column, 1 - mse / variance. The twist is fit three times, the gripper group cut to its
+per action column, 1 - mse / variance; the model's observation normaliser is set from the fit's states
+first, as training sets it (the first printout, docs/results/fetch_teacher_twist/imitation_probe.txt,
+was fit without: its R^2 are not comparable). The twist is fit three times, the gripper group cut to its
 plain 6 columns (tcp, the object's offset), + the object's fine offset, + the goal's
 (states.fine_offset): what each adds to how well the teacher can be imitated.
 
@@ -94,6 +96,7 @@ def fit_r2(agent: dict, obs, labels: torch.Tensor, iters: int, seed: int) -> tor
     mean, std = labels[:cut].mean(0), labels[:cut].std(0).clamp(min=1e-6)
     z = (labels - mean) / std
     actor = _build_actor(agent["executor"], obs[:2], z.shape[1])
+    actor.update_normalization(obs[:cut])  # as the student's normaliser does in training (the fit's states only)
     opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
     for _ in range(iters):
         idx = torch.randint(0, cut, (256,))
@@ -116,7 +119,9 @@ def main():
     start = time.time()
     obs, joints, twists = collect(agent, args.steps, args.seed)
     print(f"{joints.shape[0]} teacher states in {time.time() - start:.0f} s", flush=True)
-    fits = [("joint deltas (pd_joint_delta_pos)", obs, joints, [f"j{i + 1}" for i in range(ARM)])]
+    plain = GRIPPER_CUTS[0][1]  # the joint fit sees the plain group, as the first printout's (before the fine offsets) did
+    fits = [(f"joint deltas (pd_joint_delta_pos), {GRIPPER_CUTS[0][0]}", cut_gripper(obs, plain), joints,
+             [f"j{i + 1}" for i in range(ARM)])]
     fits += [(f"twist (pd_ee_twist), {cut}", cut_gripper(obs, n), twists, ["vx", "vy", "vz", "wx", "wy", "wz"])
              for cut, n in GRIPPER_CUTS]
     for name, seen, labels, columns in fits:

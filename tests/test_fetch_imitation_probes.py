@@ -39,9 +39,10 @@ def test_the_imitation_probe_cuts_the_gripper_group_and_takes_the_recipes_fine_o
     states = probe.recipe_o3f(agent)["states"]
     assert states["gripper_fine_range"] == agent["o3f"]["states"]["gripper_fine_range"] and states["goal_fine_range"] > 0
     assert [n for _, n in probe.GRIPPER_CUTS] == [6, 9, 12]
-    plain = dict(agent, o3f={"states": {"goal_fine_range": None}})
-    with pytest.raises(ValueError, match=r"goal_fine_range=None: both lengths needed"):
-        probe.recipe_o3f(plain)
+    for off in ("gripper_fine_range", "goal_fine_range"):  # the other one on: each is checked
+        states = dict(agent["o3f"]["states"], **{off: None})
+        with pytest.raises(ValueError, match=rf"{off}=None"):
+            probe.recipe_o3f(dict(agent, o3f=dict(agent["o3f"], states=states)))
 
 
 def test_the_side_by_side_probe_reads_a_twist_as_scaled_and_clipped_and_joint_steps_through_the_jacobian():

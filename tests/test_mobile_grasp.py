@@ -185,8 +185,15 @@ def test_option_layer_on_the_mobile_task():
         oet = venv.states.planner_obs(obs)["oet"][0, 0]
         assert (oet == Code.OPTION_OBJECT).any() and (oet == Code.OTHER_OBJECT).any()
         bx, by = CFG["basket_center"]
+        grid = venv.states.grid
+        bottom = ((np.array([bx, by, 0.005]) - np.array(grid.lower)) / grid.voxel_size).astype(int)
+        assert oet[tuple(bottom)] == Code.TABLE  # the basket is in the OET (drawn as fixed scenery)
+        venv.restart(option)
+        _, _, over, extras = venv.step(torch.zeros(1, 9))
+        assert extras["outcome"].option_progress.shape == (1,)
         # options.rest_goals from the O3F config: an obstacle sent 20 cm over the basket's middle rests on its
-        # floor (taken as the table: the obstacle's half height); without it the goal stays in the air
+        # floor (taken as the table: the obstacle's half height); without it the goal stays in the air. Last: a
+        # second ExecutorVecEnv on this env resets it under the first
         rest_cfg = load_o3f_config("cpu")
         rest_cfg["options"]["rest_goals"] = True
         k = int(obs["object_active"][0, 1:].nonzero()[0]) + 1  # the first obstacle the scene has
@@ -195,12 +202,6 @@ def test_option_layer_on_the_mobile_task():
         assert int(rested.object_index) == k and not bool(rested.is_task)
         assert torch.allclose(rested.goal[0], torch.tensor([bx, by, float(obs["object_half_sizes"][0, k, 2])]))
         assert torch.allclose(venv.option_space.map(to_basket, obs).goal[0], torch.tensor([bx, by, 0.2]))
-        grid = venv.states.grid
-        bottom = ((np.array([bx, by, 0.005]) - np.array(grid.lower)) / grid.voxel_size).astype(int)
-        assert oet[tuple(bottom)] == Code.TABLE  # the basket is in the OET (drawn as fixed scenery)
-        venv.restart(option)
-        _, _, over, extras = venv.step(torch.zeros(1, 9))
-        assert extras["outcome"].option_progress.shape == (1,)
     finally:
         env.close()
 

@@ -5,7 +5,8 @@ import math
 import pytest
 import torch
 
-from o3f_maniskill.options import Option, OptionSpace, others_displaced, terminated
+from o3f_maniskill.free_goals import FreeGoals
+from o3f_maniskill.options import Option, OptionSpace, others_displaced, resting_height, terminated
 from o3f_maniskill.rewards import distances, executor_reward, executor_reward_authors, planner_reward
 from o3f_maniskill.config import load_o3f_config
 
@@ -39,31 +40,52 @@ def test_map_picks_the_nearest_active_object_never_an_inactive_one():
 
 
 def test_rest_goals_put_a_relocation_down_on_what_is_under_it_and_leave_the_task_goal():
-    """options.rest_goals: the goal's height is h_i over the table, or h_i over the top of another object
-    whose bounding circle (radius |(0.025, 0.025)| = 3.54 cm here) holds the goal's xy; the moved object
-    itself and inactive slots hold nothing up; the task's own goal stays; xy as asked (clipped)."""
+    """options.rest_goals: the goal's height is h_i (the moved object's half height) over the table, or
+    over the top z_j + h_j of another object whose bounding circle |(hx_j, hy_j)| holds the goal's xy; the
+    moved object itself and inactive slots hold nothing up; the task's own goal stays; xy as asked, clipped."""
     rest = OptionSpace.above_table((-0.1, 0.0), (0.5, 0.7), 0.34, rest_goals=True)
-    h = 0.025
-    # 0: the target; 1: the moved cube; 2: a cube at (0.1, -0.1); 3: a stack top at (-0.2, 0.1), z 0.075;
-    # 4: inactive at (0.0, 0.2)
-    obs = scene([[0.0, 0.0, h], [0.1, 0.1, h], [0.1, -0.1, h], [-0.2, 0.1, 3 * h], [0.0, 0.2, h]],
+    # 0: the target; 1: the moved box, half height 0.04; 2: a flat box (0.03 x 0.04 x 0.01: circle 5 cm) at
+    # (0.1, -0.1); 3: a cube (0.025) on a cube, centre z 0.075, at (-0.2, 0.1); 4: inactive at (0.0, 0.2)
+    obs = scene([[0.0, 0.0, 0.025], [0.1, 0.1, 0.04], [0.1, -0.1, 0.01], [-0.2, 0.1, 0.075], [0.0, 0.2, 0.025]],
                 [True, True, True, True, False])
-    select = [0.1, 0.1, h]
-    cases = [([-0.3, -0.2, 0.3], h),              # on the table: h, whatever height was asked
-             ([0.1 + 0.03, -0.1, 0.0], 2 * h + h),  # 3 cm off cube 2's centre: within 3.54 cm, on its top (0.05)
-             ([0.1 + 0.04, -0.1, 0.2], h),        # 4 cm off: outside its circle, the table
-             ([-0.2, 0.1, 0.01], 4 * h + h),      # on the stack's top (0.1)
-             ([0.1, 0.1, 0.2], h),                # where the moved cube itself stands: not a support
-             ([0.0, 0.2, 0.2], h)]                # over the inactive slot: the table
-    for xyz, z in cases:
+    obs["object_half_sizes"] = torch.tensor([[[0.025] * 3, [0.02, 0.02, 0.04], [0.03, 0.04, 0.01], [0.025] * 3,
+                                              [0.025] * 3]])
+    select = [0.1, 0.1, 0.04]
+    cases = [([-0.3, -0.2, 0.3], [-0.3, -0.2, 0.04]),          # on the table: h_i, whatever height was asked
+             ([0.1, -0.1 + 0.048, 0.0], [0.1, -0.052, 0.06]),  # 4.8 cm off box 2 (< 5 cm): on its top, 0.02 + 0.04
+             ([0.1, -0.1 + 0.052, 0.2], [0.1, -0.048, 0.04]),  # 5.2 cm off: outside its circle, the table
+             ([-0.2, 0.1, 0.01], [-0.2, 0.1, 0.14]),           # on the stack's top (0.1): 0.1 + 0.04
+             ([0.1, 0.1, 0.2], [0.1, 0.1, 0.04]),              # where the moved box itself stands: not a support
+             ([0.0, 0.2, 0.2], [0.0, 0.2, 0.04]),              # over the inactive slot: the table
+             ([5.0, -5.0, 0.2], [0.15, -0.35, 0.04])]          # outside the box: clipped to its corner, then rested
+    for xyz, want in cases:
         opt = rest.map(torch.tensor([select + xyz]), obs)
         assert opt.object_index.tolist() == [1] and not opt.is_task.item()
-        assert torch.allclose(opt.goal, torch.tensor([[xyz[0], xyz[1], z]]), atol=1e-6), (xyz, opt.goal)
-        assert torch.allclose(SPACE.map(torch.tensor([select + xyz]), obs).goal[:, 2], torch.tensor([xyz[2]]))  # off: as asked
-    task = rest.map(torch.tensor([[0.0, 0.0, h, -0.3, -0.2, 0.3]]), obs)
+        assert torch.allclose(opt.goal, torch.tensor([want]), atol=1e-6), (xyz, opt.goal)
+        asked = SPACE.map(torch.tensor([select + xyz]), obs).goal[0, 2]  # off: the height as asked (clipped)
+        assert asked == pytest.approx(min(max(xyz[2], 0.0), 0.34))
+    task = rest.map(torch.tensor([[0.0, 0.0, 0.025, -0.3, -0.2, 0.3]]), obs)
     assert task.is_task.item() and torch.allclose(task.goal, obs["task_goal"])
     with pytest.raises(ValueError, match=r"options.rest_goals='yes': true .* or false"):
         OptionSpace.above_table((-0.1, 0.0), (0.5, 0.7), 0.34, rest_goals="yes")
+
+
+def test_rest_goals_with_free_goals_rest_again_where_free_goals_moved_them():
+    """A goal over the target rests on the target's top; free goals then move it out of the target's
+    column at that height; with rest goals it comes down to the table there, never left in the air.
+    A goal on another cube's top, kept or (float rounding in the stacked test) moved aside, rests where it ends."""
+    free = FreeGoals(clearance=0.01, target_clearance=0.03, spacing=0.01)
+    both = OptionSpace.above_table((-0.1, 0.0), (0.5, 0.7), 0.34, free_goals=free, rest_goals=True)
+    only_free = OptionSpace.above_table((-0.1, 0.0), (0.5, 0.7), 0.34, free_goals=free)
+    obs = scene([[0.0, 0.0, 0.025], [0.1, 0.1, 0.025], [-0.2, -0.1, 0.025]], [True, True, True])
+    over_target = torch.tensor([[0.1, 0.1, 0.025, 0.0, 0.0, 0.1]])
+    moved = only_free.map(torch.tensor([[0.1, 0.1, 0.025, 0.0, 0.0, 0.075]]), obs).goal[0]
+    assert moved[2] == pytest.approx(0.075) and moved[:2].norm() > 0.05  # free goals alone: aside, in the air
+    goal = both.map(over_target, obs).goal[0]
+    assert goal[2] == pytest.approx(0.025) and goal[:2].norm() > 0.05  # aside, and down on the table
+    on_cube = both.map(torch.tensor([[0.1, 0.1, 0.025, -0.2, -0.1, 0.3]]), obs).goal[0]
+    assert on_cube[2] == pytest.approx(float(resting_height(on_cube[None, :2], torch.tensor([1]), obs)[0]))
+    assert on_cube[2] == pytest.approx(0.075 if (on_cube[:2] - torch.tensor([-0.2, -0.1])).norm() < 0.0354 else 0.025)
 
 
 def test_choosing_the_target_means_the_task_goal_and_goals_are_clipped():

@@ -87,6 +87,9 @@ def test_the_gripper_groups_fine_offset_is_the_offset_over_its_range_clipped_onl
         assert torch.allclose(group[0, 6:], (offset / 0.03).clamp(-1, 1))
         near = torch.tensor([[0.006, -0.012, 0.09]])  # hand-computed: 6 mm -> 0.2, -12 mm -> -0.4, 9 cm -> 1
         assert torch.allclose(fine_offset(near, 0.03), torch.tensor([[0.2, -0.4, 1.0]]))
+        no_group = dict(CFG["states"], gripper_state=False, goal_fine_range=0.03)
+        with pytest.raises(ValueError, match=r"states.goal_fine_range=0.03: both go into the gripper group"):
+            StateBuilder.from_config(dict(CFG, states=no_group), u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
         for key in ("gripper_fine_range", "goal_fine_range"):
             for bad in (0, -0.01, True, "3cm"):
                 with pytest.raises(ValueError, match=rf"states.{key}=.*a positive length"):

@@ -27,7 +27,8 @@ o3f:
   options:
     # ours (o3f_maniskill/options.py, resting_height): a relocation goal's height is where its object rests at that
     # xy. Without it the planner over the goal-fine executor sent every obstacle to 0.18 m, in the air, where the
-    # executor holds it, and the bottle's next lift timed out (docs/results.md, "O3FMobileGrasp-v0: the goal's offset")
+    # executor holds it, and the bottle's next lift timed out (docs/results.md, "O3FMobileGrasp-v0: the goal's offset
+    # at a grasp's resolution, and goals that rest")
     rest_goals: true
 expected_steps_per_s:  # this recipe's own runs on a fast day (2026-12-24, 2 workers): distill 160-185 env steps/s (joint
   # deltas 160-179), planner 150-290 (joint deltas 390-480) (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
