@@ -486,7 +486,8 @@ def test_the_shipped_collect_planner_drives_the_grasping_executor_unchanged(tmp_
 def test_the_shipped_fetch_policy_acts_with_arm_twists_on_table_i_scenes(tmp_path, capsys):
     """pretrained/O3FMobileGrasp-v0: both levels learned by the Fetch's CPU recipe (o3f_cpu_mobile) on the arm's
     twist; eval.py takes its control mode from its config (the task's default is pd_ee_delta_pos), so the env
-    gets the twist wrapper, and prints Table I's columns with the paper's row."""
+    gets the twist wrapper, and prints Table I's columns with the paper's row; its planner trained with resting
+    goals (options.rest_goals, ours), and its row says so."""
     shipped = REPO / "pretrained" / "O3FMobileGrasp-v0"
     (ckpt,) = shipped.glob("model_*.pt")
     assert ckpt.stat().st_size < 5e6
@@ -494,7 +495,8 @@ def test_the_shipped_fetch_policy_acts_with_arm_twists_on_table_i_scenes(tmp_pat
                                "eval.suites=[scene2]", "eval.oet_pictures=false", f"eval.out_dir={tmp_path}"])
     res = evaluate(cfg)["results"]
     assert "acts with pd_ee_twist, the control mode it trained with" in capsys.readouterr().out
-    suite = res["methods"]["O3F"]["checkpoints"][0]["suites"]["scene2"]
+    assert list(res["methods"]) == ["O3F (rest goals)"]
+    suite = res["methods"]["O3F (rest goals)"]["checkpoints"][0]["suites"]["scene2"]
     assert suite["episodes"] == 1
     table = (tmp_path / "results.md").read_text()
     assert "scene2 (Table I)" in table and "*O3F (paper)*" in table

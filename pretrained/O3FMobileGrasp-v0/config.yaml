@@ -225,12 +225,15 @@ agent:
   o3f:
     states:
       gripper_fine_range: 0.03
+      goal_fine_range: 0.03
+    options:
+      rest_goals: true
   task:
     control_mode: pd_ee_twist
   expected_steps_per_s:
     cpu_per_worker:
       distill: 80
-      planner: 200
+      planner: 110
   total_steps: 250000
   stages:
   - - distill
@@ -533,7 +536,7 @@ agent:
       - 0.05
 seed: 0
 resume: false
-run_dir: runs/O3FMobileGrasp-v0/twist
+run_dir: runs/O3FMobileGrasp-v0/restgoals
 train:
   total_steps: 250000
   num_envs: 2
@@ -562,6 +565,7 @@ o3f:
     velocity_scale: 0.5
     gripper_state: true
     gripper_fine_range: 0.03
+    goal_fine_range: 0.03
   options:
     tolerance_train: 0.02
     tolerance_deploy: 0.05
@@ -574,6 +578,7 @@ o3f:
       clearance: 0.01
       target_clearance: 0.03
       spacing: 0.01
+    rest_goals: true
   rewards:
     executor:
       variant: paper
