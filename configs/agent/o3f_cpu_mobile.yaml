@@ -13,7 +13,8 @@ task:
   # The Fetch teacher sends the same deltas through this mode as on joint deltas (86.2 % of unblock options, seed
   # 0; with pd_ee_delta_pos ManiSkill's IK turns the gripper from pointing down near the table); a student distilled
   # on the joint deltas themselves (the paper's joint angles, IV-D) reached 1.2 % of held-out options, on this
-  # mode (with the teacher's base_blend and the fine offset below) 5.0 % (docs/results.md, "O3FMobileGrasp-v0: the arm's twist")
+  # mode (with the teacher's base_blend and the object's fine offset below) 5.0 % (docs/results.md, "O3FMobileGrasp-v0:
+  # the arm's twist"), with the goal's fine offset too 56.9 % ("O3FMobileGrasp-v0: the goal's offset at a grasp's resolution")
   control_mode: pd_ee_twist
 o3f:
   states:
@@ -32,6 +33,7 @@ o3f:
     rest_goals: true
 expected_steps_per_s:  # this recipe's own runs on a fast day (2026-12-24, 2 workers): distill 160-185 env steps/s (joint
   # deltas 160-179), planner 150-290 (joint deltas 390-480) (the Collect recipe ran 186 that day against the 84 of train.yaml's day): ~2x longer on a slow one
+  # (later that day a slower machine, python3 -c "sum(range(3*10**7))" 0.59 s against 0.36: the whole recipe at 90-106 env steps/s, 40-46 min)
   cpu_per_worker: {distill: 80, planner: 110}
 distill:
   # unblock (the planner's kind of option) in half the episodes (ours): on the Panda the turn was learned only
