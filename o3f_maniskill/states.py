@@ -78,8 +78,8 @@ def _fine_range(value, key: str) -> float | None:
 
 def fine_offset(offset: torch.Tensor, fine_range: float) -> torch.Tensor:
     """(B, 3) an offset (the object's from the gripper, or the goal's from the object) / fine_range, clipped
-    to [-1, 1]. Why: the offset also spans
-    the whole drive up to the table (tens of cm), so the observation normaliser scales it by that, and the
+    to [-1, 1]. Why: the offset also spans the whole drive up to the table (tens of cm), so the
+    observation normaliser scales it by that, and the
     last millimetres a grasp needs (the Fetch teacher comes down only within 6 mm of the object's axis)
     become hundredths of a unit, which a small MLP resolves badly: a student stopped 4-7 mm off centre
     where its teacher corrected (docs/results.md, "O3FMobileGrasp-v0: the arm's twist"). The same holds

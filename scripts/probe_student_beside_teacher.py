@@ -3,9 +3,9 @@
 The checkpoint's executor (its mean action) drives sampled options on one in-process env, with the
 control mode it trained with; at every step the Fetch teacher (agents/scripted_fetch.py) labels the
 same state, as DAgger does. Every `--every` steps a line gives the tcp's height, the option object's
-offset from the tcp, the option's goal's offset from the object, and both actions: the arm's as the tcp motion each asks for (its twist: with
-pd_joint_delta_pos, the arm Jacobian times the joint step), the gripper and the base's forward
-command. Where the two part is where the student goes wrong. The env is made with the run's own
+offset from the tcp, the option goal's offset from the object, and both actions: the arm's as the tcp
+motion each asks for (its twist: with pd_joint_delta_pos, the arm Jacobian times the joint step), the
+gripper and the base's forward command. Where the two part is where the student goes wrong. The env is made with the run's own
 env.task settings (config.yaml).
 
     python scripts/probe_student_beside_teacher.py pretrained/O3FMobileGrasp-v0 [--options 4] [--seed 3]
