@@ -10,6 +10,8 @@ From one O3F observation dict (`ClutterTableEnv.o3f_observation`, batched tensor
   `states.gripper_fine_range` r (ours, off by default) also that offset / r clipped to [-1, 1]: the
   same offset at the resolution of a grasp (`fine_offset`), and with `states.goal_fine_range` g (ours,
   off by default) the option goal's offset from the object / g, clipped: the same for setting it down;
+  with `states.gripper_axis` (ours, off by default) also the world direction of the fingers' closing
+  axis (`closing_axis`), which way the gripper is turned;
 - oet_local (executor only, with `oet.local_crop`; ours, off by default): the executor's OET around
   the option object, a window of local_crop voxels centred on its voxel (oet.crop): no new
   information, the same voxels at a place fixed to the object, so a model reads how its neighbours
@@ -26,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from tensordict import TensorDict
 
 from o3f_maniskill.oet import Code, OETGrid, crop, voxelize
@@ -89,6 +92,16 @@ def fine_offset(offset: torch.Tensor, fine_range: float) -> torch.Tensor:
     return (offset / fine_range).clamp(-1.0, 1.0)
 
 
+def closing_axis(tcp_quat: torch.Tensor) -> torch.Tensor:
+    """(B, 3) the unit world direction the fingers close along: the tcp frame's local y (the Panda's and the
+    Fetch's alike), the second column of its rotation matrix R(q), so q and -q give the same. Why: a teacher
+    that turns its fingers to the freer axis (the Fetch's) turns until this axis lies along world x or y;
+    the joints give it only through the arm's forward kinematics and the base's yaw, and a student
+    distilled without it did not turn where its teacher did, coming down with its fingers along the
+    blocked axis (docs/results.md, "O3FMobileGrasp-v0: the fingers' axis")."""
+    return quaternion_to_matrix(tcp_quat)[..., :, 1]
+
+
 def teacher_fields(teacher: torch.Tensor) -> dict[str, torch.Tensor]:
     """The (B, 20) teacher group (B, 34 on a mobile robot) as its named TEACHER (+ TEACHER_BASE) fields,
     each (B, size)."""
@@ -116,12 +129,18 @@ class StateBuilder:
     local_crop: tuple | None = None  # oet.local_crop: the executor's "oet_local" group, voxels (x, y, z); None: none
     gripper_fine_range: float | None = None  # states.gripper_fine_range (m): the gripper group's fine offset; None: none
     goal_fine_range: float | None = None  # states.goal_fine_range (m): the gripper group's fine goal offset; None: none
+    gripper_axis: bool = False  # states.gripper_axis: the gripper group's closing axis (3 columns, last)
 
     def __post_init__(self):
-        if not self.gripper_state and (self.gripper_fine_range is not None or self.goal_fine_range is not None):
+        if not isinstance(self.gripper_axis, bool):
+            raise ValueError(f"states.gripper_axis={self.gripper_axis!r}: true (the gripper group also gives the "
+                             "fingers' closing axis) or false")
+        extras = self.gripper_fine_range is not None or self.goal_fine_range is not None or self.gripper_axis
+        if not self.gripper_state and extras:
             raise ValueError(f"states.gripper_fine_range={self.gripper_fine_range!r}, states.goal_fine_range="
-                             f"{self.goal_fine_range!r}: both go into the gripper group, which states.gripper_state=false "
-                             "turns off; set them to null, or gripper_state to true")
+                             f"{self.goal_fine_range!r}, states.gripper_axis={self.gripper_axis!r}: all go into the "
+                             "gripper group, which states.gripper_state=false turns off; set them to null / false, or "
+                             "gripper_state to true")
         # the robot links' codes and the joints' ranges never change: made once, not every step
         self.link_codes = torch.where(self.finger_links.bool(), Code.FINGER, Code.ARM)
         self.joint_span = self.joint_high - self.joint_low
@@ -138,7 +157,8 @@ class StateBuilder:
                    tuple(o3f_cfg["sampler"]["finger_clearance"]),
                    local_crop=_local_crop(oet.get("local_crop")),
                    gripper_fine_range=_fine_range(st.get("gripper_fine_range"), "gripper_fine_range"),
-                   goal_fine_range=_fine_range(st.get("goal_fine_range"), "goal_fine_range"))
+                   goal_fine_range=_fine_range(st.get("goal_fine_range"), "goal_fine_range"),
+                   gripper_axis=st.get("gripper_axis", False))
 
     # ------------------------------------------------------------------ the four processed states
     def oet(self, obs: dict, marked_object: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -201,6 +221,8 @@ class StateBuilder:
                 parts.append(fine_offset(offset, self.gripper_fine_range))
             if self.goal_fine_range is not None:
                 parts.append(fine_offset(option.goal - centre, self.goal_fine_range))
+            if self.gripper_axis:
+                parts.append(closing_axis(obs["tcp_quat"]))
             groups["gripper"] = torch.cat(parts, dim=1)
         if self.teacher_state:
             groups["teacher"] = self.teacher(obs, option, centre, self.finger_clearance)

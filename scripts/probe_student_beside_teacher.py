@@ -5,10 +5,14 @@ control mode it trained with; at every step the Fetch teacher (agents/scripted_f
 same state, as DAgger does. Every `--every` steps a line gives the tcp's height, the option object's
 offset from the tcp, the option goal's offset from the object, and both actions: the arm's as the tcp
 motion each asks for (its twist: with pd_joint_delta_pos, the arm Jacobian times the joint step), the
-gripper and the base's forward command. Where the two part is where the student goes wrong. The env is made with the run's own
+gripper, the tcp's turn about z and the base's forward command. Where the two part is where the student goes wrong. The env is made with the run's own
 env.task settings (config.yaml).
 
     python scripts/probe_student_beside_teacher.py pretrained/O3FMobileGrasp-v0 [--options 4] [--seed 3]
+    python scripts/probe_student_beside_teacher.py pretrained/O3FMobileGrasp-v0 --test-episode 6
+
+`--test-episode K`: the first option is the bottle's own lift in random test episode K of eval.py's
+test set (seed 0: its scene is rebuilt from the episode's seed), as a planner that lifts at once gives it.
 """
 
 from __future__ import annotations
@@ -24,7 +28,9 @@ from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_o
 from o3f_maniskill.agents.scripted import scripted_executor_for
 from o3f_maniskill.arm_twist import JOINT_MODE, TWIST_MODE
 from o3f_maniskill.batched_env import make_vec_env
+from o3f_maniskill.evaluation import TEST_SEED_BASE
 from o3f_maniskill.executor_env import ExecutorVecEnv
+from o3f_maniskill.options import Option
 from o3f_maniskill.states import teacher_fields
 
 ENV = "O3FMobileGrasp-v0"
@@ -45,6 +51,8 @@ def main():
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--every", type=int, default=6, help="print every this many steps")
     parser.add_argument("--modes", default="unblock", help="sampler modes, comma-separated")
+    parser.add_argument("--test-episode", type=int, default=None,
+                        help="start with the bottle's lift in this random test episode (eval.py, test seed 0)")
     args = parser.parse_args()
     folder = Path(args.checkpoint) if Path(args.checkpoint).is_dir() else Path(args.checkpoint).parent
     cfg = yaml.safe_load((folder / "config.yaml").read_text())
@@ -53,11 +61,16 @@ def main():
         raise ValueError(f"{args.checkpoint}: trained with control_mode={mode!r}; this probe reads {TWIST_MODE} or {JOINT_MODE}")
     env = make_vec_env(ENV, 1, backend="cpu", in_process=True, **cfg["env"]["task"])  # as it trained
     try:
-        venv = ExecutorVecEnv(env, cfg["o3f"], seed=args.seed, teacher_state=True)
+        seed = args.seed if args.test_episode is None else TEST_SEED_BASE + args.test_episode
+        venv = ExecutorVecEnv(env, cfg["o3f"], seed=seed, teacher_state=True)
         teacher = scripted_executor_for(cfg["agent"], venv)
         scale = teacher.twist_scale if mode == TWIST_MODE else None  # the run's own arm_twist.scale
         proposer = SampledOptions.for_env(venv, seed=args.seed, modes=args.modes.split(","))
-        obs = start_options(venv, proposer)
+        if args.test_episode is None:
+            obs = start_options(venv, proposer)
+        else:  # the task's own option, as eval.py's planner maps one that picks the bottle
+            scene = venv.scene()
+            obs = venv.restart(Option(scene["target_index"], scene["task_goal"], torch.ones(1, dtype=torch.bool)))
         policy = OptionPolicy.load(args.checkpoint, venv)
         done, step = 0, 0
         while done < args.options:
@@ -71,7 +84,7 @@ def main():
                 print(f"option {done} step {step:3d}  tcp z {float(s['tcp'][0, 2]):.3f}  object - tcp "
                       f"{float(off[0]):+5.1f} {float(off[1]):+5.1f} {float(off[2]):+5.1f} cm  goal - object "
                       f"{float(to_goal[0]):+5.1f} {float(to_goal[1]):+5.1f} {float(to_goal[2]):+5.1f} cm | move (mm) teacher "
-                      f"{mm(t_tw[:3])} student {mm(s_tw[:3])} | grip {float(label[0, GRIP]):+.2f} / "
+                      f"{mm(t_tw[:3])} student {mm(s_tw[:3])} | yaw (mrad) {mm(t_tw[5:])} / {mm(s_tw[5:])} | grip {float(label[0, GRIP]):+.2f} / "
                       f"{float(act[0, GRIP]):+.2f} | forward {float(label[0, FORWARD]):+.2f} / {float(act[0, FORWARD]):+.2f}",
                       flush=True)
             obs, _, over, extras = venv.step(act)

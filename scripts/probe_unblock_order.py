@@ -12,15 +12,22 @@ the arm's reach and the approach of a pitched gripper are not modelled: this is 
 teachers that only grasp from above.
 
     python scripts/probe_unblock_order.py [--env O3FMobileGrasp-v0] [--level hard | --scene 0] [--scenes 100]
+    python scripts/probe_unblock_order.py --episodes <eval.py out dir> [--suite random]
 
 Prints one JSON object: per axis set, the scenes where the target can be reached, where it is
-takeable at once, and the mean number of objects taken first where it can.
+takeable at once, and the mean number of objects taken first where it can. With `--episodes`, the
+test episodes of an evaluation instead (its episodes.csv and episode_options.csv; each scene is
+rebuilt from its episode seed): success against whether the target was takeable at once (with the
+turn, y or x), and for the failures how many obstacle options the planner gave before giving up.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import csv
 import json
+from pathlib import Path
 
 import gymnasium as gym
 import torch
@@ -89,14 +96,52 @@ def probe(env_id: str, scenes: int, level: str | None = None, scene: int | None 
         env.close()
 
 
+def by_outcome(env_id: str, out_dir: str, suite: str = "random") -> dict:
+    """An evaluation's `suite` episodes (eval.py's episodes.csv, episode_options.csv in `out_dir`),
+    grouped by whether the target was takeable at once in the scene its seed builds (y or x)."""
+    out = Path(out_dir)
+    episodes = [e for e in csv.DictReader(open(out / "episodes.csv")) if e["suite"] == suite]
+    if not episodes:
+        raise ValueError(f"{out / 'episodes.csv'}: no episodes of suite {suite!r}")
+    obstacle_options = collections.Counter()
+    for r in csv.DictReader(open(out / "episode_options.csv")):
+        if r["suite"] == suite and r["task"] == "False":
+            obstacle_options[int(r["index"])] += 1
+    env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", render_backend="none")
+    try:
+        u = env.unwrapped
+        clearance = u.cfg.get("finger_clearance", load_o3f_config()["sampler"]["finger_clearance"])
+        rows = {k: dict(episodes=0, success=0, failures_by_obstacle_options={}) for k in ("at_once", "not_at_once")}
+        for e in episodes:
+            env.reset(seed=int(e["seed"]))  # eval.py's random scenes: the episode seed alone
+            c, _ = u.object_poses()
+            key = "at_once" if takeable(c, u.object_half_sizes[None], u.object_active, 0, AXES["y_or_x"], clearance) \
+                else "not_at_once"
+            row = rows[key]
+            row["episodes"] += 1
+            if e["success"] == "True":
+                row["success"] += 1
+            else:
+                n = str(obstacle_options[int(e["index"])])
+                row["failures_by_obstacle_options"][n] = row["failures_by_obstacle_options"].get(n, 0) + 1
+        return dict(env_id=env_id, out_dir=str(out), suite=suite, method=episodes[0]["method"], takeable=rows)
+    finally:
+        env.close()
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="O3FMobileGrasp-v0")
     p.add_argument("--level", default=None, help="the task's level (O3FGrasp-v0: easy, medium, hard)")
     p.add_argument("--scene", type=int, default=None, help="O3FMobileGrasp-v0's Table I scene 0..2 (default: random)")
     p.add_argument("--scenes", type=int, default=100)
+    p.add_argument("--episodes", default=None, help="an eval.py out dir: its test episodes instead of fresh scenes")
+    p.add_argument("--suite", default="random", help="with --episodes: the suite read")
     args = p.parse_args()
-    print(json.dumps(probe(args.env, args.scenes, args.level, args.scene), indent=2))
+    if args.episodes:
+        print(json.dumps(by_outcome(args.env, args.episodes, args.suite), indent=2))
+    else:
+        print(json.dumps(probe(args.env, args.scenes, args.level, args.scene), indent=2))
 
 
 if __name__ == "__main__":

@@ -88,7 +88,7 @@ def test_the_gripper_groups_fine_offset_is_the_offset_over_its_range_clipped_onl
         near = torch.tensor([[0.006, -0.012, 0.09]])  # hand-computed: 6 mm -> 0.2, -12 mm -> -0.4, 9 cm -> 1
         assert torch.allclose(fine_offset(near, 0.03), torch.tensor([[0.2, -0.4, 1.0]]))
         no_group = dict(CFG["states"], gripper_state=False, goal_fine_range=0.03)
-        with pytest.raises(ValueError, match=r"states.goal_fine_range=0.03: both go into the gripper group"):
+        with pytest.raises(ValueError, match=r"states.goal_fine_range=0.03, states.gripper_axis=False: all go into the gripper group"):
             StateBuilder.from_config(dict(CFG, states=no_group), u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
         for key in ("gripper_fine_range", "goal_fine_range"):
             for bad in (0, -0.01, True, "3cm"):
@@ -121,6 +121,46 @@ def test_the_goal_fine_offset_is_the_goals_offset_from_the_option_object_after_t
         assert torch.allclose(moved[0, 6:], torch.full((3,), -0.5), atol=1e-5) and torch.equal(moved[0, :6], alone[0, :6])
     finally:
         env.close()
+
+
+def test_the_gripper_axis_is_the_fingers_closing_direction_in_the_world_last_in_the_group():
+    """states.gripper_axis: the gripper group ends with the tcp frame's local y in world coordinates; hand-
+    computed for a tcp pointing down turned about z, and the same for q and -q."""
+    env, u, _ = _env_and_builder(layout=1)
+    try:
+        obs = u.o3f_observation(u.evaluate())
+        on = StateBuilder.from_config(dict(CFG, states=dict(CFG["states"], gripper_fine_range=0.03, gripper_axis=True)),
+                                      u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+        off = StateBuilder.from_config(dict(CFG, states=dict(CFG["states"], gripper_fine_range=0.03)),
+                                       u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+        option = Option(torch.tensor([0]), obs["object_centers"][:, 0], torch.tensor([False]))
+        # pointing down (a half turn about x: y -> -y), then turned by a about world z: local y = (sin a, -cos a, 0)
+        a = 0.3
+        down = torch.tensor([0.0, 1.0, 0.0, 0.0])  # wxyz, 180 deg about x
+        about_z = torch.tensor([math.cos(a / 2), 0.0, 0.0, math.sin(a / 2)])
+        q = _quat_mul(about_z, down)
+        for sign in (1.0, -1.0):
+            group = on.executor_obs(dict(obs, tcp_quat=(sign * q)[None]), option)["gripper"]
+            assert group.shape == (1, 12)
+            assert torch.allclose(group[0, 9:], torch.tensor([math.sin(a), -math.cos(a), 0.0]), atol=1e-6)
+        plain = off.executor_obs(obs, option)["gripper"]
+        assert torch.equal(on.executor_obs(obs, option)["gripper"][0, :9], plain[0])
+        with pytest.raises(ValueError, match=r"states.gripper_axis='yes': true .* or false"):
+            StateBuilder.from_config(dict(CFG, states=dict(CFG["states"], gripper_axis="yes")), u.cfg,
+                                     u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+        with pytest.raises(ValueError, match=r"states.gripper_axis=True: all go into the gripper group"):
+            StateBuilder.from_config(dict(CFG, states=dict(CFG["states"], gripper_state=False, gripper_axis=True)),
+                                     u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
+    finally:
+        env.close()
+
+
+def _quat_mul(p, q):
+    """Hamilton product of wxyz quaternions, written out."""
+    w1, x1, y1, z1 = p
+    w2, x2, y2, z2 = q
+    return torch.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
 def test_planner_oet_marks_the_task_target_and_goal_and_robot_switch():

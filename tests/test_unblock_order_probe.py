@@ -41,3 +41,34 @@ def test_on_the_tasks_the_turn_only_adds_reachable_scenes(probe_module):
         assert 0 <= y["reachable"] <= yx["reachable"] <= 6 and y["at_once"] <= yx["at_once"]
         assert y["at_once"] == 0  # the tasks block the target along y by construction (side blockers)
         assert set(y) == {"reachable", "at_once", "mean_taken_first"}
+
+
+def test_by_outcome_groups_an_evaluations_episodes_by_the_scene_their_seed_builds(probe_module, tmp_path):
+    import gymnasium as gym
+
+    seeds = [2**31, 2**31 + 5, 2**31 + 7]
+    head = "method,suite,index,seed,success\n"
+    rows = [f"m,random,{i},{s},{ok}" for i, (s, ok) in enumerate(zip(seeds, ("True", "False", "False")))]
+    (tmp_path / "episodes.csv").write_text(head + "\n".join(rows + ["m,scene1,0,99,True"]) + "\n")
+    opts = "suite,index,task\nrandom,1,False\nrandom,1,False\nrandom,1,True\nrandom,2,True\nscene1,0,False\n"
+    (tmp_path / "episode_options.csv").write_text(opts)
+    r = probe_module.by_outcome("O3FMobileGrasp-v0", str(tmp_path))
+    # the same scenes, classified here directly
+    env = gym.make("O3FMobileGrasp-v0", num_envs=1, sim_backend="physx_cpu", render_backend="none")
+    u, expect = env.unwrapped, []
+    for s in seeds:
+        env.reset(seed=s)
+        c, _ = u.object_poses()
+        expect.append(probe_module.takeable(c, u.object_half_sizes[None], u.object_active, 0, (1, 0), u.cfg["finger_clearance"]))
+    env.close()
+    t = r["takeable"]
+    assert t["at_once"]["episodes"] == sum(expect) and t["not_at_once"]["episodes"] == 3 - sum(expect)
+    assert t["at_once"]["success"] + t["not_at_once"]["success"] == 1  # the scene1 row is another suite's
+    failures = {}
+    for key, n in ((expect[1], "2"), (expect[2], "0")):  # episode 1 moved two obstacles first, episode 2 none
+        name = "at_once" if key else "not_at_once"
+        failures.setdefault(name, {})[n] = failures.get(name, {}).get(n, 0) + 1
+    for name in t:
+        assert t[name]["failures_by_obstacle_options"] == failures.get(name, {})
+    with pytest.raises(ValueError, match="no episodes of suite 'hard'"):
+        probe_module.by_outcome("O3FMobileGrasp-v0", str(tmp_path), suite="hard")

@@ -25,6 +25,10 @@ o3f:
     # ours: the goal's offset from the carried object at the same resolution: the student without it carried the
     # object over its goal and held it there, where the teacher lowers it once within 6 mm in xy (its funnel's align)
     goal_fine_range: 0.03
+    # ours: the fingers' closing axis in the world (o3f_maniskill/states.py, closing_axis): the student without it
+    # came down with its fingers unturned where its teacher turned them 90 degrees to the freer axis, and sat on
+    # the neighbours until the option timed out (docs/results.md, "O3FMobileGrasp-v0: the fingers' axis")
+    gripper_axis: true
   options:
     # ours (o3f_maniskill/options.py, resting_height): a relocation goal's height is where its object rests at that
     # xy. Without it the planner over the goal-fine executor sent every obstacle to 0.18 m, in the air, where the

@@ -16,6 +16,7 @@ states:
   gripper_state: true     # executor group "gripper": gripper position + object offset from it (authors' executor state)
   gripper_fine_range: null  # ours: also that offset / this (m), clipped to [-1, 1] (states.fine_offset); null: not given
   goal_fine_range: null     # ours: also the goal's offset from the option object / this (m), clipped likewise; null: not given
+  gripper_axis: false       # ours: also the world direction the fingers close along (states.closing_axis, 3 columns)
 
 options:
   tolerance_train: 0.02   # authors' code: option success within 0.02 m of the goal in training
