@@ -98,7 +98,8 @@ def closing_axis(tcp_quat: torch.Tensor) -> torch.Tensor:
     that turns its fingers to the freer axis (the Fetch's) turns until this axis lies along world x or y;
     the joints give it only through the arm's forward kinematics and the base's yaw, and a student
     distilled without it did not turn where its teacher did, coming down with its fingers along the
-    blocked axis (docs/results.md, "O3FMobileGrasp-v0: the fingers' axis")."""
+    blocked axis; one with it turned there, but was no better over all (docs/results.md,
+    "O3FMobileGrasp-v0: what limits the random scenes", item 2)."""
     return quaternion_to_matrix(tcp_quat)[..., :, 1]
 
 

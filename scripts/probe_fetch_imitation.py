@@ -79,6 +79,9 @@ def recipe_o3f(agent: dict) -> dict:
         raise ValueError(f"this probe cuts the gripper group's fine offsets; the recipe's states block has "
                          f"gripper_fine_range={o3f['states'].get('gripper_fine_range')!r}, "
                          f"goal_fine_range={o3f['states'].get('goal_fine_range')!r}: both lengths needed")
+    if o3f["states"].get("gripper_axis"):  # a 13th-15th column its cuts (GRIPPER_CUTS) would drop unsaid
+        raise ValueError("this probe cuts the gripper group at 6 / 9 / 12 columns; the recipe's states block has "
+                         "gripper_axis=True (3 more columns): turn it off for this probe")
     return o3f
 
 

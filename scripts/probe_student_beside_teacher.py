@@ -5,14 +5,17 @@ control mode it trained with; at every step the Fetch teacher (agents/scripted_f
 same state, as DAgger does. Every `--every` steps a line gives the tcp's height, the option object's
 offset from the tcp, the option goal's offset from the object, and both actions: the arm's as the tcp
 motion each asks for (its twist: with pd_joint_delta_pos, the arm Jacobian times the joint step), the
-gripper, the tcp's turn about z and the base's forward command. Where the two part is where the student goes wrong. The env is made with the run's own
-env.task settings (config.yaml).
+arm's turn of the tcp about z (the base's turn, the last column, not counted), the gripper and the
+base's forward command. Where the two part is where the student goes wrong. The env is made with the
+run's own env.task settings (config.yaml).
 
     python scripts/probe_student_beside_teacher.py pretrained/O3FMobileGrasp-v0 [--options 4] [--seed 3]
     python scripts/probe_student_beside_teacher.py pretrained/O3FMobileGrasp-v0 --test-episode 6
 
 `--test-episode K`: the first option is the bottle's own lift in random test episode K of eval.py's
-test set (seed 0: its scene is rebuilt from the episode's seed), as a planner that lifts at once gives it.
+test set (test seed 0: the scene its seed builds), as a planner that lifts at once gives it, ending at
+the deployment tolerances as eval.py's options do (eval.py also steps the env once before its first
+reset, so the rollout is close to eval's, not the same step for step); the options after it are sampled.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_o
 from o3f_maniskill.agents.scripted import scripted_executor_for
 from o3f_maniskill.arm_twist import JOINT_MODE, TWIST_MODE
 from o3f_maniskill.batched_env import make_vec_env
-from o3f_maniskill.evaluation import TEST_SEED_BASE
+from o3f_maniskill.config import load_env_config
+from o3f_maniskill.evaluation import build_test_set
 from o3f_maniskill.executor_env import ExecutorVecEnv
 from o3f_maniskill.options import Option
 from o3f_maniskill.states import teacher_fields
@@ -44,11 +48,19 @@ def asked_twist(action: torch.Tensor, teacher, q: torch.Tensor, mode: str, scale
     return (teacher.ik.jacobian(q) @ (action[:, :ARM] * teacher.cfg["joint_scale"])[..., None])[..., 0]
 
 
+def episode_seed(k: int) -> int:
+    """The seed of random test episode k (eval.py's test set, test seed 0)."""
+    if not 0 <= k < 10_000:
+        raise ValueError(f"--test-episode={k}: a random test episode's index, 0..9999 (eval.episodes is 100 by default)")
+    return build_test_set(load_env_config(ENV), 0, k + 1, 0, ["random"])[k].seed
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", help="a run folder or model_<i>.pt of O3FMobileGrasp-v0")
     parser.add_argument("--options", type=int, default=4)
-    parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=3,
+                        help="the episodes' seed, or with --test-episode the sampler's only")
     parser.add_argument("--every", type=int, default=6, help="print every this many steps")
     parser.add_argument("--modes", default="unblock", help="sampler modes, comma-separated")
     parser.add_argument("--test-episode", type=int, default=None,
@@ -61,8 +73,8 @@ def main():
         raise ValueError(f"{args.checkpoint}: trained with control_mode={mode!r}; this probe reads {TWIST_MODE} or {JOINT_MODE}")
     env = make_vec_env(ENV, 1, backend="cpu", in_process=True, **cfg["env"]["task"])  # as it trained
     try:
-        seed = args.seed if args.test_episode is None else TEST_SEED_BASE + args.test_episode
-        venv = ExecutorVecEnv(env, cfg["o3f"], seed=seed, teacher_state=True)
+        seed = args.seed if args.test_episode is None else episode_seed(args.test_episode)
+        venv = ExecutorVecEnv(env, cfg["o3f"], seed=seed, deploy=args.test_episode is not None, teacher_state=True)
         teacher = scripted_executor_for(cfg["agent"], venv)
         scale = teacher.twist_scale if mode == TWIST_MODE else None  # the run's own arm_twist.scale
         proposer = SampledOptions.for_env(venv, seed=args.seed, modes=args.modes.split(","))
@@ -84,7 +96,8 @@ def main():
                 print(f"option {done} step {step:3d}  tcp z {float(s['tcp'][0, 2]):.3f}  object - tcp "
                       f"{float(off[0]):+5.1f} {float(off[1]):+5.1f} {float(off[2]):+5.1f} cm  goal - object "
                       f"{float(to_goal[0]):+5.1f} {float(to_goal[1]):+5.1f} {float(to_goal[2]):+5.1f} cm | move (mm) teacher "
-                      f"{mm(t_tw[:3])} student {mm(s_tw[:3])} | yaw (mrad) {mm(t_tw[5:])} / {mm(s_tw[5:])} | grip {float(label[0, GRIP]):+.2f} / "
+                      f"{mm(t_tw[:3])} student {mm(s_tw[:3])} | arm's yaw (mrad) {mm(t_tw[5:])} / {mm(s_tw[5:])} | "
+                      f"grip {float(label[0, GRIP]):+.2f} / "
                       f"{float(act[0, GRIP]):+.2f} | forward {float(label[0, FORWARD]):+.2f} / {float(act[0, FORWARD]):+.2f}",
                       flush=True)
             obs, _, over, extras = venv.step(act)

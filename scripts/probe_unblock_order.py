@@ -17,8 +17,9 @@ teachers that only grasp from above.
 Prints one JSON object: per axis set, the scenes where the target can be reached, where it is
 takeable at once, and the mean number of objects taken first where it can. With `--episodes`, the
 test episodes of an evaluation instead (its episodes.csv and episode_options.csv; each scene is
-rebuilt from its episode seed): success against whether the target was takeable at once (with the
-turn, y or x), and for the failures how many obstacle options the planner gave before giving up.
+rebuilt from its episode seed and its suite's reset options): success against whether the target
+was takeable at once (with the turn, y or x), and for the failed episodes how many obstacle (non-task)
+options their planner gave. `--level`, `--scene` and `--scenes` do not apply there.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import gymnasium as gym
 import torch
 
 import o3f_maniskill  # noqa: F401  (registers the env IDs)
-from o3f_maniskill.config import load_o3f_config
+from o3f_maniskill.config import load_env_config, load_o3f_config
 from o3f_maniskill.options import Option
 from o3f_maniskill.states import _finger_blocked
 
@@ -96,35 +97,52 @@ def probe(env_id: str, scenes: int, level: str | None = None, scene: int | None 
         env.close()
 
 
+def _read_csv(path: Path, what: str) -> list[dict]:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found; {what}")
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def by_outcome(env_id: str, out_dir: str, suite: str = "random") -> dict:
-    """An evaluation's `suite` episodes (eval.py's episodes.csv, episode_options.csv in `out_dir`),
-    grouped by whether the target was takeable at once in the scene its seed builds (y or x)."""
+    """An evaluation's `suite` episodes (eval.py's episodes.csv, episode_options.csv in `out_dir`, of one
+    checkpoint), grouped by whether the target was takeable at once (along y or x) in the scene each
+    episode's seed and the suite's reset options build; the failures by how many obstacle (non-task)
+    options their planner gave."""
     out = Path(out_dir)
-    episodes = [e for e in csv.DictReader(open(out / "episodes.csv")) if e["suite"] == suite]
+    suites = load_env_config(env_id)["test_suites"]
+    if suite not in suites:
+        raise ValueError(f"suite={suite!r}: {env_id}'s test suites are {sorted(suites)}")
+    rows = _read_csv(out / "episodes.csv", "give an eval.py out dir (eval.out_dir)")
+    checkpoints = sorted({(r["method"], r["checkpoint"]) for r in rows})
+    if len(checkpoints) != 1:
+        raise ValueError(f"{out / 'episodes.csv'}: {len(checkpoints)} checkpoints ({checkpoints}); this probe "
+                         "reads one: evaluate one checkpoint per out dir")
+    episodes = [e for e in rows if e["suite"] == suite]
     if not episodes:
-        raise ValueError(f"{out / 'episodes.csv'}: no episodes of suite {suite!r}")
-    obstacle_options = collections.Counter()
-    for r in csv.DictReader(open(out / "episode_options.csv")):
-        if r["suite"] == suite and r["task"] == "False":
-            obstacle_options[int(r["index"])] += 1
+        raise ValueError(f"{out / 'episodes.csv'}: no episodes of suite {suite!r}; it has "
+                         f"{sorted({e['suite'] for e in rows})}")
+    obstacle_options = collections.Counter(
+        int(r["index"]) for r in _read_csv(out / "episode_options.csv", "only option policies' evaluations write it")
+        if r["suite"] == suite and r["task"] == "False")
     env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", render_backend="none")
     try:
         u = env.unwrapped
         clearance = u.cfg.get("finger_clearance", load_o3f_config()["sampler"]["finger_clearance"])
-        rows = {k: dict(episodes=0, success=0, failures_by_obstacle_options={}) for k in ("at_once", "not_at_once")}
+        groups = {k: dict(episodes=0, success=0, failures_by_obstacle_options={}) for k in ("at_once", "not_at_once")}
         for e in episodes:
-            env.reset(seed=int(e["seed"]))  # eval.py's random scenes: the episode seed alone
+            env.reset(seed=int(e["seed"]), options=dict(suites[suite]["reset"]))  # as eval.py plans the episode
             c, _ = u.object_poses()
-            key = "at_once" if takeable(c, u.object_half_sizes[None], u.object_active, 0, AXES["y_or_x"], clearance) \
-                else "not_at_once"
-            row = rows[key]
+            free = takeable(c, u.object_half_sizes[None], u.object_active, 0, AXES["y_or_x"], clearance)
+            row = groups["at_once" if free else "not_at_once"]
             row["episodes"] += 1
             if e["success"] == "True":
                 row["success"] += 1
             else:
                 n = str(obstacle_options[int(e["index"])])
                 row["failures_by_obstacle_options"][n] = row["failures_by_obstacle_options"].get(n, 0) + 1
-        return dict(env_id=env_id, out_dir=str(out), suite=suite, method=episodes[0]["method"], takeable=rows)
+        return dict(env_id=env_id, out_dir=str(out), suite=suite, method=checkpoints[0][0],
+                    checkpoint=checkpoints[0][1], takeable=groups)
     finally:
         env.close()
 

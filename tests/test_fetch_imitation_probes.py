@@ -59,3 +59,15 @@ def test_the_side_by_side_probe_reads_a_twist_as_scaled_and_clipped_and_joint_st
     joints = torch.tensor([[1.0, -0.5, 0.0, 0.0, 0.2, 0.0, 1.0, 0.9, 0, 0, 0, 0, 0]])
     got = probe.asked_twist(joints, Teacher(), torch.zeros(1, 7), "pd_joint_delta_pos", scale)
     assert torch.allclose(got, torch.tensor([[0.1, -0.05, 0.0, 0.0, 0.02, 0.0]]))  # 0.1 rad an action unit
+
+
+def test_the_trace_probe_takes_a_test_episodes_seed_as_eval_py_builds_it():
+    from o3f_maniskill.config import load_env_config
+    from o3f_maniskill.evaluation import build_test_set
+
+    probe = load_script("probe_student_beside_teacher")
+    test_set = build_test_set(load_env_config("O3FMobileGrasp-v0"), 0, 8, 0, ["random"])
+    assert [probe.episode_seed(k) for k in (0, 7)] == [test_set[0].seed, test_set[7].seed]
+    for bad in (-1, 10_000):
+        with pytest.raises(ValueError, match=rf"--test-episode={bad}: a random test episode's index, 0..9999"):
+            probe.episode_seed(bad)

@@ -88,7 +88,8 @@ def test_the_gripper_groups_fine_offset_is_the_offset_over_its_range_clipped_onl
         near = torch.tensor([[0.006, -0.012, 0.09]])  # hand-computed: 6 mm -> 0.2, -12 mm -> -0.4, 9 cm -> 1
         assert torch.allclose(fine_offset(near, 0.03), torch.tensor([[0.2, -0.4, 1.0]]))
         no_group = dict(CFG["states"], gripper_state=False, goal_fine_range=0.03)
-        with pytest.raises(ValueError, match=r"states.goal_fine_range=0.03, states.gripper_axis=False: all go into the gripper group"):
+        all_in_group = r"states.goal_fine_range=0.03, states.gripper_axis=False: all go into the gripper group"
+        with pytest.raises(ValueError, match=all_in_group):
             StateBuilder.from_config(dict(CFG, states=no_group), u.cfg, u.agent.robot.get_qlimits()[0], u.link_names, "cpu")
         for key in ("gripper_fine_range", "goal_fine_range"):
             for bad in (0, -0.01, True, "3cm"):
@@ -143,6 +144,9 @@ def test_the_gripper_axis_is_the_fingers_closing_direction_in_the_world_last_in_
             group = on.executor_obs(dict(obs, tcp_quat=(sign * q)[None]), option)["gripper"]
             assert group.shape == (1, 12)
             assert torch.allclose(group[0, 9:], torch.tensor([math.sin(a), -math.cos(a), 0.0]), atol=1e-6)
+        # not pointing down: about z alone, R not symmetric (a row read for a column would give (sin a, cos a, 0))
+        upright = on.executor_obs(dict(obs, tcp_quat=about_z[None]), option)["gripper"]
+        assert torch.allclose(upright[0, 9:], torch.tensor([-math.sin(a), math.cos(a), 0.0]), atol=1e-6)
         plain = off.executor_obs(obs, option)["gripper"]
         assert torch.equal(on.executor_obs(obs, option)["gripper"][0, :9], plain[0])
         with pytest.raises(ValueError, match=r"states.gripper_axis='yes': true .* or false"):

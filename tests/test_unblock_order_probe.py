@@ -46,29 +46,49 @@ def test_on_the_tasks_the_turn_only_adds_reachable_scenes(probe_module):
 def test_by_outcome_groups_an_evaluations_episodes_by_the_scene_their_seed_builds(probe_module, tmp_path):
     import gymnasium as gym
 
-    seeds = [2**31, 2**31 + 5, 2**31 + 7]
-    head = "method,suite,index,seed,success\n"
-    rows = [f"m,random,{i},{s},{ok}" for i, (s, ok) in enumerate(zip(seeds, ("True", "False", "False")))]
-    (tmp_path / "episodes.csv").write_text(head + "\n".join(rows + ["m,scene1,0,99,True"]) + "\n")
+    from o3f_maniskill.batched_env import make_vec_env
+    from o3f_maniskill.config import load_env_config
+    from o3f_maniskill.evaluation import build_test_set
+
+    env_id = "O3FMobileGrasp-v0"
+    test_set = build_test_set(load_env_config(env_id), 0, 3, 1, ["random", "scene1"])  # eval.py's seeds
+    random_eps, scene1 = test_set[:3], test_set[3]
+    # the probe's gym.make reset builds the scene eval.py's batched env builds for a planned episode
+    env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", render_backend="none")
+    vec = make_vec_env(env_id, 1, backend="cpu", in_process=True)
+    u, expect = env.unwrapped, []
+    try:
+        for ep in (random_eps[1], scene1):
+            vec.plan_episodes([(ep.seed, dict(ep.reset))])
+            planned = vec.reset()["object_centers"]
+            env.reset(seed=ep.seed, options=dict(ep.reset))
+            assert torch.allclose(u.object_poses()[0], planned, atol=1e-5), ep
+        for ep in random_eps:
+            env.reset(seed=ep.seed)
+            c, _ = u.object_poses()
+            expect.append(probe_module.takeable(c, u.object_half_sizes[None], u.object_active, 0, (1, 0),
+                                                u.cfg["finger_clearance"]))
+    finally:
+        vec.close()
+        env.close()
+    head = "method,checkpoint,suite,index,seed,success\n"
+    rows = [f"m,c.pt,random,{ep.index},{ep.seed},{ok}" for ep, ok in zip(random_eps, ("True", "False", "False"))]
+    (tmp_path / "episodes.csv").write_text(head + "\n".join(rows + [f"m,c.pt,scene1,0,{scene1.seed},True"]) + "\n")
     opts = "suite,index,task\nrandom,1,False\nrandom,1,False\nrandom,1,True\nrandom,2,True\nscene1,0,False\n"
     (tmp_path / "episode_options.csv").write_text(opts)
-    r = probe_module.by_outcome("O3FMobileGrasp-v0", str(tmp_path))
-    # the same scenes, classified here directly
-    env = gym.make("O3FMobileGrasp-v0", num_envs=1, sim_backend="physx_cpu", render_backend="none")
-    u, expect = env.unwrapped, []
-    for s in seeds:
-        env.reset(seed=s)
-        c, _ = u.object_poses()
-        expect.append(probe_module.takeable(c, u.object_half_sizes[None], u.object_active, 0, (1, 0), u.cfg["finger_clearance"]))
-    env.close()
+    r = probe_module.by_outcome(env_id, str(tmp_path))
     t = r["takeable"]
+    assert r["checkpoint"] == "c.pt"
     assert t["at_once"]["episodes"] == sum(expect) and t["not_at_once"]["episodes"] == 3 - sum(expect)
     assert t["at_once"]["success"] + t["not_at_once"]["success"] == 1  # the scene1 row is another suite's
     failures = {}
-    for key, n in ((expect[1], "2"), (expect[2], "0")):  # episode 1 moved two obstacles first, episode 2 none
-        name = "at_once" if key else "not_at_once"
+    for free, n in ((expect[1], "2"), (expect[2], "0")):  # episode 1 gave two obstacle options, episode 2 none
+        name = "at_once" if free else "not_at_once"
         failures.setdefault(name, {})[n] = failures.get(name, {}).get(n, 0) + 1
     for name in t:
         assert t[name]["failures_by_obstacle_options"] == failures.get(name, {})
-    with pytest.raises(ValueError, match="no episodes of suite 'hard'"):
-        probe_module.by_outcome("O3FMobileGrasp-v0", str(tmp_path), suite="hard")
+    with pytest.raises(ValueError, match=r"suite='hard': O3FMobileGrasp-v0's test suites are \['random', 'scene1'"):
+        probe_module.by_outcome(env_id, str(tmp_path), suite="hard")
+    (tmp_path / "episodes.csv").write_text(head + "\n".join(rows + ["m,d.pt,random,0,5,True"]) + "\n")
+    with pytest.raises(ValueError, match=r"2 checkpoints .* this probe reads one"):
+        probe_module.by_outcome(env_id, str(tmp_path))
