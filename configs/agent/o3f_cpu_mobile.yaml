@@ -26,10 +26,11 @@ o3f:
     # object over its goal and held it there, where the teacher lowers it once within 6 mm in xy (its funnel's align)
     goal_fine_range: 0.03
     # ours, off here: the fingers' closing axis in the world (o3f_maniskill/states.py, closing_axis). Traces showed
-    # the student coming down unturned where its teacher turned the fingers 90 degrees to the freer axis; one run
-    # with it on turned and lifted the bottle in more of the test scenes where it stands free along x (33 of 40
-    # against 26), but no better over all (random 68.0, Table I 90 / 100 / 90, executor 48.8 % against 56.9;
-    # one seed each; docs/results.md, "O3FMobileGrasp-v0: what limits the random scenes")
+    # seed 0's student coming down unturned where its teacher asked to turn the fingers 90 degrees to the freer
+    # axis; one run with it on lifted the bottle in more of the test scenes where it stands free along x (33 of 40
+    # against 26), but no better over all (random 68.0, Table I 90 / 100 / 90, executor 48.8 % against 56.9),
+    # within the spread of two training seeds without it (docs/results.md, "O3FMobileGrasp-v0: what limits the
+    # random scenes")
     gripper_axis: false
   options:
     # ours (o3f_maniskill/options.py, resting_height): a relocation goal's height is where its object rests at that
