@@ -30,10 +30,10 @@ import torch
 from tensordict import TensorDict
 
 from mani_skill.utils.geometry.rotation_conversions import (matrix_to_quaternion, quaternion_multiply,
-                                                              quaternion_to_axis_angle, quaternion_to_matrix)
+                                                              quaternion_to_axis_angle)
 
 from o3f_maniskill.oet import Code, OETGrid, voxelize
-from o3f_maniskill.states import StateBuilder
+from o3f_maniskill.states import StateBuilder, closing_axis
 from o3f_maniskill.tasks.table import PANDA_BASE_POSE
 from o3f_maniskill.batched_env import BatchedEnv
 from o3f_maniskill.outcome import Outcome
@@ -73,7 +73,7 @@ class HeightmapBuilder:
 
 def closing_angle(quat: torch.Tensor) -> torch.Tensor:
     """(B,) world angle of the Panda TCP's closing axis (its local y) in the xy plane."""
-    y = quaternion_to_matrix(quat)[..., :, 1]
+    y = closing_axis(quat)
     return torch.atan2(y[:, 1], y[:, 0])
 
 
