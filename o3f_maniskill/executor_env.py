@@ -79,7 +79,8 @@ class ExecutorVecEnv(VecEnv):
             raise ValueError(f"{env.env_id}: task_reward={task['task_reward']!r}; allowed: level, change")
         self.progress_change = task.get("task_reward", "level") == "change"
         self.seed = seed
-        self._scene = env.reset(seed=seed)
+        self._forget_options()
+        self._scene = self._with_last_option(env.reset(seed=seed))
         self._state: _OptionState | None = None
         self._obs: TensorDict | None = None
         self._pending = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
@@ -87,7 +88,9 @@ class ExecutorVecEnv(VecEnv):
 
     # ------------------------------------------------------------------ what callers read
     def scene(self) -> dict:
-        """The task's scene state now (post-reset where an episode just ended): what proposers read."""
+        """The task's scene state now (post-reset where an episode just ended), with the episode's last
+        ended option (`last_option_object`: its slot, -1 before the first ends; `last_option_reached`):
+        what proposers read."""
         return self._scene
 
     def planner_observations(self) -> TensorDict:
@@ -140,7 +143,8 @@ class ExecutorVecEnv(VecEnv):
     def reset(self) -> dict:
         """New episodes in every env (seeded as at construction, or as planned on the BatchedEnv);
         returns the scene. Options must then be given with `restart(options)`."""
-        self._scene = self.env.reset(seed=self.seed)
+        self._forget_options()
+        self._scene = self._with_last_option(self.env.reset(seed=self.seed))
         self.episode_steps = torch.zeros_like(self.episode_steps)
         self._state = self._obs = None
         return self._scene
@@ -157,6 +161,24 @@ class ExecutorVecEnv(VecEnv):
         self.env.set_reset_options(reset_options)
         self._option_ends(deploy_tolerances)
         return changed
+
+    def _forget_options(self, mask: torch.Tensor | None = None) -> None:
+        """No last option in the envs of `mask` (all: None): their episodes begin."""
+        if mask is None:
+            self._last_object = torch.full((self.num_envs,), -1, dtype=torch.long, device=self.device)
+            self._last_reached = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+            return
+        self._last_object = torch.where(mask, -1, self._last_object)
+        self._last_reached = self._last_reached & ~mask
+
+    def _remember_options(self, over: torch.Tensor, option: Option, reached: torch.Tensor) -> None:
+        """The options of the envs in `over` ended (reached or not): each env's last option now."""
+        self._last_object = torch.where(over, option.object_index, self._last_object)
+        self._last_reached = torch.where(over, reached, self._last_reached)
+
+    def _with_last_option(self, scene: dict) -> dict:
+        """`scene` with each env's last ended option in its episode (scene())."""
+        return dict(scene, last_option_object=self._last_object, last_option_reached=self._last_reached)
 
     def _option_ends(self, deploy: bool) -> None:
         """The goal tolerance and the others' displacement limit options end at (options.py)."""
@@ -276,6 +298,9 @@ class ExecutorVecEnv(VecEnv):
         if any_over:
             self.options_in_episode = torch.where(ends["episode_over"], 0, self.options_in_episode)
             self.episode_steps = torch.where(ends["episode_over"], 0, self.episode_steps)
+            self._remember_options(option_over, st.option, reached)
+            self._forget_options(ends["episode_over"])
+        scene = self._with_last_option(scene)
         st.prev_dist = dist
         self._scene, self._pending = scene, option_over
         # the others' rows come with their next options

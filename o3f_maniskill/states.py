@@ -12,6 +12,9 @@ From one O3F observation dict (`ClutterTableEnv.o3f_observation`, batched tensor
   off by default) the option goal's offset from the object / g, clipped: the same for setting it down;
   with `states.gripper_axis` (ours, off by default) also the world direction of the fingers' closing
   axis (`closing_axis`), which way the gripper is turned;
+- last_option (planner only, ours: where the scene carries it, as an ExecutorVecEnv's does; read only by a
+  planner whose obs_groups name it): the episode's last ended option, whether it reached, whether it was the
+  target's, where its object is now (StateBuilder.last_option);
 - oet_local (executor only, with `oet.local_crop`; ours, off by default): the executor's OET around
   the option object, a window of local_crop voxels centred on its voxel (oet.crop): no new
   information, the same voxels at a place fixed to the object, so a model reads how its neighbours
@@ -36,6 +39,7 @@ from o3f_maniskill.options import Option, cached_arange, gather_slot
 from o3f_maniskill.shared_tensors import shared_constant
 
 OPTION_INFO_DIM = 7
+LAST_OPTION_DIM = 6  # StateBuilder.last_option: had one, reached, the target's, its object's centre (3)
 # the executor observation's "teacher" group, in order: gripper (tcp) position, option object centre,
 # its half height, the option's goal, the finger opening, whether it is the task's own move, the highest
 # top of the other active objects (what a carried object must clear; 0 = the table top), the height
@@ -261,14 +265,29 @@ class StateBuilder:
         return torch.cat(fields, dim=1)
 
     def planner_obs(self, obs: dict) -> TensorDict:
-        """Planner (paper IV-C): OET with the task's target and goal marked, joints, task info."""
+        """Planner (paper IV-C): OET with the task's target and goal marked, joints, task info; where the
+        scene carries its episode's last option (an ExecutorVecEnv's scene does), also that option's
+        outcome (`last_option`, ours: read only by a planner whose obs_groups name it)."""
         b = obs["qpos"].shape[0]
-        return TensorDict(
-            oet=self.oet(obs, obs["target_index"], obs["task_goal"]),
-            joints=self.joints(obs),
-            task=obs["task_info"],
-            batch_size=[b],
-        )
+        groups = dict(oet=self.oet(obs, obs["target_index"], obs["task_goal"]), joints=self.joints(obs),
+                      task=obs["task_info"])
+        if "last_option_object" in obs:
+            groups["last_option"] = self.last_option(obs)
+        return TensorDict(groups, batch_size=[b])
+
+    def last_option(self, obs: dict) -> torch.Tensor:
+        """(B, LAST_OPTION_DIM) the episode's last ended option (ours): [1, reached, its object is the task's
+        target, that object's centre now in the OET box's units (0 at grid.lower, 1 at grid.upper)], all 0
+        before the episode's first option ends. Why: a lift that timed out mostly leaves the scene as it
+        was, so a planner that sees only the scene (the paper's state) asks for it again, deterministically
+        the same, until its decisions run out (docs/results.md, "what limits the random scenes")."""
+        index = obs["last_option_object"]
+        had = index >= 0
+        lower = torch.tensor(self.grid.lower, device=index.device)
+        span = torch.tensor(self.grid.upper, device=index.device) - lower
+        centre = (gather_slot(obs["object_centers"], index.clamp(min=0)) - lower) / span
+        flags = torch.stack([had, obs["last_option_reached"] & had, (index == obs["target_index"]) & had], dim=1)
+        return torch.cat([flags.float(), centre * had[:, None]], dim=1)
 
 
 @shared_constant

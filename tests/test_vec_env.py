@@ -12,6 +12,7 @@ from rsl_rl.env import VecEnv
 from o3f_maniskill.batched_env import WorkerDied, make_vec_env
 from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_options
 from o3f_maniskill.executor_env import ExecutorVecEnv
+from o3f_maniskill.options import Option
 
 
 @pytest.fixture(scope="module")
@@ -136,6 +137,47 @@ def test_executor_vec_env_follows_rsl_rl_and_ends_options(two_workers):
             assert dones.all() and extras["time_outs"].all()
             assert math.isclose(float(extras["log"]["/option/length"]), 100.0)
     assert ended.all() and (ex.episode_length_buf <= 1).all()  # fresh options started
+
+
+def test_the_scene_carries_the_last_option_until_its_episode_ends(two_workers):
+    """Env 0's first option asks an obstacle to stay where it stands (reached at once), env 1's to rise
+    0.1 m (a do-nothing executor times out at T_max = 100): each env's scene then names its last option,
+    the planner's last_option group says so in hand-computed numbers, and an episode's end forgets it."""
+    ex = ExecutorVecEnv(two_workers, seed=5)
+    scene = ex.scene()
+    assert (scene["last_option_object"] == -1).all() and not scene["last_option_reached"].any()
+    assert torch.equal(ex.planner_observations()["last_option"], torch.zeros(2, 6))
+    active = scene["object_active"] & (torch.arange(scene["object_active"].shape[1]) != scene["target_index"][:, None])
+    slot = active.long().argmax(dim=1)  # each env's first active obstacle
+    centre = scene["object_centers"][torch.arange(2), slot]
+    goal = centre + torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1]])
+    no = torch.zeros(2, dtype=torch.bool)
+    ex.restart(Option(slot, goal, no), options_per_episode=2)
+    zeros = torch.zeros(2, 4)
+    _, _, over, extras = ex.step(zeros)
+    assert over.tolist() == [True, False] and bool(extras["outcome"].option_reached[0])
+    assert ex.scene()["last_option_object"].tolist() == [int(slot[0]), -1]
+    grid = ex.states.grid
+    lower, upper = torch.tensor(grid.lower), torch.tensor(grid.upper)
+    now = ex.scene()["object_centers"][0, slot[0]]
+    row0 = ex.planner_observations()["last_option"][0]
+    assert torch.allclose(row0, torch.cat([torch.tensor([1.0, 1.0, 0.0]), (now - lower) / (upper - lower)]))
+    ex.set_options(over, Option(slot, centre + torch.tensor([0.0, 0.0, 0.1]), no))  # env 0's second: it rises
+    for step in range(1, 101):
+        _, _, over, extras = ex.step(zeros)
+        if over.any():
+            break
+    assert step == 99 and over.tolist() == [False, True]  # env 1's first option ran its 100 steps
+    assert ex.scene()["last_option_object"].tolist() == [int(slot[0]), int(slot[1])]
+    assert ex.scene()["last_option_reached"].tolist() == [True, False]
+    assert ex.planner_observations()["last_option"][1, :3].tolist() == [1.0, 0.0, 0.0]
+    ex.set_options(over, Option(slot, goal, no))
+    _, _, over, extras = ex.step(zeros)  # env 0's second option (began one step after env 1's first) times out
+    assert over.tolist() == [True, False] and bool(extras["outcome"].episode_over[0])
+    assert ex.scene()["last_option_object"].tolist() == [-1, int(slot[1])]  # env 0's new episode: none yet
+    assert torch.equal(ex.planner_observations()["last_option"][0], torch.zeros(6))
+    ex.reset()
+    assert (ex.scene()["last_option_object"] == -1).all()
 
 
 def test_teacher_group_only_when_asked_for_and_the_scripted_executor_refuses_without_it(two_workers):
