@@ -171,7 +171,8 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
     env.plan_episodes(plan(running))
     obs = agent.begin(venv)
     env.plan_episodes(plan(upcoming))
-    counts = {k: torch.zeros(n, dtype=torch.long, device=venv.device) for k in ("reached", "failed", "timed_out", "ended")}
+    counts = {k: torch.zeros(n, dtype=torch.long, device=venv.device)
+              for k in ("reached", "failed", "timed_out", "ended", "after_unreached", "repeated")}
     records = [] if records is None else records
     log = OptionLog(venv) if option_rows is not None and venv.current_options() is not None else None
     while any(e is not None for e in running):
@@ -181,6 +182,9 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
         o = extras["outcome"]
         for key, flag in (*OPTION_ENDS, ("ended", "option_over")):
             counts[key] = counts[key] + getattr(o, flag).long()
+        if log is not None and o.option_over.any():
+            after, again = _repeats(venv, o.option_over)
+            counts["after_unreached"], counts["repeated"] = counts["after_unreached"] + after, counts["repeated"] + again
         if log is not None and o.option_over.any():
             log.end(o.to("cpu"), running, counts["ended"].cpu())
             log.begin(o.option_over)  # the options the planner gave in this step
@@ -196,7 +200,8 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
                                     decision_limit=bool(o.decision_limit[i]), options=int(o.episode_options[i]),
                                     length=int(o.episode_length[i]), options_reached=int(c["reached"][i]),
                                     options_failed=int(c["failed"][i]), options_timed_out=int(c["timed_out"][i]),
-                                    options_ended=int(c["ended"][i])))
+                                    options_ended=int(c["ended"][i]), options_after_unreached=int(c["after_unreached"][i]),
+                                    options_repeated=int(c["repeated"][i])))
                 if progress is not None:
                     progress.update(1)
             running[i], upcoming[i] = upcoming[i], next(queue, None)
@@ -207,6 +212,16 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
     if log is not None:
         option_rows += sorted(log.rows, key=lambda r: (order[(r["suite"], r["index"])], r["option"]))
     return sorted(records, key=lambda r: order[(r["suite"], r["index"])])
+
+
+def _repeats(venv, began: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B,) long each, for the envs that began an option in this step (`began`, after the planner gave it):
+    1 where the episode's last option (the scene's `last_option_object`) did not reach its goal, and 1
+    where the new option is for that same object again (a planner that sees only the scene asks again)."""
+    scene = venv.scene()
+    after = began & (scene["last_option_object"] >= 0) & ~scene["last_option_reached"]
+    again = after & (venv.current_options().object_index == scene["last_option_object"])
+    return after.long(), again.long()
 
 
 @dataclass

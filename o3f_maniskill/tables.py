@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 
 STATS = ("success", "fail_dropped", "fail_table_collision", "decision_limit", "options_per_episode",
-         "executor_success", "episode_length")
+         "executor_success", "repeat_after_unreached", "episode_length")
 
 
 def summarize(records: list[dict]) -> dict:
@@ -18,10 +18,12 @@ def summarize(records: list[dict]) -> dict:
     n = len(records)
     mean = lambda key: sum(float(r[key]) for r in records) / n  # noqa: E731
     ended = sum(r["options_ended"] for r in records)
+    after = sum(r["options_after_unreached"] for r in records)
     return dict(episodes=n, success=mean("success"), fail_dropped=mean("fail_dropped"),
                 fail_table_collision=mean("fail_table_collision"), decision_limit=mean("decision_limit"),
                 options_per_episode=mean("options"),
                 executor_success=sum(r["options_reached"] for r in records) / ended if ended else None,
+                repeat_after_unreached=sum(r["options_repeated"] for r in records) / after if after else None,
                 episode_length=mean("length"))
 
 
@@ -103,9 +105,10 @@ def markdown(results: dict) -> str:
                   "randomises around it varies: the robot's start, object offsets).", ""]
         lines += table(fixed, [f"{s} ({env_cfg['levels'][s]})" for s in fixed], "average_fixed") + [""]
     lines += ["Counts per suite: failure reasons and decision limit (% of episodes), options per episode, "
-              "executor success per option (%), episode length (env steps).", ""]
+              "executor success per option (%), of the options given after one that did not reach its goal the "
+              "share for that same object again (%), episode length (env steps).", ""]
     head = ["Method", "Suite", "Episodes", "Success", "Dropped", "Collision", "Decision limit", "Options/episode",
-            "Executor success/option", "Length"]
+            "Executor success/option", "Same object after a miss", "Length"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for m, v in methods.items():
         agg = v["aggregate"]
@@ -114,6 +117,7 @@ def markdown(results: dict) -> str:
             lines.append("| " + " | ".join([m, s, str(env_cfg["counts"][s]), _pct(a["success"]), _pct(a["fail_dropped"]),
                                             _pct(a["fail_table_collision"]), _pct(a["decision_limit"]),
                                             _num(a["options_per_episode"]), _pct(a["executor_success"]),
+                                            _pct(a["repeat_after_unreached"]),
                                             _num(a["episode_length"])]) + " |")
     return "\n".join(lines) + "\n"
 

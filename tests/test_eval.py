@@ -91,7 +91,8 @@ def test_training_seeds_must_stay_below_the_test_seeds():
 def _records(suite, successes, length=10):
     return [dict(suite=suite, level=suite, index=i, seed=i, success=bool(s), fail_dropped=not s, fail_table_collision=False,
                  decision_limit=False, options=2, length=length, options_reached=int(s), options_failed=1 - int(s),
-                 options_timed_out=0, options_ended=2) for i, s in enumerate(successes)]
+                 options_timed_out=0, options_ended=2, options_after_unreached=1 - int(s),
+                 options_repeated=(1 - int(s)) * (i % 2)) for i, s in enumerate(successes)]
 
 
 def test_a_learned_policy_is_evaluated_in_the_control_mode_it_trained_with(capsys):
@@ -118,6 +119,9 @@ def test_summary_mean_std_and_the_papers_average():
         runs.append({"easy": summarize(_records("easy", easy)), "hard": summarize(_records("hard", hard))})
     assert runs[0]["easy"]["success"] == 0.75 and runs[0]["easy"]["fail_dropped"] == 0.25
     assert runs[0]["easy"]["executor_success"] == 3 / 8 and runs[0]["easy"]["options_per_episode"] == 2
+    # after a miss: hard [0, 0, 0, 1] misses in episodes 0-2, asked for the same object again in 1 (odd i)
+    assert runs[0]["hard"]["repeat_after_unreached"] == 1 / 3 and runs[1]["easy"]["repeat_after_unreached"] == 0.5
+    assert summarize(_records("easy", [1, 1]))["repeat_after_unreached"] is None  # no miss: nothing to share out
     agg = aggregate(runs, ["easy", "hard"])
     assert agg["easy"]["success"]["mean"] == pytest.approx(0.625)
     assert agg["easy"]["success"]["std"] == pytest.approx(math.sqrt(2 * 0.125**2))  # sample std, ddof 1
@@ -166,8 +170,13 @@ def test_eval_of_fresh_policies_gives_the_tables_per_level_and_is_reproducible(c
             assert [o["option"] for o in mine] == list(range(1, r["options_ended"] + 1))
             for k in ("reached", "failed", "timed_out"):
                 assert sum(o["outcome"] == k for o in mine) == r[f"options_{k}"]
+            # the repeat counts (read from the env's last option) against the episode's own option rows
+            after = [(a, b) for a, b in zip(mine, mine[1:]) if a["outcome"] != "reached"]
+            assert r["options_after_unreached"] == len(after)
+            assert r["options_repeated"] == sum(a["object"] == b["object"] for a, b in after)
             end = next(k for k in ("success", "fail_dropped", "fail_table_collision", "decision_limit") if r[k])
             assert mine[-1]["episode_end"] == end and all(o["episode_end"] == "" for o in mine[:-1])
+    assert sum(r["options_after_unreached"] for ck in res["methods"]["O3F"]["checkpoints"] for r in ck["episodes"]) > 0
     task = [o for o in options if o["task"]]  # untrained planners: maybe none (test_option_log_... has some)
     assert all(o["object"] == 0 for o in task) and all(o["object"] != 0 for o in options if not o["task"])
     assert all(abs(o["goal_x"] - o["start_x"]) < 1e-3 and abs(o["goal_y"] - o["start_y"]) < 1e-3 for o in task)

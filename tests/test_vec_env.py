@@ -13,6 +13,7 @@ from o3f_maniskill.batched_env import WorkerDied, make_vec_env
 from o3f_maniskill.agents.proposers import SampledOptions, give_options, start_options
 from o3f_maniskill.executor_env import ExecutorVecEnv
 from o3f_maniskill.options import Option
+from o3f_maniskill.states import LAST_OPTION_DIM
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +147,7 @@ def test_the_scene_carries_the_last_option_until_its_episode_ends(two_workers):
     ex = ExecutorVecEnv(two_workers, seed=5)
     scene = ex.scene()
     assert (scene["last_option_object"] == -1).all() and not scene["last_option_reached"].any()
-    assert torch.equal(ex.planner_observations()["last_option"], torch.zeros(2, 6))
+    assert torch.equal(ex.planner_observations()["last_option"], torch.zeros(2, LAST_OPTION_DIM))
     active = scene["object_active"] & (torch.arange(scene["object_active"].shape[1]) != scene["target_index"][:, None])
     slot = active.long().argmax(dim=1)  # each env's first active obstacle
     centre = scene["object_centers"][torch.arange(2), slot]
@@ -175,7 +176,7 @@ def test_the_scene_carries_the_last_option_until_its_episode_ends(two_workers):
     _, _, over, extras = ex.step(zeros)  # env 0's second option (began one step after env 1's first) times out
     assert over.tolist() == [True, False] and bool(extras["outcome"].episode_over[0])
     assert ex.scene()["last_option_object"].tolist() == [-1, int(slot[1])]  # env 0's new episode: none yet
-    assert torch.equal(ex.planner_observations()["last_option"][0], torch.zeros(6))
+    assert torch.equal(ex.planner_observations()["last_option"][0], torch.zeros(LAST_OPTION_DIM))
     ex.reset()
     assert (ex.scene()["last_option_object"] == -1).all()
 
