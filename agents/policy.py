@@ -84,23 +84,25 @@ class OptionPolicy:
             check_select_frame(planner, venv)
         return cls(executor, planner, cfg, device)
 
-    def proposer(self, venv: ExecutorVecEnv, stochastic: bool = False) -> PlannerOptions:
+    def proposer(self, venv: ExecutorVecEnv, stochastic: bool = False, no_repeat: bool = False) -> PlannerOptions:
         """The planner as an option proposer for `venv`: deterministic (the Beta mean; a select map's most
         likely column), or `stochastic`: options sampled from its distribution, as in training (the
-        authors' success figures are training episodes')."""
+        authors' success figures are training episodes'); `no_repeat`: PlannerOptions' scripted rule (ours)."""
         if self.planner is None:
             raise ValueError("a flat policy (agent=ppo) has no planner: it proposes no options")
-        return PlannerOptions.for_env(self.planner, venv, stochastic=stochastic)
+        return PlannerOptions.for_env(self.planner, venv, stochastic=stochastic, no_repeat=no_repeat)
 
-    def begin(self, venv, planner_stochastic: bool = False) -> TensorDict:
+    def begin(self, venv, planner_stochastic: bool = False, no_repeat: bool = False) -> TensorDict:
         """New episodes in every env and, for an option policy, the planner's first options (sampled
-        if `planner_stochastic`); returns the observations the executor (or flat policy) acts on."""
+        if `planner_stochastic`; `no_repeat`: see `proposer`); returns the observations the executor
+        (or flat policy) acts on."""
         if self.planner is None:
-            if planner_stochastic:
-                raise ValueError("planner_stochastic=True: a flat policy (agent=ppo) has no planner to sample")
+            if planner_stochastic or no_repeat:
+                raise ValueError(f"planner_stochastic={planner_stochastic}, no_repeat={no_repeat}: a flat policy "
+                                 "(agent=ppo) has no planner to sample or to keep from repeating")
             return venv.reset()
         venv.reset()
-        self._proposer = self.proposer(venv, planner_stochastic)
+        self._proposer = self.proposer(venv, planner_stochastic, no_repeat)
         return start_options(venv, self._proposer)
 
     def step(self, venv, obs: TensorDict, actions: torch.Tensor | None = None):

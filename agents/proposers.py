@@ -51,16 +51,20 @@ class PlannerOptions:
     the env's StateBuilder.planner_obs), a sample of its distribution (stochastic) or its deterministic
     output (the Beta's mean; with a select map, the most likely column's centre for select x, y),
     mapped through the option space. `last` holds the last call's (envs, observations, raw actions) for a runner that
-    records decisions."""
+    records decisions. `no_repeat` (ours, a scripted rule, off by default): where the episode's last option missed
+    its goal (the scene's `last_option_object`), that object cannot be chosen again at once; the select point goes
+    to the nearest other active object (the planner's observations are the scene's as it is)."""
 
-    def __init__(self, actor, planner_obs, space: OptionSpace, max_decisions: int, stochastic: bool = True):
+    def __init__(self, actor, planner_obs, space: OptionSpace, max_decisions: int, stochastic: bool = True,
+                 no_repeat: bool = False):
         self.actor, self.planner_obs, self.space = actor, planner_obs, space
         self.options_per_episode, self.stochastic = int(max_decisions), stochastic  # paper VI-A: 16 decisions
+        self.no_repeat = no_repeat
         self.last: tuple | None = None
 
     @classmethod
-    def for_env(cls, actor, venv, stochastic: bool = True) -> "PlannerOptions":
-        return cls(actor, venv.states.planner_obs, venv.option_space, venv.max_options, stochastic)
+    def for_env(cls, actor, venv, stochastic: bool = True, no_repeat: bool = False) -> "PlannerOptions":
+        return cls(actor, venv.states.planner_obs, venv.option_space, venv.max_options, stochastic, no_repeat)
 
     @torch.inference_mode()
     def propose(self, scene: dict, mask: torch.Tensor, new_episode: torch.Tensor) -> Option:
@@ -70,7 +74,18 @@ class PlannerOptions:
         self.last = (envs, p_obs, raw)
         unit = torch.zeros((mask.shape[0], OPTION_DIM), device=raw.device)
         unit[envs] = raw.clamp(0, 1)
-        return self.space.from_unit(unit, scene)
+        return self.space.from_unit(unit, without_missed(scene) if self.no_repeat else scene)
+
+
+def without_missed(scene: dict) -> dict:
+    """`scene` with the object of each env's last option inactive where that option missed its goal and
+    another object is active (what the no-repeat rule maps the planner's select point over)."""
+    active = scene["object_active"]
+    slots = torch.arange(active.shape[1], device=active.device)[None, :]
+    missed = (scene["last_option_object"] >= 0) & ~scene["last_option_reached"]
+    drop = missed[:, None] & (slots == scene["last_option_object"][:, None])
+    keep = ((active & ~drop).sum(dim=1) > 0)[:, None]
+    return dict(scene, object_active=torch.where(keep, active & ~drop, active))
 
 
 class RandomOptions:

@@ -22,6 +22,7 @@ eval:
   executor: auto            # auto: as the run was trained (train.executor) | learned | scripted
   stochastic: false         # sample the executor's actions instead of its mean, on the test set or eval.options (seeded by `seed`,
                             # not reproducible across env counts); refused for VPG (greedy) and a scripted executor
+  planner_no_repeat: false  # ours, a scripted rule: after an option that missed its goal the planner cannot pick that object again at once (agents/proposers.py, PlannerOptions); rows say "(no-repeat rule, scripted)"
   planner_stochastic: false # sample the planner's options (as training does) instead of its most likely one (seeded the same way;
                             # the rows say "(sampled options)" unless eval.method names them). The authors' figures are training
                             # success (the last 100 training episodes, options sampled; docs/sources.md "Evaluation");

@@ -91,13 +91,14 @@ class O3FAgent:
     has no planner: its one level acts every control step. VPG's agent (agents/vpg.py) answers the
     same two calls."""
 
-    def __init__(self, policy, scripted=None, stochastic: bool = False, planner_stochastic: bool = False):
+    def __init__(self, policy, scripted=None, stochastic: bool = False, planner_stochastic: bool = False,
+                 planner_no_repeat: bool = False):
         self.policy, self.scripted, self.stochastic = policy, scripted, stochastic
-        self.planner_stochastic = planner_stochastic
+        self.planner_stochastic, self.planner_no_repeat = planner_stochastic, planner_no_repeat
 
     def begin(self, venv):
         """New episodes in every env; the observations to act on."""
-        return self.policy.begin(venv, self.planner_stochastic)
+        return self.policy.begin(venv, self.planner_stochastic, self.planner_no_repeat)
 
     def step(self, venv, obs):
         """One step of every env: (observations, extras)."""
@@ -296,8 +297,8 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
 
 
 def check_switches(ev: dict) -> None:
-    """eval.stochastic and eval.planner_stochastic are booleans, eval.free_goals null or one."""
-    for key in ("stochastic", "planner_stochastic"):
+    """eval.stochastic, eval.planner_stochastic and eval.planner_no_repeat are booleans, eval.free_goals null or one."""
+    for key in ("stochastic", "planner_stochastic", "planner_no_repeat"):
         if not isinstance(ev[key], bool):
             raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
     check_free_goals(ev)
@@ -321,9 +322,9 @@ def check_sampling(ev: dict, run: Run) -> None:
         raise ValueError(f"eval.stochastic=true: {run.path}'s planner is evaluated over the scripted executor (eval."
                          f"executor={ev.get('executor', 'auto')}), which has no action distribution to sample; leave it "
                          f"false, or set eval.executor=learned")
-    if ev["planner_stochastic"] and run.agent["mode"] in ("vpg", "flat"):
-        raise ValueError(f"eval.planner_stochastic=true: {run.path} is a {run.agent['mode']} policy, with no option "
-                         f"planner to sample")
+    for key in ("planner_stochastic", "planner_no_repeat"):
+        if ev[key] and run.agent["mode"] in ("vpg", "flat"):
+            raise ValueError(f"eval.{key}=true: {run.path} is a {run.agent['mode']} policy, with no option planner")
 
 
 def apply_free_goals(ev: dict, run: Run) -> bool:
@@ -378,7 +379,7 @@ def make_agent(run: Run, venv, ev: dict, env_id: str):
                   f"control_mode); the run trained with {run.control_mode}", flush=True)
     # over the scripted executor the planner alone, whatever actions the run's executor had
     policy = OptionPolicy.load(run.path, venv, planner_only=scripted is not None)  # venv: make_venv's
-    return O3FAgent(policy, scripted, ev["stochastic"], ev["planner_stochastic"])
+    return O3FAgent(policy, scripted, ev["stochastic"], ev["planner_stochastic"], ev["planner_no_repeat"])
 
 
 def make_venv(run: Run, env, seed: int):
@@ -422,7 +423,7 @@ def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int) -> Path:
     if ev["out_dir"]:
         return Path(ev["out_dir"])
     if len(runs) == 1:  # sampled evaluations apart from the deterministic one
-        suffix = "-sampled" * ev["planner_stochastic"] + "-stochastic" * ev["stochastic"]
+        suffix = "-sampled" * ev["planner_stochastic"] + "-stochastic" * ev["stochastic"] + "-no_repeat" * ev["planner_no_repeat"]
         if ev.get("free_goals") is not None:  # the option space changed here
             suffix += "-free_goals" if ev["free_goals"] else "-no_free_goals"
         return runs[0].path.parent / "eval" / f"{runs[0].path.stem}-seed{seed}{suffix}"
@@ -452,7 +453,8 @@ def evaluate(cfg: dict) -> dict:
         # over a scripted executor say nothing about a learned one)
         tags = (["scripted executor"] * (run.executor == "scripted") + ["free goals"] * run.free_goals
                 + ["rest goals"] * bool(run.o3f["options"].get("rest_goals", False))
-                + ["sampled options"] * ev["planner_stochastic"])
+                + ["sampled options"] * ev["planner_stochastic"]
+                + ["no-repeat rule, scripted"] * ev["planner_no_repeat"])
         if tags and ev.get("method") is None:
             run.method += f" ({', '.join(tags)})"
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))

@@ -223,19 +223,60 @@ def test_sampled_options_are_seeded_by_the_test_set_seed_and_labelled(checkpoint
     assert torch.equal(torch.get_rng_state(), state)
     # a sampled evaluation's default folder is not the deterministic one's
     runs = [Run(Path("r/model_1.pt"), "O3F", {}, "learned", dict(mode="joint"))]
-    ev = dict(out_dir=None, stochastic=False, planner_stochastic=False)
+    ev = dict(out_dir=None, stochastic=False, planner_stochastic=False, planner_no_repeat=False)
     assert _out_dir(ev, runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0")
     assert _out_dir(ev | dict(planner_stochastic=True), runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled")
     assert _out_dir(ev | dict(stochastic=True), runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-stochastic")
 
     run = lambda mode: Run(Path("r/model_1.pt"), "VPG", {}, "learned", dict(mode=mode))  # noqa: E731
     with pytest.raises(ValueError, match="eval.planner_stochastic='yes': true or false"):
-        check_sampling(dict(stochastic=False, planner_stochastic="yes"), run("joint"))
+        check_sampling(dict(stochastic=False, planner_stochastic="yes", planner_no_repeat=False), run("joint"))
     for mode in ("vpg", "flat"):
         with pytest.raises(ValueError, match=f"r/model_1.pt is a {mode} policy, with no option planner"):
-            check_sampling(dict(stochastic=False, planner_stochastic=True), run(mode))
+            check_sampling(dict(stochastic=False, planner_stochastic=True, planner_no_repeat=False), run(mode))
     with pytest.raises(ValueError, match="with eval.options=N"):
         evaluate(compose_cfg("eval", [*overrides, "eval.planner_stochastic=true", "eval.options=4"]))
+
+
+def test_the_no_repeat_rule_never_asks_again_for_a_missed_object_and_is_labelled(checkpoints, tmp_path):
+    """eval.planner_no_repeat (ours, scripted): after an option that missed its goal the next option is for
+    another object (options of 4 steps miss nearly always, so the untrained planner meets the rule); the row
+    and its folder say so; a flat policy has no planner to keep from repeating."""
+    from o3f_maniskill.evaluation import Run, _out_dir, check_sampling
+
+    overrides = [*TINY_EVAL, "eval.episodes=3", "eval.suites=[hard]", "eval.oet_pictures=false", f"checkpoint={checkpoints[0]}",
+                 "eval.planner_no_repeat=true", f"eval.out_dir={tmp_path}"]
+    res = evaluate(compose_cfg("eval", overrides))["results"]
+    (method,) = res["methods"]
+    assert method == "O3F (no-repeat rule, scripted)"
+    ck = res["methods"][method]["checkpoints"][0]
+    assert sum(r["options_after_unreached"] for r in ck["episodes"]) > 0
+    assert sum(r["options_repeated"] for r in ck["episodes"]) == 0
+    assert res["methods"][method]["aggregate"]["hard"]["repeat_after_unreached"]["mean"] == 0.0
+    # the same planner without the rule: its near-constant mean output picks the missed object again
+    plain = evaluate(compose_cfg("eval", [*overrides[:-2], f"eval.out_dir={tmp_path / 'plain'}"]))["results"]
+    assert sum(r["options_repeated"] for r in plain["methods"]["O3F"]["checkpoints"][0]["episodes"]) > 0
+    runs = [Run(Path("r/model_1.pt"), "O3F", {}, "learned", dict(mode="joint"))]
+    ev = dict(out_dir=None, stochastic=False, planner_stochastic=False, planner_no_repeat=True)
+    assert _out_dir(ev, runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-no_repeat")
+    with pytest.raises(ValueError, match="eval.planner_no_repeat=true: r/model_1.pt is a flat policy, with no option planner"):
+        check_sampling(ev, Run(Path("r/model_1.pt"), "PPO", {}, "learned", dict(mode="flat")))
+    with pytest.raises(ValueError, match="eval.planner_no_repeat=1: true or false"):
+        check_sampling(ev | dict(planner_no_repeat=1), runs[0])
+
+
+def test_without_missed_drops_only_a_missed_object_and_never_the_last_active_one():
+    """The rule's scene against brute force: env 0 missed slot 1 (dropped), env 1 reached slot 0 (kept),
+    env 2 has no last option, env 3 missed its only active object (kept: something must be chosen)."""
+    from o3f_maniskill.agents.proposers import without_missed
+
+    active = torch.tensor([[True, True, True], [True, True, False], [True, False, True], [False, True, False]])
+    scene = dict(object_active=active, last_option_object=torch.tensor([1, 0, -1, 1]),
+                 last_option_reached=torch.tensor([False, True, False, False]))
+    out = without_missed(scene)["object_active"]
+    expected = active.clone()
+    expected[0, 1] = False
+    assert torch.equal(out, expected) and torch.equal(scene["object_active"], active)  # the scene's own: untouched
 
 
 def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings_named(checkpoints, tmp_path,
@@ -263,7 +304,7 @@ def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings
         with pytest.raises(ValueError, match=f"is a {mode} policy, with no option space"):
             apply_free_goals(dict(free_goals=True), run(mode))
         assert apply_free_goals(dict(free_goals=None), run(mode)) is False
-    ev = dict(out_dir=None, stochastic=False, planner_stochastic=True)
+    ev = dict(out_dir=None, stochastic=False, planner_stochastic=True, planner_no_repeat=False)
     assert _out_dir(ev | dict(free_goals=True), [run()], "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled-free_goals")
     assert _out_dir(ev | dict(free_goals=False), [run()], "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled-no_free_goals")
 
@@ -327,10 +368,10 @@ def test_eval_stochastic_samples_the_executor_on_sampled_options_and_is_refused_
     with pytest.raises(ValueError, match="checkpoint=scripted: the scripted teacher has no action distribution"):
         evaluate(compose_cfg("eval", [*TINY_EVAL, "eval.options=4", "checkpoint=scripted", "eval.stochastic=true"]))
     with pytest.raises(ValueError, match="is a VPG policy, which acts greedily"):
-        check_sampling(dict(stochastic=True, planner_stochastic=False),
+        check_sampling(dict(stochastic=True, planner_stochastic=False, planner_no_repeat=False),
                        Run(Path("r/model_1.pt"), "VPG", {}, "learned", dict(mode="vpg")))
     with pytest.raises(ValueError, match="over the scripted executor .eval.executor=scripted., which has no action"):
-        check_sampling(dict(stochastic=True, planner_stochastic=False, executor="scripted"),
+        check_sampling(dict(stochastic=True, planner_stochastic=False, executor="scripted", planner_no_repeat=False),
                        Run(Path("r/model_1.pt"), "O3F", {}, "scripted", dict(mode="planner")))
     with pytest.raises(ValueError, match="eval.executor='scripted' with eval.options=N"):
         evaluate(compose_cfg("eval", [*overrides, "eval.executor=scripted"]))
