@@ -53,7 +53,8 @@ class PlannerOptions:
     mapped through the option space. `last` holds the last call's (envs, observations, raw actions) for a runner that
     records decisions. `no_repeat` (ours, a scripted rule, off by default): where the episode's last option missed
     its goal (the scene's `last_option_object`), that object cannot be chosen again at once; the select point goes
-    to the nearest other active object (the planner's observations are the scene's as it is)."""
+    to the nearest other active object (the planner's observations, and the goal's resting height and free space,
+    are the scene's as it is: only the choice of object changes)."""
 
     def __init__(self, actor, planner_obs, space: OptionSpace, max_decisions: int, stochastic: bool = True,
                  no_repeat: bool = False):
@@ -74,18 +75,18 @@ class PlannerOptions:
         self.last = (envs, p_obs, raw)
         unit = torch.zeros((mask.shape[0], OPTION_DIM), device=raw.device)
         unit[envs] = raw.clamp(0, 1)
-        return self.space.from_unit(unit, without_missed(scene) if self.no_repeat else scene)
+        return self.space.from_unit(unit, scene, selectable_after_miss(scene) if self.no_repeat else None)
 
 
-def without_missed(scene: dict) -> dict:
-    """`scene` with the object of each env's last option inactive where that option missed its goal and
-    another object is active (what the no-repeat rule maps the planner's select point over)."""
+def selectable_after_miss(scene: dict) -> torch.Tensor:
+    """(B, N) bool, the no-repeat rule's choice: every slot but the object of each env's last option where
+    that option missed its goal, unless no other object is active (then every slot: something is chosen)."""
     active = scene["object_active"]
     slots = torch.arange(active.shape[1], device=active.device)[None, :]
     missed = (scene["last_option_object"] >= 0) & ~scene["last_option_reached"]
     drop = missed[:, None] & (slots == scene["last_option_object"][:, None])
-    keep = ((active & ~drop).sum(dim=1) > 0)[:, None]
-    return dict(scene, object_active=torch.where(keep, active & ~drop, active))
+    others = ((active & ~drop).sum(dim=1) > 0)[:, None]
+    return ~drop | ~others
 
 
 class RandomOptions:

@@ -24,7 +24,10 @@ training does (the authors' figures are training episodes'), and `eval.stochasti
 actions; the samples come from torch's generator seeded with the test-set seed before each checkpoint
 (and each video suite: videos draw their own samples, not the table episodes'). `eval.free_goals`
 turns free goals (ours, scripted geometry: free_goals.py) on or off for a run's planner, whatever it
-trained with; a row whose goals go through them says "(free goals)".
+trained with; a row whose goals go through them says "(free goals)". `eval.planner_no_repeat` (ours, a
+scripted rule) keeps the planner from choosing again, right away, the object whose option just missed;
+its rows say "(no-repeat rule, scripted)". The counts table's "Same object after a miss" says how often a
+planner does that without it.
 A run whose planner's goals rest (options.rest_goals, ours, as it trained) says "(rest goals)".
 """
 
@@ -183,7 +186,7 @@ def run_episodes(venv, agent, episodes: list[EvalEpisode], progress=None, before
         o = extras["outcome"]
         for key, flag in (*OPTION_ENDS, ("ended", "option_over")):
             counts[key] = counts[key] + getattr(o, flag).long()
-        if log is not None and o.option_over.any():
+        if venv.current_options() is not None and o.option_over.any():  # an option policy (not flat PPO, VPG)
             after, again = _repeats(venv, o.option_over)
             counts["after_unreached"], counts["repeated"] = counts["after_unreached"] + after, counts["repeated"] + again
         if log is not None and o.option_over.any():

@@ -194,6 +194,8 @@ class ExecutorVecEnv(VecEnv):
         everyone = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         # out of place throughout: the runner steps under torch.inference_mode, users may not
         self.options_in_episode = torch.zeros_like(self.options_in_episode)
+        self._forget_options()  # as the count: the proposer was told every episode begins (its own last option next)
+        self._scene = self._with_last_option(self._scene)
         self._state = None
         return self.set_options(everyone, options)
 

@@ -68,17 +68,19 @@ class OptionSpace:
             bad = (~torch.isfinite(options)).any(dim=1).nonzero().flatten().tolist()
             raise ValueError(f"options must be finite; NaN or inf in envs {bad}")
 
-    def from_unit(self, unit: torch.Tensor, obs: dict) -> Option:
+    def from_unit(self, unit: torch.Tensor, obs: dict, selectable: torch.Tensor | None = None) -> Option:
         """The planner's Beta output (B, 6) in [0, 1] -> Option: both points scaled onto the workspace box."""
         lower, upper = torch.cat([self.lower, self.lower]), torch.cat([self.upper, self.upper])
-        return self.map(lower + unit * (upper - lower), obs)
+        return self.map(lower + unit * (upper - lower), obs, selectable)
 
-    def map(self, options: torch.Tensor, obs: dict) -> Option:
-        """Planner output (B, 6) -> Option. Inactive slots are never chosen."""
+    def map(self, options: torch.Tensor, obs: dict, selectable: torch.Tensor | None = None) -> Option:
+        """Planner output (B, 6) -> Option. Inactive slots are never chosen; `selectable` (B, N) bool: only
+        these slots may be (None: every active one). The goal still sees every active object (rest, free goals)."""
         self.check(options, obs["object_centers"].shape[0])
         select, target = options[:, :3], options[:, 3:]
         dist = (obs["object_centers"] - select[:, None, :]).norm(dim=-1)
-        dist = torch.where(obs["object_active"], dist, torch.full_like(dist, torch.inf))
+        pick = obs["object_active"] if selectable is None else obs["object_active"] & selectable
+        dist = torch.where(pick, dist, torch.full_like(dist, torch.inf))
         index = dist.argmin(dim=1)
         is_task = index == obs["target_index"]
         goal = target.clamp(self.lower, self.upper)

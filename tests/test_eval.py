@@ -263,20 +263,21 @@ def test_the_no_repeat_rule_never_asks_again_for_a_missed_object_and_is_labelled
         check_sampling(ev, Run(Path("r/model_1.pt"), "PPO", {}, "learned", dict(mode="flat")))
     with pytest.raises(ValueError, match="eval.planner_no_repeat=1: true or false"):
         check_sampling(ev | dict(planner_no_repeat=1), runs[0])
+    with pytest.raises(ValueError, match="eval.planner_no_repeat=true with eval.options=N"):
+        evaluate(compose_cfg("eval", [*overrides, "eval.options=4"]))
 
 
-def test_without_missed_drops_only_a_missed_object_and_never_the_last_active_one():
-    """The rule's scene against brute force: env 0 missed slot 1 (dropped), env 1 reached slot 0 (kept),
-    env 2 has no last option, env 3 missed its only active object (kept: something must be chosen)."""
-    from o3f_maniskill.agents.proposers import without_missed
+def test_selectable_after_miss_leaves_out_only_a_missed_object_and_never_the_last_active_one():
+    """The rule's choice against brute force: env 0 missed slot 1 (left out), env 1 reached slot 0 (kept),
+    env 2 has no last option, env 3 missed its only active object (every slot: something must be chosen)."""
+    from o3f_maniskill.agents.proposers import selectable_after_miss
 
     active = torch.tensor([[True, True, True], [True, True, False], [True, False, True], [False, True, False]])
     scene = dict(object_active=active, last_option_object=torch.tensor([1, 0, -1, 1]),
                  last_option_reached=torch.tensor([False, True, False, False]))
-    out = without_missed(scene)["object_active"]
-    expected = active.clone()
+    expected = torch.ones(4, 3, dtype=torch.bool)
     expected[0, 1] = False
-    assert torch.equal(out, expected) and torch.equal(scene["object_active"], active)  # the scene's own: untouched
+    assert torch.equal(selectable_after_miss(scene), expected)
 
 
 def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings_named(checkpoints, tmp_path,

@@ -39,6 +39,21 @@ def test_map_picks_the_nearest_active_object_never_an_inactive_one():
     assert torch.allclose(opt.goal, torch.tensor([[-0.2, 0.1, 0.05]]))
 
 
+def test_selectable_slots_limit_the_choice_but_the_goal_still_rests_on_every_active_object():
+    """map(..., selectable): the select point goes to the nearest selectable active slot; the goal's resting
+    height (rest_goals) still counts a slot left out of the choice as a support (the no-repeat rule's case)."""
+    rest = OptionSpace.above_table((-0.1, 0.0), (0.5, 0.7), 0.34, rest_goals=True)
+    obs = scene([[0.0, 0.0, 0.025], [0.1, 0.1, 0.025], [-0.2, 0.1, 0.025]], [True, True, True])
+    point = torch.tensor([[0.01, 0.0, 0.025, 0.0, 0.0, 0.2]])  # select at the target, the goal over the target
+    assert rest.map(point, obs).is_task.item()
+    not_target = torch.tensor([[False, True, True]])
+    opt = rest.map(point, obs, selectable=not_target)
+    assert opt.object_index.tolist() == [1] and not opt.is_task.item()  # slot 1 is nearer (0.13 m) than slot 2
+    assert opt.goal[0, 2].item() == pytest.approx(0.075)  # on the target's top (0.05) + h_1: the target still holds it up
+    opt = rest.map(point, obs, selectable=torch.tensor([[False, False, True]]))
+    assert opt.object_index.tolist() == [2]
+
+
 def test_rest_goals_put_a_relocation_down_on_what_is_under_it_and_leave_the_task_goal():
     """options.rest_goals: the goal's height is h_i (the moved object's half height) over the table, or
     over the top z_j + h_j of another object whose bounding circle |(hx_j, hy_j)| holds the goal's xy; the
