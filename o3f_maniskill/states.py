@@ -28,6 +28,7 @@ Observations are rsl-rl TensorDicts of named groups; the OET group stays uint8 a
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -275,6 +276,12 @@ class StateBuilder:
             groups["last_option"] = self.last_option(obs)
         return TensorDict(groups, batch_size=[b])
 
+    @functools.cached_property
+    def _grid_box(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The OET box's lower corner and size (3,) on the builder's device: last_option's units, made once."""
+        lower = torch.tensor(self.grid.lower, device=self.joint_low.device)
+        return lower, torch.tensor(self.grid.upper, device=self.joint_low.device) - lower
+
     def last_option(self, obs: dict) -> torch.Tensor:
         """(B, LAST_OPTION_DIM) the episode's last ended option (ours): [1, reached, its object is the task's
         target, that object's centre now in the OET box's units (0 at grid.lower, 1 at grid.upper)], all 0
@@ -283,8 +290,7 @@ class StateBuilder:
         the same, until its decisions run out (docs/results.md, "what limits the random scenes")."""
         index = obs["last_option_object"]
         had = index >= 0
-        lower = torch.tensor(self.grid.lower, device=index.device)
-        span = torch.tensor(self.grid.upper, device=index.device) - lower
+        lower, span = self._grid_box
         centre = (gather_slot(obs["object_centers"], index.clamp(min=0)) - lower) / span
         flags = torch.stack([had, obs["last_option_reached"] & had, (index == obs["target_index"]) & had], dim=1)
         return torch.cat([flags.float(), centre * had[:, None]], dim=1)
