@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import torch
 
-from o3f_maniskill.options import OPTION_DIM, Option, OptionSpace
+from o3f_maniskill.options import OPTION_DIM, Option, OptionSpace, cached_arange, last_option_missed
 from o3f_maniskill.sampling import OptionSampler
 
 
@@ -82,9 +82,8 @@ def selectable_after_miss(scene: dict) -> torch.Tensor:
     """(B, N) bool, the no-repeat rule's choice: every slot but the object of each env's last option where
     that option missed its goal, unless no other object is active (then every slot: something is chosen)."""
     active = scene["object_active"]
-    slots = torch.arange(active.shape[1], device=active.device)[None, :]
-    missed = (scene["last_option_object"] >= 0) & ~scene["last_option_reached"]
-    drop = missed[:, None] & (slots == scene["last_option_object"][:, None])
+    slots = cached_arange(active.shape[1], active.device)[None, :]
+    drop = last_option_missed(scene)[:, None] & (slots == scene["last_option_object"][:, None])
     others = ((active & ~drop).sum(dim=1) > 0)[:, None]
     return ~drop | ~others
 

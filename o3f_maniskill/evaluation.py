@@ -43,7 +43,7 @@ import yaml
 
 from o3f_maniskill.arm_twist import TWIST_MODE
 from o3f_maniskill.batched_env import WorkerDied
-from o3f_maniskill.options import gather_slot
+from o3f_maniskill.options import gather_slot, last_option_missed
 from o3f_maniskill.tables import aggregate, markdown, summarize, to_csv, write_results
 
 TEST_SEED_BASE = 2**31  # ManiSkill's training episode seeds are < 2**31
@@ -223,7 +223,7 @@ def _repeats(venv, began: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     1 where the episode's last option (the scene's `last_option_object`) did not reach its goal, and 1
     where the new option is for that same object again (a planner that sees only the scene asks again)."""
     scene = venv.scene()
-    after = began & (scene["last_option_object"] >= 0) & ~scene["last_option_reached"]
+    after = began & last_option_missed(scene)
     again = after & (venv.current_options().object_index == scene["last_option_object"])
     return after.long(), again.long()
 

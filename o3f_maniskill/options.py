@@ -126,6 +126,12 @@ def cached_arange(n: int, device: torch.device) -> torch.Tensor:
     return torch.arange(n, device=device)
 
 
+def last_option_missed(scene: dict) -> torch.Tensor:
+    """(B,) bool: the episode's last ended option (an ExecutorVecEnv scene's `last_option_object`, -1 for
+    none, and `last_option_reached`) did not reach its goal."""
+    return (scene["last_option_object"] >= 0) & ~scene["last_option_reached"]
+
+
 def gather_slot(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """values (B, N, ...) at slot index (B,) -> (B, ...)."""
     return values[cached_arange(values.shape[0], values.device), index]
