@@ -78,6 +78,15 @@ class PlannerOptions:
         return self.space.from_unit(unit, scene, selectable_after_miss(scene) if self.no_repeat else None)
 
 
+def trained_no_repeat(planner_cfg: dict) -> bool:
+    """agent.planner.no_repeat (ours, a scripted rule; false where a run's config predates it): whether the
+    planner trains, and eval.py by default evaluates it, under PlannerOptions' no-repeat rule."""
+    value = planner_cfg.get("no_repeat", False)
+    if not isinstance(value, bool):
+        raise ValueError(f"agent.planner.no_repeat={value!r}: true or false")
+    return value
+
+
 def selectable_after_miss(scene: dict) -> torch.Tensor:
     """(B, N) bool, the no-repeat rule's choice: every slot but the object of each env's last option where
     that option missed its goal, unless no other object is active (then every slot: something is chosen)."""

@@ -24,9 +24,10 @@ training does (the authors' figures are training episodes'), and `eval.stochasti
 actions; the samples come from torch's generator seeded with the test-set seed before each checkpoint
 (and each video suite: videos draw their own samples, not the table episodes'). `eval.free_goals`
 turns free goals (ours, scripted geometry: free_goals.py) on or off for a run's planner, whatever it
-trained with; a row whose goals go through them says "(free goals)". `eval.planner_no_repeat` (ours, a
-scripted rule) keeps the planner from choosing again, right away, the object whose option just missed;
-its rows say "(no-repeat rule, scripted)". The counts table's "Same object after a miss" says how often a
+trained with; a row whose goals go through them says "(free goals)". The no-repeat rule (ours, a
+scripted rule) keeps the planner from choosing again, right away, the object whose option just missed:
+a run that trained under it (agent.planner.no_repeat) is evaluated under it, and `eval.planner_no_repeat`
+turns it on or off whatever the run trained with; its rows say "(no-repeat rule, scripted)". The counts table's "Same object after a miss" says how often a
 planner does that without it.
 A run whose planner's goals rest (options.rest_goals, ours, as it trained) says "(rest goals)".
 """
@@ -240,6 +241,7 @@ class Run:
     control_mode: str | None = None  # the env's control mode the run trained with (its config.yaml)
     arm_twist: dict | None = None  # with pd_ee_twist, the env's arm_twist block it trained with (its IK, its scale)
     free_goals: bool = False  # its planner's goals go through free goals (as trained, or eval.free_goals)
+    no_repeat: bool = False  # its planner's options go through the no-repeat rule (as trained, or eval.planner_no_repeat)
 
 
 def newest_run_checkpoint(env_id: str, root: str | Path = "runs") -> Path:
@@ -300,10 +302,13 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
 
 
 def check_switches(ev: dict) -> None:
-    """eval.stochastic, eval.planner_stochastic and eval.planner_no_repeat are booleans, eval.free_goals null or one."""
-    for key in ("stochastic", "planner_stochastic", "planner_no_repeat"):
+    """eval.stochastic and eval.planner_stochastic are booleans, eval.planner_no_repeat and eval.free_goals
+    null (as the run trained) or one."""
+    for key in ("stochastic", "planner_stochastic"):
         if not isinstance(ev[key], bool):
             raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
+    if ev["planner_no_repeat"] is not None and not isinstance(ev["planner_no_repeat"], bool):
+        raise ValueError(f"eval.planner_no_repeat={ev['planner_no_repeat']!r}: null (as the run trained), true or false")
     check_free_goals(ev)
 
 
@@ -355,6 +360,18 @@ def apply_free_goals(ev: dict, run: Run) -> bool:
         raise ValueError(f"{run.path} with eval.free_goals={'null' if want is None else str(want).lower()}: {err}") from None
 
 
+def apply_no_repeat(ev: dict, run: Run) -> bool:
+    """eval.planner_no_repeat (null, true or false; checked by check_sampling): null keeps the rule as the run's
+    planner trained (agent.planner.no_repeat, false for a run from before it); true or false turns it on or off.
+    -> whether the run's planner options go through it. A VPG or flat policy has no planner: false."""
+    from o3f_maniskill.agents.proposers import trained_no_repeat
+
+    if run.agent["mode"] in ("vpg", "flat"):
+        return False
+    want = ev["planner_no_repeat"]
+    return trained_no_repeat(run.agent.get("planner", {})) if want is None else want
+
+
 @contextmanager
 def sampling_seed(seed: int):
     """Sampled actions or options (eval.stochastic, eval.planner_stochastic) drawn from torch's generator
@@ -382,7 +399,7 @@ def make_agent(run: Run, venv, ev: dict, env_id: str):
                   f"control_mode); the run trained with {run.control_mode}", flush=True)
     # over the scripted executor the planner alone, whatever actions the run's executor had
     policy = OptionPolicy.load(run.path, venv, planner_only=scripted is not None)  # venv: make_venv's
-    return O3FAgent(policy, scripted, ev["stochastic"], ev["planner_stochastic"], ev["planner_no_repeat"])
+    return O3FAgent(policy, scripted, ev["stochastic"], ev["planner_stochastic"], run.no_repeat)
 
 
 def make_venv(run: Run, env, seed: int):
@@ -426,7 +443,9 @@ def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int) -> Path:
     if ev["out_dir"]:
         return Path(ev["out_dir"])
     if len(runs) == 1:  # sampled evaluations apart from the deterministic one
-        suffix = "-sampled" * ev["planner_stochastic"] + "-stochastic" * ev["stochastic"] + "-no_repeat" * ev["planner_no_repeat"]
+        suffix = "-sampled" * ev["planner_stochastic"] + "-stochastic" * ev["stochastic"]
+        if ev["planner_no_repeat"] is not None:  # the rule turned on or off here
+            suffix += "-no_repeat" if ev["planner_no_repeat"] else "-repeats"
         if ev.get("free_goals") is not None:  # the option space changed here
             suffix += "-free_goals" if ev["free_goals"] else "-no_free_goals"
         return runs[0].path.parent / "eval" / f"{runs[0].path.stem}-seed{seed}{suffix}"
@@ -452,12 +471,13 @@ def evaluate(cfg: dict) -> dict:
     for run in runs:  # before any env is built
         check_sampling(ev, run)
         run.free_goals = apply_free_goals(ev, run)
+        run.no_repeat = apply_no_repeat(ev, run)
         # an oracle executor, scripted geometry or sampled options: said in the row (its planner's numbers
         # over a scripted executor say nothing about a learned one)
         tags = (["scripted executor"] * (run.executor == "scripted") + ["free goals"] * run.free_goals
                 + ["rest goals"] * bool(run.o3f["options"].get("rest_goals", False))
                 + ["sampled options"] * ev["planner_stochastic"]
-                + ["no-repeat rule, scripted"] * ev["planner_no_repeat"])
+                + ["no-repeat rule, scripted"] * run.no_repeat)
         if tags and ev.get("method") is None:
             run.method += f" ({', '.join(tags)})"
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))

@@ -223,17 +223,17 @@ def test_sampled_options_are_seeded_by_the_test_set_seed_and_labelled(checkpoint
     assert torch.equal(torch.get_rng_state(), state)
     # a sampled evaluation's default folder is not the deterministic one's
     runs = [Run(Path("r/model_1.pt"), "O3F", {}, "learned", dict(mode="joint"))]
-    ev = dict(out_dir=None, stochastic=False, planner_stochastic=False, planner_no_repeat=False)
+    ev = dict(out_dir=None, stochastic=False, planner_stochastic=False, planner_no_repeat=None)
     assert _out_dir(ev, runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0")
     assert _out_dir(ev | dict(planner_stochastic=True), runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled")
     assert _out_dir(ev | dict(stochastic=True), runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-stochastic")
 
     run = lambda mode: Run(Path("r/model_1.pt"), "VPG", {}, "learned", dict(mode=mode))  # noqa: E731
     with pytest.raises(ValueError, match="eval.planner_stochastic='yes': true or false"):
-        check_sampling(dict(stochastic=False, planner_stochastic="yes", planner_no_repeat=False), run("joint"))
+        check_sampling(dict(stochastic=False, planner_stochastic="yes", planner_no_repeat=None), run("joint"))
     for mode in ("vpg", "flat"):
         with pytest.raises(ValueError, match=f"r/model_1.pt is a {mode} policy, with no option planner"):
-            check_sampling(dict(stochastic=False, planner_stochastic=True, planner_no_repeat=False), run(mode))
+            check_sampling(dict(stochastic=False, planner_stochastic=True, planner_no_repeat=None), run(mode))
     with pytest.raises(ValueError, match="with eval.options=N"):
         evaluate(compose_cfg("eval", [*overrides, "eval.planner_stochastic=true", "eval.options=4"]))
 
@@ -261,10 +261,35 @@ def test_the_no_repeat_rule_never_asks_again_for_a_missed_object_and_is_labelled
     assert _out_dir(ev, runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-no_repeat")
     with pytest.raises(ValueError, match="eval.planner_no_repeat=true: r/model_1.pt is a flat policy, with no option planner"):
         check_sampling(ev, Run(Path("r/model_1.pt"), "PPO", {}, "learned", dict(mode="flat")))
-    with pytest.raises(ValueError, match="eval.planner_no_repeat=1: true or false"):
+    assert _out_dir(ev | dict(planner_no_repeat=False), runs, "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-repeats")
+    with pytest.raises(ValueError, match="eval.planner_no_repeat=1: null .as the run trained., true or false"):
         check_sampling(ev | dict(planner_no_repeat=1), runs[0])
     with pytest.raises(ValueError, match="eval.planner_no_repeat=true with eval.options=N"):
         evaluate(compose_cfg("eval", [*overrides, "eval.options=4"]))
+
+
+def test_a_planner_trained_under_the_no_repeat_rule_is_evaluated_under_it_unless_told_otherwise(tmp_path):
+    """agent.planner.no_repeat=true in training: eval.py's default (eval.planner_no_repeat=null) keeps the
+    rule and says so in the row; eval.planner_no_repeat=false turns it off (the row unlabelled, its own folder)."""
+    from o3f_maniskill.agents.launch import train
+    from o3f_maniskill.evaluation import Run, apply_no_repeat
+
+    summary = train(compose_cfg("train", [*TINY_AGENT, "agent.planner.no_repeat=true", f"run_dir={tmp_path / 'run'}"]))
+    overrides = [*TINY_EVAL, "eval.episodes=3", "eval.suites=[hard]", "eval.oet_pictures=false",
+                 f"checkpoint={summary['checkpoint']}"]
+    res = evaluate(compose_cfg("eval", [*overrides, f"eval.out_dir={tmp_path / 'as_trained'}"]))["results"]
+    (method,) = res["methods"]
+    assert method == "O3F (no-repeat rule, scripted)"
+    episodes = res["methods"][method]["checkpoints"][0]["episodes"]
+    assert sum(r["options_after_unreached"] for r in episodes) > 0 and sum(r["options_repeated"] for r in episodes) == 0
+    off = evaluate(compose_cfg("eval", [*overrides, "eval.planner_no_repeat=false"]))
+    assert list(off["results"]["methods"]) == ["O3F"] and off["out_dir"].endswith("-repeats")
+    # what each value gives, for an option policy trained with and without the rule and for a flat policy
+    trained = lambda mode, rule: Run(Path("r/model_1.pt"), "O3F", {}, "learned", dict(mode=mode, planner=dict(no_repeat=rule)))  # noqa: E731
+    for want, rule, expect in ((None, True, True), (None, False, False), (False, True, False), (True, False, True)):
+        assert apply_no_repeat(dict(planner_no_repeat=want), trained("joint", rule)) is expect
+    assert apply_no_repeat(dict(planner_no_repeat=None), Run(Path("r/m.pt"), "O3F", {}, "learned", dict(mode="joint"))) is False
+    assert apply_no_repeat(dict(planner_no_repeat=None), trained("flat", True)) is False
 
 
 def test_selectable_after_miss_leaves_out_only_a_missed_object_and_never_the_last_active_one():
@@ -305,7 +330,7 @@ def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings
         with pytest.raises(ValueError, match=f"is a {mode} policy, with no option space"):
             apply_free_goals(dict(free_goals=True), run(mode))
         assert apply_free_goals(dict(free_goals=None), run(mode)) is False
-    ev = dict(out_dir=None, stochastic=False, planner_stochastic=True, planner_no_repeat=False)
+    ev = dict(out_dir=None, stochastic=False, planner_stochastic=True, planner_no_repeat=None)
     assert _out_dir(ev | dict(free_goals=True), [run()], "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled-free_goals")
     assert _out_dir(ev | dict(free_goals=False), [run()], "O3FGrasp-v0", 0) == Path("r/eval/model_1-seed0-sampled-no_free_goals")
 
@@ -369,10 +394,10 @@ def test_eval_stochastic_samples_the_executor_on_sampled_options_and_is_refused_
     with pytest.raises(ValueError, match="checkpoint=scripted: the scripted teacher has no action distribution"):
         evaluate(compose_cfg("eval", [*TINY_EVAL, "eval.options=4", "checkpoint=scripted", "eval.stochastic=true"]))
     with pytest.raises(ValueError, match="is a VPG policy, which acts greedily"):
-        check_sampling(dict(stochastic=True, planner_stochastic=False, planner_no_repeat=False),
+        check_sampling(dict(stochastic=True, planner_stochastic=False, planner_no_repeat=None),
                        Run(Path("r/model_1.pt"), "VPG", {}, "learned", dict(mode="vpg")))
     with pytest.raises(ValueError, match="over the scripted executor .eval.executor=scripted., which has no action"):
-        check_sampling(dict(stochastic=True, planner_stochastic=False, executor="scripted", planner_no_repeat=False),
+        check_sampling(dict(stochastic=True, planner_stochastic=False, executor="scripted", planner_no_repeat=None),
                        Run(Path("r/model_1.pt"), "O3F", {}, "scripted", dict(mode="planner")))
     with pytest.raises(ValueError, match="eval.executor='scripted' with eval.options=N"):
         evaluate(compose_cfg("eval", [*overrides, "eval.executor=scripted"]))

@@ -16,6 +16,7 @@ from o3f_maniskill.agents.proposers import RandomOptions, give_options, start_op
 from o3f_maniskill.config import load_agent_config, load_o3f_config
 from o3f_maniskill.batched_env import make_vec_env
 from o3f_maniskill.executor_env import ExecutorVecEnv
+from o3f_maniskill.options import last_option_missed
 
 STEPS = 8  # executor steps per env per iteration
 TINY_ENCODER = dict(channels=[2, 2, 2], kernels=[3, 3, 3], strides=[2, 2, 1], pools=[1, 1, 2], batch_norm=False,
@@ -208,6 +209,34 @@ def test_stage_scene_and_option_end_settings_are_checked(env, tmp_path):
     for mode, want in (("planner", ({"level": "easy"}, True)), ("joint", ({}, False))):
         runner = O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), tiny_agent(mode), log_dir=tmp_path)
         assert runner.stage_envs == {mode: want}  # the env id from the venv when none is given
+
+
+def test_a_planner_trained_under_the_no_repeat_rule_never_asks_again_for_a_missed_object(env, tmp_path):
+    """agent.planner.no_repeat (ours, scripted): the planner stage's options go through the rule, so an option
+    right after one that missed (options of 4 steps nearly always miss) is for another object; without it the
+    untrained planner's sampled select points land on the missed object again now and then."""
+    torch.manual_seed(0)
+    for no_repeat in (True, False):
+        agent = tiny_agent("planner")
+        agent["planner"]["no_repeat"] = no_repeat
+        runner = O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), agent, log_dir=tmp_path / str(no_repeat),
+                           env_id="O3FGrasp-v0")
+        asked, propose = [], runner.planned.propose
+
+        def record(scene, mask, new_episode):
+            option = propose(scene, mask, new_episode)
+            missed = last_option_missed(scene) & mask
+            asked.append((option.object_index == scene["last_option_object"])[missed])
+            return option
+
+        runner.planned.propose = record
+        runner.learn(total_steps=10 * STEPS * env.num_envs, progress=False)
+        repeats = torch.cat(asked)
+        assert repeats.numel() >= 10  # the rule had options to act on
+        assert repeats.any() != no_repeat
+    agent["planner"]["no_repeat"] = "yes"
+    with pytest.raises(ValueError, match="agent.planner.no_repeat='yes': true or false"):
+        O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), agent, log_dir=tmp_path / "bad", env_id="O3FGrasp-v0")
 
 
 def test_updates_run_on_update_threads_and_acting_keeps_its_own(env, tmp_path, monkeypatch):

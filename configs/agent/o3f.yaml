@@ -62,6 +62,9 @@ planner:
   # ones eval.py uses). The paper's recipe: the env's scenes, the training tolerances.
   train_scenes: null
   option_ends: train
+  # ours, a scripted rule, off in the paper's recipe: after an option that missed its goal the planner cannot
+  # choose that object again at once (agents/proposers.py, PlannerOptions); eval.py then applies it as trained
+  no_repeat: false
   obs_groups:
     actor: [oet, joints, task]
     critic: [oet, joints, task]
