@@ -23,7 +23,7 @@ from rsl_rl.utils import resolve_class
 
 from o3f_maniskill.agents.checkpoint import CheckpointError, check_signature, load_checkpoint, newest_checkpoint
 from o3f_maniskill.agents.ppo_runner import obs_shapes, used_groups
-from o3f_maniskill.agents.proposers import PlannerOptions, give_options, start_options
+from o3f_maniskill.agents.proposers import PlannerOptions, give_options, start_options, trained_no_repeat
 from o3f_maniskill.agents.select_head import check_select_frame
 from o3f_maniskill.executor_env import ExecutorVecEnv
 from o3f_maniskill.options import OPTION_DIM, Option
@@ -84,15 +84,18 @@ class OptionPolicy:
             check_select_frame(planner, venv)
         return cls(executor, planner, cfg, device)
 
-    def proposer(self, venv: ExecutorVecEnv, stochastic: bool = False, no_repeat: bool = False) -> PlannerOptions:
+    def proposer(self, venv: ExecutorVecEnv, stochastic: bool = False, no_repeat: bool | None = None) -> PlannerOptions:
         """The planner as an option proposer for `venv`: deterministic (the Beta mean; a select map's most
         likely column), or `stochastic`: options sampled from its distribution, as in training (the
-        authors' success figures are training episodes'); `no_repeat`: PlannerOptions' scripted rule (ours)."""
+        authors' success figures are training episodes'); `no_repeat`: PlannerOptions' scripted rule (ours),
+        None: as the planner trained (agent.planner.no_repeat)."""
         if self.planner is None:
             raise ValueError("a flat policy (agent=ppo) has no planner: it proposes no options")
+        if no_repeat is None:
+            no_repeat = trained_no_repeat(self.cfg["planner"])
         return PlannerOptions.for_env(self.planner, venv, stochastic=stochastic, no_repeat=no_repeat)
 
-    def begin(self, venv, planner_stochastic: bool = False, no_repeat: bool = False) -> TensorDict:
+    def begin(self, venv, planner_stochastic: bool = False, no_repeat: bool | None = None) -> TensorDict:
         """New episodes in every env and, for an option policy, the planner's first options (sampled
         if `planner_stochastic`; `no_repeat`: see `proposer`); returns the observations the executor
         (or flat policy) acts on."""

@@ -25,9 +25,10 @@ actions; the samples come from torch's generator seeded with the test-set seed b
 (and each video suite: videos draw their own samples, not the table episodes'). `eval.free_goals`
 turns free goals (ours, scripted geometry: free_goals.py) on or off for a run's planner, whatever it
 trained with; a row whose goals go through them says "(free goals)". The no-repeat rule (ours, a
-scripted rule) keeps the planner from choosing again, right away, the object whose option just missed:
-a run that trained under it (agent.planner.no_repeat) is evaluated under it, and `eval.planner_no_repeat`
-turns it on or off whatever the run trained with; its rows say "(no-repeat rule, scripted)". The counts table's "Same object after a miss" says how often a
+scripted rule) keeps the planner from choosing again, right away, the object whose option just
+missed: a run that trained under it (agent.planner.no_repeat) is evaluated under it, and
+`eval.planner_no_repeat` turns it on or off whatever the run trained with; its rows say
+"(no-repeat rule, scripted)". The counts table's "Same object after a miss" says how often a
 planner does that without it.
 A run whose planner's goals rest (options.rest_goals, ours, as it trained) says "(rest goals)".
 """
@@ -96,13 +97,13 @@ class O3FAgent:
     same two calls."""
 
     def __init__(self, policy, scripted=None, stochastic: bool = False, planner_stochastic: bool = False,
-                 planner_no_repeat: bool = False):
+                 no_repeat: bool = False):
         self.policy, self.scripted, self.stochastic = policy, scripted, stochastic
-        self.planner_stochastic, self.planner_no_repeat = planner_stochastic, planner_no_repeat
+        self.planner_stochastic, self.no_repeat = planner_stochastic, no_repeat
 
     def begin(self, venv):
         """New episodes in every env; the observations to act on."""
-        return self.policy.begin(venv, self.planner_stochastic, self.planner_no_repeat)
+        return self.policy.begin(venv, self.planner_stochastic, self.no_repeat)
 
     def step(self, venv, obs):
         """One step of every env: (observations, extras)."""
@@ -241,7 +242,8 @@ class Run:
     control_mode: str | None = None  # the env's control mode the run trained with (its config.yaml)
     arm_twist: dict | None = None  # with pd_ee_twist, the env's arm_twist block it trained with (its IK, its scale)
     free_goals: bool = False  # its planner's goals go through free goals (as trained, or eval.free_goals)
-    no_repeat: bool = False  # its planner's options go through the no-repeat rule (as trained, or eval.planner_no_repeat)
+    no_repeat: bool = False  # its planner's options go through the no-repeat rule (as trained, or
+    # eval.planner_no_repeat)
 
 
 def newest_run_checkpoint(env_id: str, root: str | Path = "runs") -> Path:
@@ -330,9 +332,12 @@ def check_sampling(ev: dict, run: Run) -> None:
         raise ValueError(f"eval.stochastic=true: {run.path}'s planner is evaluated over the scripted executor (eval."
                          f"executor={ev.get('executor', 'auto')}), which has no action distribution to sample; leave it "
                          f"false, or set eval.executor=learned")
-    for key in ("planner_stochastic", "planner_no_repeat"):
-        if ev[key] and run.agent["mode"] in ("vpg", "flat"):
-            raise ValueError(f"eval.{key}=true: {run.path} is a {run.agent['mode']} policy, with no option planner")
+    if ev["planner_stochastic"] and run.agent["mode"] in ("vpg", "flat"):
+        raise ValueError(f"eval.planner_stochastic=true: {run.path} is a {run.agent['mode']} policy, with no option "
+                         f"planner")
+    if ev["planner_no_repeat"] is not None and run.agent["mode"] in ("vpg", "flat"):
+        raise ValueError(f"eval.planner_no_repeat={str(ev['planner_no_repeat']).lower()}: {run.path} is a "
+                         f"{run.agent['mode']} policy, with no option planner; leave it null")
 
 
 def apply_free_goals(ev: dict, run: Run) -> bool:
@@ -361,15 +366,19 @@ def apply_free_goals(ev: dict, run: Run) -> bool:
 
 
 def apply_no_repeat(ev: dict, run: Run) -> bool:
-    """eval.planner_no_repeat (null, true or false; checked by check_sampling): null keeps the rule as the run's
-    planner trained (agent.planner.no_repeat, false for a run from before it); true or false turns it on or off.
-    -> whether the run's planner options go through it. A VPG or flat policy has no planner: false."""
+    """eval.planner_no_repeat (null, true or false; its type checked by check_switches): null keeps the rule as
+    the run's planner trained (agent.planner.no_repeat, false for a run from before it); true or false turns it
+    on or off. -> whether the run's planner options go through it. A VPG or flat policy has no planner: false."""
     from o3f_maniskill.agents.proposers import trained_no_repeat
 
     if run.agent["mode"] in ("vpg", "flat"):
         return False
-    want = ev["planner_no_repeat"]
-    return trained_no_repeat(run.agent.get("planner", {})) if want is None else want
+    if ev["planner_no_repeat"] is not None:
+        return ev["planner_no_repeat"]
+    try:
+        return trained_no_repeat(run.agent.get("planner", {}))
+    except ValueError as err:
+        raise ValueError(f"{run.path}'s config: {err}") from None
 
 
 @contextmanager
@@ -510,7 +519,8 @@ def evaluate(cfg: dict) -> dict:
                     raise _partial(err, out_dir, methods, run, records, episodes) from None
             per_suite = {s: summarize([r for r in records if r["suite"] == s]) for s in suite_names}
             methods.setdefault(run.method, dict(checkpoints=[]))["checkpoints"].append(
-                dict(path=str(run.path), executor=run.executor, free_goals=run.free_goals, suites=per_suite,
+                dict(path=str(run.path), executor=run.executor, free_goals=run.free_goals, no_repeat=run.no_repeat,
+                     suites=per_suite,
                      episodes=records, options=option_rows))
             if ev.get("oet_pictures") and run is runs[0]:
                 _oet_pictures(venv, episodes, out_dir)

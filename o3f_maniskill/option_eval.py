@@ -190,10 +190,12 @@ def evaluate_options(cfg: dict) -> dict:
     if ev.get("free_goals") is not None:  # the sampler's goals go through no planner's option map
         raise ValueError(f"eval.free_goals={str(ev['free_goals']).lower()} with eval.options=N: the executor alone, "
                          "on sampled options, has no planner whose goals to project; leave it null")
-    for key in ("planner_stochastic", "planner_no_repeat"):
-        if ev[key]:
-            raise ValueError(f"eval.{key}=true with eval.options=N: the executor alone, on sampled options, "
-                             "has no planner; leave one of them out")
+    if ev["planner_stochastic"]:
+        raise ValueError("eval.planner_stochastic=true with eval.options=N: the executor alone, on sampled options, "
+                         "has no planner; leave one of them out")
+    if ev["planner_no_repeat"] is not None:
+        raise ValueError(f"eval.planner_no_repeat={str(ev['planner_no_repeat']).lower()} with eval.options=N: the "
+                         "executor alone, on sampled options, has no planner; leave it null")
     if scripted and ev["stochastic"]:
         raise ValueError("eval.stochastic=true with checkpoint=scripted: the scripted teacher has no action "
                          "distribution to sample; leave one of them out")

@@ -268,28 +268,55 @@ def test_the_no_repeat_rule_never_asks_again_for_a_missed_object_and_is_labelled
         evaluate(compose_cfg("eval", [*overrides, "eval.options=4"]))
 
 
-def test_a_planner_trained_under_the_no_repeat_rule_is_evaluated_under_it_unless_told_otherwise(tmp_path):
-    """agent.planner.no_repeat=true in training: eval.py's default (eval.planner_no_repeat=null) keeps the
-    rule and says so in the row; eval.planner_no_repeat=false turns it off (the row unlabelled, its own folder)."""
-    from o3f_maniskill.agents.launch import train
-    from o3f_maniskill.evaluation import Run, apply_no_repeat
+def test_a_planner_trained_under_the_no_repeat_rule_is_evaluated_under_it_unless_told_otherwise(checkpoints, tmp_path):
+    """A run whose config says agent.planner.no_repeat=true (the runner trains under it: tests/test_runner.py):
+    eval.py's default (eval.planner_no_repeat=null) keeps the rule, says so in the row and in results.json;
+    eval.planner_no_repeat=false turns it off (repeats again, the row unlabelled, its own folder); with
+    several checkpoints each gets its own; a flat policy or eval.options=N take only null."""
+    import shutil
+    from types import SimpleNamespace
 
-    summary = train(compose_cfg("train", [*TINY_AGENT, "agent.planner.no_repeat=true", f"run_dir={tmp_path / 'run'}"]))
-    overrides = [*TINY_EVAL, "eval.episodes=3", "eval.suites=[hard]", "eval.oet_pictures=false",
-                 f"checkpoint={summary['checkpoint']}"]
-    res = evaluate(compose_cfg("eval", [*overrides, f"eval.out_dir={tmp_path / 'as_trained'}"]))["results"]
-    (method,) = res["methods"]
-    assert method == "O3F (no-repeat rule, scripted)"
-    episodes = res["methods"][method]["checkpoints"][0]["episodes"]
-    assert sum(r["options_after_unreached"] for r in episodes) > 0 and sum(r["options_repeated"] for r in episodes) == 0
-    off = evaluate(compose_cfg("eval", [*overrides, "eval.planner_no_repeat=false"]))
+    import yaml
+    from o3f_maniskill.agents.policy import OptionPolicy
+    from o3f_maniskill.evaluation import Run, apply_no_repeat, check_sampling
+
+    ruled = tmp_path / "ruled"
+    shutil.copytree(checkpoints[0].parent, ruled)
+    cfg = yaml.safe_load((ruled / "config.yaml").read_text())
+    cfg["agent"]["planner"]["no_repeat"] = True
+    (ruled / "config.yaml").write_text(yaml.safe_dump(cfg))
+    ruled_ck = ruled / checkpoints[0].name
+    overrides = [*TINY_EVAL, "eval.episodes=3", "eval.suites=[hard]", "eval.oet_pictures=false"]
+    both = evaluate(compose_cfg("eval", [*overrides, f"checkpoint=[{ruled_ck},{checkpoints[0]}]",
+                                         f"eval.out_dir={tmp_path / 'both'}"]))["results"]
+    assert list(both["methods"]) == ["O3F (no-repeat rule, scripted)", "O3F"]
+    ruled_res, plain_res = (both["methods"][m]["checkpoints"][0] for m in both["methods"])
+    assert ruled_res["no_repeat"] is True and plain_res["no_repeat"] is False
+    assert sum(r["options_after_unreached"] for r in ruled_res["episodes"]) > 0
+    assert sum(r["options_repeated"] for r in ruled_res["episodes"]) == 0
+    off = evaluate(compose_cfg("eval", [*overrides, f"checkpoint={ruled_ck}", "eval.planner_no_repeat=false"]))
     assert list(off["results"]["methods"]) == ["O3F"] and off["out_dir"].endswith("-repeats")
-    # what each value gives, for an option policy trained with and without the rule and for a flat policy
-    trained = lambda mode, rule: Run(Path("r/model_1.pt"), "O3F", {}, "learned", dict(mode=mode, planner=dict(no_repeat=rule)))  # noqa: E731
+    assert sum(r["options_repeated"] for r in off["results"]["methods"]["O3F"]["checkpoints"][0]["episodes"]) > 0
+    # what each value gives, for option policies trained with and without the rule and for a flat policy
+    trained = lambda mode, rule: Run(Path("r/model_1.pt"), "O3F", {}, "learned",  # noqa: E731
+                                     dict(mode=mode, planner=dict(no_repeat=rule)))
     for want, rule, expect in ((None, True, True), (None, False, False), (False, True, False), (True, False, True)):
         assert apply_no_repeat(dict(planner_no_repeat=want), trained("joint", rule)) is expect
     assert apply_no_repeat(dict(planner_no_repeat=None), Run(Path("r/m.pt"), "O3F", {}, "learned", dict(mode="joint"))) is False
     assert apply_no_repeat(dict(planner_no_repeat=None), trained("flat", True)) is False
+    with pytest.raises(ValueError, match="r/model_1.pt's config: agent.planner.no_repeat='yes': true or false"):
+        apply_no_repeat(dict(planner_no_repeat=None), trained("joint", "yes"))
+    ev = dict(stochastic=False, planner_stochastic=False, planner_no_repeat=False)
+    with pytest.raises(ValueError, match="eval.planner_no_repeat=false: r/model_1.pt is a flat policy, with no option "
+                                         "planner; leave it null"):
+        check_sampling(ev, trained("flat", False))
+    with pytest.raises(ValueError, match="eval.planner_no_repeat=false with eval.options=N"):
+        evaluate(compose_cfg("eval", [*overrides, f"checkpoint={ruled_ck}", "eval.planner_no_repeat=false",
+                                      "eval.options=4"]))
+    # deployed through OptionPolicy, the planner proposes as it trained unless told otherwise
+    venv = SimpleNamespace(states=SimpleNamespace(planner_obs=None), option_space=None, max_options=2)  # for_env reads these
+    policy = OptionPolicy(None, torch.nn.Identity(), dict(planner=dict(no_repeat=True)), "cpu")
+    assert policy.proposer(venv).no_repeat is True and policy.proposer(venv, no_repeat=False).no_repeat is False
 
 
 def test_selectable_after_miss_leaves_out_only_a_missed_object_and_never_the_last_active_one():

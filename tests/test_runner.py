@@ -213,8 +213,9 @@ def test_stage_scene_and_option_end_settings_are_checked(env, tmp_path):
 
 def test_a_planner_trained_under_the_no_repeat_rule_never_asks_again_for_a_missed_object(env, tmp_path):
     """agent.planner.no_repeat (ours, scripted): the planner stage's options go through the rule, so an option
-    right after one that missed (options of 4 steps nearly always miss) is for another object; without it the
-    untrained planner's sampled select points land on the missed object again now and then."""
+    right after one that missed (options of 4 steps nearly always miss) is for another object (easy scenes
+    always have another active one); without it the untrained planner's sampled select points land on the
+    missed object again now and then."""
     torch.manual_seed(0)
     for no_repeat in (True, False):
         agent = tiny_agent("planner")
