@@ -309,17 +309,21 @@ def check_switches(ev: dict) -> None:
     for key in ("stochastic", "planner_stochastic"):
         if not isinstance(ev[key], bool):
             raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
-    if ev["planner_no_repeat"] is not None and not isinstance(ev["planner_no_repeat"], bool):
-        raise ValueError(f"eval.planner_no_repeat={ev['planner_no_repeat']!r}: null (as the run trained), true or false")
+    null_or_bool(ev, "planner_no_repeat")
     check_free_goals(ev)
+
+
+def null_or_bool(ev: dict, key: str) -> bool | None:
+    """eval.<key>, a switch whose null means "as the run trained": null, true or false."""
+    want = ev.get(key)
+    if want is not None and not isinstance(want, bool):
+        raise ValueError(f"eval.{key}={want!r}: null (as the run trained), true or false")
+    return want
 
 
 def check_free_goals(ev: dict) -> bool | None:
     """eval.free_goals: null, true or false."""
-    want = ev.get("free_goals")
-    if want is not None and not isinstance(want, bool):
-        raise ValueError(f"eval.free_goals={want!r}: null (as the run trained), true or false")
-    return want
+    return null_or_bool(ev, "free_goals")
 
 
 def check_sampling(ev: dict, run: Run) -> None:
