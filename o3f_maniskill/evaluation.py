@@ -310,7 +310,7 @@ def check_switches(ev: dict) -> None:
         if not isinstance(ev[key], bool):
             raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
     null_or_bool(ev, "planner_no_repeat")
-    check_free_goals(ev)
+    null_or_bool(ev, "free_goals")
 
 
 def null_or_bool(ev: dict, key: str) -> bool | None:
@@ -319,11 +319,6 @@ def null_or_bool(ev: dict, key: str) -> bool | None:
     if want is not None and not isinstance(want, bool):
         raise ValueError(f"eval.{key}={want!r}: null (as the run trained), true or false")
     return want
-
-
-def check_free_goals(ev: dict) -> bool | None:
-    """eval.free_goals: null, true or false."""
-    return null_or_bool(ev, "free_goals")
 
 
 def check_sampling(ev: dict, run: Run) -> None:
@@ -353,7 +348,7 @@ def apply_free_goals(ev: dict, run: Run) -> bool:
     from o3f_maniskill.config import load_o3f_config
     from o3f_maniskill.free_goals import FreeGoals
 
-    want = check_free_goals(ev)
+    want = null_or_bool(ev, "free_goals")
     if run.agent["mode"] in ("vpg", "flat"):
         if want is not None:
             raise ValueError(f"eval.free_goals={str(want).lower()}: {run.path} is a {run.agent['mode']} policy, with no "
