@@ -218,6 +218,10 @@ def evaluate_options(cfg: dict) -> dict:
         out_dir = Path(ev["out_dir"] or path.parent / "eval" /
                        f"{path.stem}-options-seed{seed}{'-stochastic' * ev['stochastic']}")
         kwargs = env_kwargs(env_cfg, run, o3f["rewards"]["executor"]["variant"] == "authors")
+    floor = env_cfg["task"].get("gripper_floor")  # ours, a safety limit the task applies (o3f_maniskill/gripper_floor.py)
+    if floor is not None:
+        title += f" (gripper floor {floor} m, scripted)"
+        out_dir = out_dir if ev["out_dir"] else out_dir.with_name(f"{out_dir.name}-gripper_floor{floor:g}")
     if ev["option_modes"]:
         o3f = dict(o3f, sampler=dict(o3f["sampler"], modes=list(ev["option_modes"])))
     env = make_vec_env(env_id, num_envs, backend=backend, device=device, **kwargs)

@@ -29,7 +29,7 @@ import torch
 
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import sapien_utils
+from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.geometry.trimesh_utils import get_component_mesh
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs import Actor, Link, Pose
@@ -37,6 +37,7 @@ from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from o3f_maniskill.arm_twist import JOINT_MODE, TWIST_MODE, check_arm_twist
 from o3f_maniskill.config import task_defaults
+from o3f_maniskill.gripper_floor import arm_z_bounds, check_gripper_floor, floor_z_action, lowest_point
 from o3f_maniskill.vulkan import vulkan_errors_explained
 
 PANDA_BASE_POSE = sapien.Pose(p=[-0.615, 0, 0])  # where TableSceneBuilder puts the Panda
@@ -133,7 +134,23 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             raise RuntimeError(f"{self.ENV_ID}: control_mode={TWIST_MODE} takes its twist through "
                                "o3f_maniskill.arm_twist.ArmTwistActions, which make_vec_env puts on; this env was "
                                "made without it (gym.make alone): wrap it with arm_twist.for_task(env)")
+        if self.cfg["gripper_floor"] is not None:  # ours, a safety limit: o3f_maniskill/gripper_floor.py
+            action = self._floored(action)
         return super().step(action)
+
+    def _floored(self, action) -> torch.Tensor:
+        """`action` (B, A) or (A,) with the arm's z move floored at cfg gripper_floor (gripper_floor.py)."""
+        index, low, high = self._gripper_floor_bounds
+        centers, quats, halves = self.link_boxes()
+        lowest = lowest_point(*(x[:, self._gripper_box_index] for x in (centers, quats, halves)))
+        action = common.to_tensor(action, device=self.device).to(torch.float32).clone()
+        flat = action.view(-1, action.shape[-1])
+        flat[:, index] = floor_z_action(flat[:, index], lowest, self.cfg["gripper_floor"], low, high)
+        return action
+
+    @functools.cached_property
+    def _gripper_floor_bounds(self) -> tuple[int, float, float]:
+        return arm_z_bounds(self.agent.controller)
 
     # ------------------------------------------------------------------ config
     def _check_cfg(self):
@@ -142,6 +159,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             raise ValueError(f"{self.ENV_ID}: robot_uids={robot!r} is not supported; allowed: {self.SUPPORTED_ROBOTS}")
         if self.cfg["control_mode"] == TWIST_MODE:
             check_arm_twist(self.cfg.get("arm_twist"), self.ENV_ID)
+        check_gripper_floor(self.cfg["gripper_floor"], self.cfg["gripper_links"], self.cfg["control_mode"], None, self.ENV_ID)
         size = self.cfg["table_size"]
         if len(size) != 2 or min(size) <= 0:
             raise ValueError(f"{self.ENV_ID}: table_size={size!r} must be two positive lengths (x, y) in metres")
@@ -280,6 +298,10 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         if unknown:
             raise ValueError(f"{self.ENV_ID}: table_collision_exclude names unknown links {sorted(unknown)}")
         self._collision_links = [link for link in links if link.name not in excluded]
+        if check_gripper_floor(self.cfg["gripper_floor"], self.cfg["gripper_links"], self.cfg["control_mode"],
+                               self.link_names, self.ENV_ID) is not None:
+            self._gripper_box_index = torch.tensor([self.link_names.index(n) for n in self.cfg["gripper_links"]],
+                                                   device=self.device)
 
     # ------------------------------------------------------------------ episodes
     @abc.abstractmethod

@@ -319,6 +319,19 @@ def test_a_planner_trained_under_the_no_repeat_rule_is_evaluated_under_it_unless
     assert policy.proposer(venv).no_repeat is True and policy.proposer(venv, no_repeat=False).no_repeat is False
 
 
+def test_the_gripper_floor_is_named_in_the_row_and_the_folder_of_test_set_and_option_evaluations(checkpoints):
+    """env.task.gripper_floor (ours, scripted: o3f_maniskill/gripper_floor.py, tested there) changes the task's actions:
+    test-set rows and the executor's option table say so, and their default folders are not the plain ones."""
+    floored = [*TINY_EVAL, "eval.episodes=1", "eval.suites=[hard]", "eval.oet_pictures=false",
+               f"checkpoint={checkpoints[0]}", "env.task.gripper_floor=0.005"]
+    out = evaluate(compose_cfg("eval", floored))
+    assert list(out["results"]["methods"]) == ["O3F (gripper floor 0.005 m, scripted)"]
+    assert out["out_dir"].endswith("-seed0-gripper_floor0.005")
+    options = evaluate(compose_cfg("eval", [*floored, "eval.options=2"]))
+    assert "(gripper floor 0.005 m, scripted)" in Path(options["out_dir"], "options.md").read_text()
+    assert options["out_dir"].endswith("-options-seed0-gripper_floor0.005")
+
+
 def test_selectable_after_miss_leaves_out_only_a_missed_object_and_never_the_last_active_one():
     """The rule's choice against brute force: env 0 missed slot 1 (left out), env 1 reached slot 0 (kept),
     env 2 has no last option, env 3 missed its only active object (every slot: something must be chosen)."""

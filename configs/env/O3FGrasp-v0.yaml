@@ -48,6 +48,11 @@ task:
   drop_below: 0.01                  # an object's centre this far below the table top counts as dropped (authors' code: 1 cm)
   table_collision_force: 20.0       # N; robot link <-> table contact force above this is a collision (ours)
   table_collision_exclude: [panda_link0]   # the Panda's base is mounted on the table by design
+  # The gripper floor (ours, a safety limit; null: off): with pd_ee_delta_pos the arm is never commanded
+  # to move the gripper_links' collision boxes under this height (m above the table top); the Panda's
+  # finger boxes reach the table at a tcp height of ~0.009. o3f_maniskill/gripper_floor.py; rows with it say so.
+  gripper_floor: null
+  gripper_links: [panda_link7, panda_hand, panda_leftfinger, panda_rightfinger]
 
   # O3F observation extras: per-slot is_grasping flags (one contact query per slot and step), needed
   # by the authors'-code executor reward's first-grasp bonus (ours: off unless asked for).

@@ -96,6 +96,11 @@ task:
   drop_below: 0.01
   table_collision_force: 20.0
   table_collision_exclude: []
+  # The gripper floor (ours, a safety limit; null: off): with pd_ee_delta_pos the arm is never commanded
+  # to move the gripper_links' collision boxes under this height (m above the table top); the Panda's
+  # finger boxes reach the table at a tcp height of ~0.009. o3f_maniskill/gripper_floor.py; rows with it say so.
+  gripper_floor: null
+  gripper_links: []
   report_object_grasps: false
   park_xy: [-1.3, -1.6]             # parking for inactive slots: on the floor, left of the robot's way (ours)
   park_pitch: 0.16
