@@ -7,7 +7,8 @@
 Both give the same thing: the task's O3F observation dict (`ClutterTableEnv.o3f_observation`,
 batched tensors), auto-reset of finished envs inside `step` with the true final observation of
 the step returned beside the post-reset one. Env i is seeded with seed + i on both backends. A task
-whose config says control_mode=pd_ee_twist gets o3f_maniskill.arm_twist's wrapper (its actions a twist).
+whose config says control_mode=pd_ee_twist gets o3f_maniskill.arm_twist's wrapper (its actions a twist),
+one that says hold_orientation o3f_maniskill.held_orientation's (the hand turned back, the same actions).
 `plan_episodes` fixes the seed and reset options of each env's next episodes instead (eval.py's
 test set: the same episodes whatever the number of envs).
 
@@ -30,7 +31,7 @@ import numpy as np
 import torch
 
 import o3f_maniskill  # noqa: F401  (registers the env IDs)
-from o3f_maniskill import arm_twist
+from o3f_maniskill import arm_twist, held_orientation
 from o3f_maniskill.config import ENV_IDS
 from o3f_maniskill.physx_watch import PhysxOverflowWatch
 
@@ -122,13 +123,18 @@ class _CPUWorker(gym.Wrapper):
         return out, float(reward[0]), term, trunc, info
 
 
+def _action_wrappers(env: gym.Env) -> gym.Env:
+    """The task's own action wrappers, as its config asks: the twist (pd_ee_twist), the held orientation."""
+    return held_orientation.for_task(arm_twist.for_task(env))
+
+
 def _make_cpu_worker(env_id: str, kwargs: dict, wrap=None) -> _CPUWorker:
     # Ctrl-C and a job's SIGTERM reach the whole process group: the main process saves a checkpoint
     # and closes the workers, so they must not die of it first (BatchedEnv.close kills, never
     # terminates, a worker that does not answer; a worker whose parent died sees its pipe close)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    env = arm_twist.for_task(gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs))
+    env = _action_wrappers(gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs))
     return _CPUWorker(wrap(env) if wrap is not None else env)
 
 
@@ -178,7 +184,7 @@ class BatchedEnv:
             sim = "physx_cpu"
             if backend == "gpu":  # on the policy's GPU (a torchrun rank's own, cuda:<local rank>)
                 sim = "physx_cuda" if self.device.index is None else f"physx_cuda:{self.device.index}"
-            env = arm_twist.for_task(gym.make(env_id, num_envs=num_envs, sim_backend=sim, **env_kwargs))
+            env = _action_wrappers(gym.make(env_id, num_envs=num_envs, sim_backend=sim, **env_kwargs))
             # GPU PhysX reports full contact buffers only on stderr: watched, raised after the step
             self._overflow = PhysxOverflowWatch.acquire() if backend == "gpu" else None
             self._env = SceneObservation(wrap(env) if wrap is not None else env)

@@ -447,7 +447,8 @@ def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
     return kwargs
 
 
-def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int, gripper_floor: float | None = None) -> Path:
+def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int, gripper_floor: float | None = None,
+             held: bool = False) -> Path:
     if ev["out_dir"]:
         return Path(ev["out_dir"])
     if len(runs) == 1:  # sampled evaluations apart from the deterministic one
@@ -456,6 +457,8 @@ def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int, gripper_floor: f
             suffix += "-no_repeat" if ev["planner_no_repeat"] else "-repeats"
         if ev.get("free_goals") is not None:  # the option space changed here
             suffix += "-free_goals" if ev["free_goals"] else "-no_free_goals"
+        if held:  # env.task.hold_orientation: the controller changed
+            suffix += "-held"
         if gripper_floor is not None:  # env.task.gripper_floor: the task's actions changed
             suffix += f"-gripper_floor{gripper_floor:g}"
         return runs[0].path.parent / "eval" / f"{runs[0].path.stem}-seed{seed}{suffix}"
@@ -479,6 +482,7 @@ def evaluate(cfg: dict) -> dict:
     env_id = env_cfg["env_id"]
     runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"], env_id)]
     floor = env_cfg["task"].get("gripper_floor")  # ours, a safety limit the task applies (o3f_maniskill/gripper_floor.py)
+    held = bool(env_cfg["task"].get("hold_orientation"))  # ours: the hand turned back (o3f_maniskill/held_orientation.py)
     for run in runs:  # before any env is built
         check_sampling(ev, run)
         run.free_goals = apply_free_goals(ev, run)
@@ -489,13 +493,14 @@ def evaluate(cfg: dict) -> dict:
                 + ["rest goals"] * bool(run.o3f["options"].get("rest_goals", False))
                 + ["sampled options"] * ev["planner_stochastic"]
                 + ["no-repeat rule, scripted"] * run.no_repeat
+                + ["held orientation"] * held
                 + [f"gripper floor {floor} m, scripted"] * (floor is not None))
         if tags and ev.get("method") is None:
             run.method += f" ({', '.join(tags)})"
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))
-    out_dir = _out_dir(ev, runs, env_id, seed, floor)
+    out_dir = _out_dir(ev, runs, env_id, seed, floor, held)
     report_grasps = any(r.o3f["rewards"]["executor"]["variant"] == "authors" for r in runs)
     print(f"[o3f] eval {env_id}: {len(runs)} checkpoint(s), {len(episodes)} test episodes each, backend {backend}, "
           f"{num_envs} envs; out {out_dir}")

@@ -76,11 +76,14 @@ def floor_z_action(a_z: torch.Tensor, lowest: torch.Tensor, floor: float, low: f
 
 def arm_z_bounds(controller) -> tuple[int, float, float]:
     """(index of the arm's z action in the whole action, low, high) of a ManiSkill CombinedController whose
-    "arm" is a normalised pd_ee_delta_pos controller in the root_translation frame; else a ValueError."""
+    "arm" is a normalised pd_ee_delta_pos controller (or pd_ee_delta_pose: its xyz come first, scaled the same
+    way) in the root_translation frame; else a ValueError."""
+    from mani_skill.agents.controllers.pd_ee_pose import PDEEPosControllerConfig  # pd_ee_delta_pose's too
+
     arm = controller.controllers.get("arm")
     cfg = getattr(arm, "config", None)
-    if type(cfg).__name__ != "PDEEPosControllerConfig" or not cfg.normalize_action or cfg.frame != "root_translation":
-        raise ValueError(f"gripper_floor needs the arm's controller to be a normalised pd_ee_delta_pos in the "
-                         f"root_translation frame; got {type(cfg).__name__}")
+    if not isinstance(cfg, PDEEPosControllerConfig) or not cfg.normalize_action or not cfg.frame.startswith("root_translation"):
+        raise ValueError(f"gripper_floor needs the arm's controller to be a normalised pd_ee_delta_pos (or, held, "
+                         f"pd_ee_delta_pose) in the root_translation frame; got {type(cfg).__name__}")
     low, high = (torch.as_tensor(b, dtype=torch.float32).expand(3)[2].item() for b in (cfg.pos_lower, cfg.pos_upper))
     return controller.action_mapping["arm"][0] + 2, low, high

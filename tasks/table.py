@@ -38,6 +38,7 @@ from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from o3f_maniskill.arm_twist import JOINT_MODE, TWIST_MODE, check_arm_twist
 from o3f_maniskill.config import task_defaults
 from o3f_maniskill.gripper_floor import arm_z_bounds, check_gripper_floor, floor_z_action, lowest_point
+from o3f_maniskill.held_orientation import INNER_MODE, check_hold_orientation
 from o3f_maniskill.vulkan import vulkan_errors_explained
 
 PANDA_BASE_POSE = sapien.Pose(p=[-0.615, 0, 0])  # where TableSceneBuilder puts the Panda
@@ -109,6 +110,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
     SUPPORTED_ROBOTS = ["panda"]
     SUPPORTED_REWARD_MODES = ("dense", "normalized_dense", "sparse", "none")
     twist_actions = False  # set by o3f_maniskill.arm_twist.ArmTwistActions when it wraps this env (pd_ee_twist)
+    held_orientation = False  # set by o3f_maniskill.held_orientation.HeldOrientation when it wraps this env
 
     def __init__(self, *args, robot_uids=None, control_mode=None, **kwargs):
         task_keys = set(task_defaults(self.ENV_ID, {}))
@@ -124,7 +126,10 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         kwargs.setdefault("enhanced_determinism", True)
         # pd_ee_twist (ours): ManiSkill runs pd_joint_delta_pos; make_vec_env's ArmTwistActions turns the
         # twist into its joint deltas (o3f_maniskill/arm_twist.py)
+        # hold_orientation (ours): ManiSkill runs pd_ee_delta_pose; make_vec_env's HeldOrientation turns the hand
+        # back under the same 4-D action (o3f_maniskill/held_orientation.py)
         mode = JOINT_MODE if self.cfg["control_mode"] == TWIST_MODE else self.cfg["control_mode"]
+        mode = INNER_MODE if self.cfg["hold_orientation"] else mode
         super().__init__(*args, robot_uids=self.cfg["robot_uids"], control_mode=mode, **kwargs)
 
     def step(self, action):
@@ -134,6 +139,10 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             raise RuntimeError(f"{self.ENV_ID}: control_mode={TWIST_MODE} takes its twist through "
                                "o3f_maniskill.arm_twist.ArmTwistActions, which make_vec_env puts on; this env was "
                                "made without it (gym.make alone): wrap it with arm_twist.for_task(env)")
+        if self.cfg["hold_orientation"] and not self.held_orientation:
+            raise RuntimeError(f"{self.ENV_ID}: hold_orientation=true takes its 4-D actions through "
+                               "o3f_maniskill.held_orientation.HeldOrientation, which make_vec_env puts on; this env was "
+                               "made without it (gym.make alone): wrap it with held_orientation.for_task(env)")
         if self.cfg["gripper_floor"] is not None:  # ours, a safety limit: o3f_maniskill/gripper_floor.py
             action = self._floored(action)
         return super().step(action)
@@ -160,6 +169,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
         if self.cfg["control_mode"] == TWIST_MODE:
             check_arm_twist(self.cfg.get("arm_twist"), self.ENV_ID)
         check_gripper_floor(self.cfg["gripper_floor"], self.cfg["gripper_links"], self.cfg["control_mode"], None, self.ENV_ID)
+        check_hold_orientation(self.cfg["hold_orientation"], self.cfg["control_mode"], self.ENV_ID)
         size = self.cfg["table_size"]
         if len(size) != 2 or min(size) <= 0:
             raise ValueError(f"{self.ENV_ID}: table_size={size!r} must be two positive lengths (x, y) in metres")

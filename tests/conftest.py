@@ -91,3 +91,32 @@ def step_with(venv, proposer, actions):
 
     obs, rewards, over, extras = venv.step(actions)
     return give_options(venv, proposer, over, extras["outcome"].episode_over), rewards, over, extras
+
+
+def tilt_hand(env, angle: float) -> None:
+    """Turn a Panda's hand by `angle` rad about the world x axis where it is (the arm re-posed by the arm
+    controller's IK, the controller reset): pd_ee_delta_pos then holds that tilt."""
+    import math
+
+    from mani_skill.utils.structs.pose import Pose
+
+    u = env.unwrapped
+    arm = u.agent.controller.controllers["arm"]
+    tcp = u.agent.tcp.pose
+    turn = Pose.create_from_pq(q=torch.tensor([[math.cos(angle / 2), math.sin(angle / 2), 0.0, 0.0]]))
+    turned = u.agent.robot.pose.inv() * Pose.create_from_pq(tcp.p, (turn * Pose.create_from_pq(q=tcp.q)).q)
+    qpos = u.agent.robot.get_qpos().clone()
+    arm_q = arm.kinematics.compute_ik(turned, qpos)
+    qpos[:, :arm_q.shape[1]] = arm_q
+    u.agent.robot.set_qpos(qpos)
+    u.agent.controller.reset()
+
+
+def tilt_deg(env) -> float:
+    """The angle (deg) between a Panda's tcp z axis (its approach, straight down when level) and the world's -z."""
+    import math
+
+    from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+
+    down = quaternion_to_matrix(env.unwrapped.agent.tcp.pose.q)[0][:, 2]
+    return math.degrees(math.acos(max(-1.0, min(1.0, -float(down[2])))))

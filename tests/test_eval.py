@@ -319,9 +319,10 @@ def test_a_planner_trained_under_the_no_repeat_rule_is_evaluated_under_it_unless
     assert policy.proposer(venv).no_repeat is True and policy.proposer(venv, no_repeat=False).no_repeat is False
 
 
-def test_the_gripper_floor_is_named_in_the_row_and_the_folder_of_test_set_and_option_evaluations(checkpoints):
-    """env.task.gripper_floor (ours, scripted: o3f_maniskill/gripper_floor.py, tested there) changes the task's actions:
-    test-set rows and the executor's option table say so, and their default folders are not the plain ones."""
+def test_the_gripper_floor_and_the_held_orientation_are_named_in_rows_and_folders(checkpoints):
+    """env.task.gripper_floor (ours, scripted: o3f_maniskill/gripper_floor.py, tested there) and hold_orientation
+    change the task's actions: test-set rows and the executor's option table say so, and their default folders
+    are not the plain ones."""
     floored = [*TINY_EVAL, "eval.episodes=1", "eval.suites=[hard]", "eval.oet_pictures=false",
                f"checkpoint={checkpoints[0]}", "env.task.gripper_floor=0.005"]
     out = evaluate(compose_cfg("eval", floored))
@@ -330,6 +331,12 @@ def test_the_gripper_floor_is_named_in_the_row_and_the_folder_of_test_set_and_op
     options = evaluate(compose_cfg("eval", [*floored, "eval.options=2"]))
     assert "(gripper floor 0.005 m, scripted)" in Path(options["out_dir"], "options.md").read_text()
     assert options["out_dir"].endswith("-options-seed0-gripper_floor0.005")
+    # env.task.hold_orientation (ours: o3f_maniskill/held_orientation.py, tested there) too, alone and with the floor
+    held = evaluate(compose_cfg("eval", [*floored[:-1], "env.task.hold_orientation=true"]))
+    assert list(held["results"]["methods"]) == ["O3F (held orientation)"] and held["out_dir"].endswith("-seed0-held")
+    both = evaluate(compose_cfg("eval", [*floored, "env.task.hold_orientation=true", "eval.options=2"]))
+    assert "(held orientation) (gripper floor 0.005 m, scripted)" in Path(both["out_dir"], "options.md").read_text()
+    assert both["out_dir"].endswith("-options-seed0-held-gripper_floor0.005")
 
 
 def test_selectable_after_miss_leaves_out_only_a_missed_object_and_never_the_last_active_one():

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import o3f_maniskill  # noqa: F401  (registers the tasks)
+from conftest import tilt_hand
 from o3f_maniskill.gripper_floor import check_gripper_floor, floor_z_action, lowest_point
 
 HAND = ["panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger"]
@@ -79,17 +80,7 @@ def _dive(gripper_floor, numpy_actions: bool = False, tilt: float = 0.0) -> tupl
         centres = u._slots_view.pose.p.view(-1, 3)[u.object_active.view(-1)]
         assert (centres[:, :2] - spot[:2]).norm(dim=1).min() > 0.10, "a cube stands where the test dives"
         if tilt:  # the same arm posture but the hand turned: the controller keeps what it finds
-            from mani_skill.utils.structs.pose import Pose
-            arm = u.agent.controller.controllers["arm"]
-            target = Pose.create_from_pq(u.agent.tcp.pose.p, u.agent.tcp.pose.q)
-            turn = Pose.create_from_pq(q=torch.tensor([[math.cos(tilt / 2), math.sin(tilt / 2), 0.0, 0.0]]))
-            base = u.agent.robot.pose
-            turned = base.inv() * Pose.create_from_pq(target.p, (turn * Pose.create_from_pq(q=target.q)).q)
-            qpos = arm.kinematics.compute_ik(turned, u.agent.robot.get_qpos())
-            full = u.agent.robot.get_qpos().clone()
-            full[:, :qpos.shape[1]] = qpos
-            u.agent.robot.set_qpos(full)
-            u.agent.controller.reset()
+            tilt_hand(env, tilt)
         for _ in range(60):  # to 14 cm over the spot
             a = torch.zeros(4)
             a[:3], a[3] = ((spot - u.agent.tcp.pose.p[0]) / 0.1).clamp(-1, 1), 1.0
