@@ -18,7 +18,9 @@ the current c is the rotation h c^-1 (its quaternion taken with w >= 0, the shor
     r = euler_xyz(h c^-1) / rot_lower                 (ManiSkill clips |r| to 1: at most 0.1 rad a step)
 
 and the action passed on is (xyz, r, gripper). Home is the hand's orientation in the root frame right
-after each reset (envs reset apart keep theirs: `env_idx`).
+after each reset (envs reset apart keep theirs: `env_idx`). VPG's primitives.turn_towards steers with
+the axis-angle instead, equal to second order at 0.1 rad a step; this is the exact composition, and
+the one docs/results.md's figures were measured with.
 """
 
 from __future__ import annotations
