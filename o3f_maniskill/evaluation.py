@@ -241,6 +241,7 @@ class Run:
     agent: dict
     control_mode: str | None = None  # the env's control mode the run trained with (its config.yaml)
     arm_twist: dict | None = None  # with pd_ee_twist, the env's arm_twist block it trained with (its IK, its scale)
+    actions: dict = field(default_factory=dict)  # the env's hold_orientation / gripper_floor it trained with (absent: off)
     free_goals: bool = False  # its planner's goals go through free goals (as trained, or eval.free_goals)
     no_repeat: bool = False  # its planner's options go through the no-repeat rule (as trained, or
     # eval.planner_no_repeat)
@@ -281,6 +282,11 @@ def resolve_checkpoints(spec, env_id: str | None = None) -> list[Path]:
     return paths
 
 
+# env.task settings that change what an action does (ours), and their off values: eval.py applies env.task's, and
+# says where they differ from the run's
+ACTION_SETTINGS = {"hold_orientation": False, "gripper_floor": None}
+
+
 def load_run(path: Path, env_id: str, method: str | None = None, executor: str = "auto") -> Run:
     """`executor`: auto (as the run trained: train.executor), learned or scripted."""
     from o3f_maniskill.agents.checkpoint import CheckpointError
@@ -300,7 +306,9 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
     if method is None:  # evaluate() adds what the row must say: a scripted executor, free goals, sampled options
         method = agent.get("method", agent["name"])
     task = cfg["env"].get("task", {})
-    return Run(path, method, cfg["o3f"], executor, agent, task.get("control_mode"), arm_twist=task.get("arm_twist"))
+    actions = {k: task.get(k, off) for k, off in ACTION_SETTINGS.items()}
+    return Run(path, method, cfg["o3f"], executor, agent, task.get("control_mode"), arm_twist=task.get("arm_twist"),
+               actions=actions)
 
 
 def check_switches(ev: dict) -> None:
@@ -442,9 +450,25 @@ def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
         if kwargs.get("arm_twist") != run.arm_twist:  # its actions mean that IK and scale, whatever env.task says now
             print(f"[o3f] {run.path}: its twist actions go through the arm_twist it trained with", flush=True)
         kwargs["arm_twist"] = run.arm_twist
+    for key, off in ACTION_SETTINGS.items():  # applied as env.task says (rows and folders name them), but not silently
+        now, trained = kwargs.get(key, off), run.actions.get(key, off)
+        if now != trained:
+            print(f"[o3f] {run.path}: env.task.{key}={now} here; its run trained with {trained}", flush=True)
+    check_action_settings(kwargs, f"{env_cfg.get('env_id', 'env')} ({run.path}'s {kwargs.get('control_mode')})")
     if run.agent["mode"] == "flat" and run.agent.get("flat_reward") == "dense":
         kwargs["reward_mode"] = "normalized_dense"  # FlatVecEnv reads it (its episode returns)
     return kwargs
+
+
+def check_action_settings(task: dict, env_id: str) -> None:
+    """env.task's hold_orientation and gripper_floor against the controller and robot the run acts with
+    (`task`: env_kwargs' settings), before any env is built or any folder named."""
+    from o3f_maniskill.gripper_floor import check_gripper_floor
+    from o3f_maniskill.held_orientation import check_hold_orientation
+
+    robot, mode = task.get("robot_uids"), task.get("control_mode")
+    check_gripper_floor(task.get("gripper_floor"), task.get("gripper_links"), mode, None, env_id, robot)
+    check_hold_orientation(task.get("hold_orientation", False), mode, env_id, robot)
 
 
 def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int, gripper_floor: float | None = None,
@@ -483,6 +507,8 @@ def evaluate(cfg: dict) -> dict:
     runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"], env_id)]
     floor = env_cfg["task"].get("gripper_floor")  # ours, a safety limit the task applies (o3f_maniskill/gripper_floor.py)
     held = bool(env_cfg["task"].get("hold_orientation"))  # ours: the hand turned back (o3f_maniskill/held_orientation.py)
+    report_grasps = any(r.o3f["rewards"]["executor"]["variant"] == "authors" for r in runs)
+    run_kwargs = [env_kwargs(env_cfg, run, report_grasps) for run in runs]  # checked, before any env, row or folder
     for run in runs:  # before any env is built
         check_sampling(ev, run)
         run.free_goals = apply_free_goals(ev, run)
@@ -494,22 +520,20 @@ def evaluate(cfg: dict) -> dict:
                 + ["sampled options"] * ev["planner_stochastic"]
                 + ["no-repeat rule, scripted"] * run.no_repeat
                 + ["held orientation"] * held
-                + [f"gripper floor {floor} m, scripted"] * (floor is not None))
+                + ([f"gripper floor {floor:g} m, scripted"] if floor is not None else []))
         if tags and ev.get("method") is None:
             run.method += f" ({', '.join(tags)})"
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))
     out_dir = _out_dir(ev, runs, env_id, seed, floor, held)
-    report_grasps = any(r.o3f["rewards"]["executor"]["variant"] == "authors" for r in runs)
     print(f"[o3f] eval {env_id}: {len(runs)} checkpoint(s), {len(episodes)} test episodes each, backend {backend}, "
           f"{num_envs} envs; out {out_dir}")
     suite_names = list(dict.fromkeys(e.suite for e in episodes))
     methods: dict[str, dict] = {}
     env, made_with = None, None
     try:
-        for run in runs:
-            kwargs = env_kwargs(env_cfg, run, report_grasps)
+        for run, kwargs in zip(runs, run_kwargs):
             if kwargs != made_with:  # VPG's primitives need another controller than O3F's executor
                 if env is not None:
                     env.close()
@@ -528,6 +552,7 @@ def evaluate(cfg: dict) -> dict:
             per_suite = {s: summarize([r for r in records if r["suite"] == s]) for s in suite_names}
             methods.setdefault(run.method, dict(checkpoints=[]))["checkpoints"].append(
                 dict(path=str(run.path), executor=run.executor, free_goals=run.free_goals, no_repeat=run.no_repeat,
+                     **{k: kwargs.get(k, off) for k, off in ACTION_SETTINGS.items()},
                      suites=per_suite,
                      episodes=records, options=option_rows))
             if ev.get("oet_pictures") and run is runs[0]:

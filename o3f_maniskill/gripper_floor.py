@@ -22,7 +22,10 @@ moves by d too. A box (centre c, rotation R, half sizes h) reaches down to
 
     lowest = c_z - sum_k |R[2, k]| h_k
 
-and keeping the lowest of the gripper's boxes at or above the floor F after the move:
+and keeping the lowest of the gripper's boxes at or above the floor F after the move (with
+env.task.hold_orientation the hand also turns, at most 0.1 rad a step, back towards its reset
+orientation, which this bound does not count: turning back towards level raises the links, which hang
+above the tcp):
 
     d_z >= F - lowest   <=>   a_z >= 2 (F - lowest - low) / (high - low) - 1
 
@@ -40,20 +43,25 @@ MODE = "pd_ee_delta_pos"  # the one control mode whose action is a plain move of
 MAX_FLOOR = 0.2  # m: above this the floor would keep the gripper off every object on the table
 
 
-def check_gripper_floor(floor, links, control_mode: str, link_names: list[str] | None, env_id: str) -> float | None:
-    """env.task.gripper_floor / gripper_links checked: null, or a height in [0, MAX_FLOOR] m with control_mode
-    pd_ee_delta_pos and a non-empty list of the robot's links (`link_names`: its box links; None: not known yet)."""
+def check_gripper_floor(floor, links, control_mode: str, link_names: list[str] | None, env_id: str,
+                        robot: str) -> float | None:
+    """env.task.gripper_floor / gripper_links checked: null, or a height in [0, MAX_FLOOR] m on the Panda with
+    control_mode pd_ee_delta_pos and a non-empty list of its links (`link_names`: its box links; None: not
+    known yet). Not the Fetch: its pd_ee_delta_pos action also moves the torso, which carries the arm."""
     if floor is None:
         return None
     if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not 0.0 <= floor <= MAX_FLOOR:
         raise ValueError(f"{env_id}: gripper_floor={floor!r}; allowed: null (off) or a height in metres above the "
                          f"table top, 0 to {MAX_FLOOR}")
+    if robot != "panda":
+        raise ValueError(f"{env_id}: gripper_floor={floor} is for the Panda (robot_uids=panda), whose arm alone moves "
+                         f"the gripper; got robot_uids={robot}")
     if control_mode != MODE:
         raise ValueError(f"{env_id}: gripper_floor={floor} needs control_mode={MODE} (its action is the gripper's "
                          f"move); got control_mode={control_mode}")
     if not isinstance(links, (list, tuple)) or not links:
         raise ValueError(f"{env_id}: gripper_floor={floor} needs gripper_links, the links it keeps off the table "
-                         f"(e.g. [panda_hand, panda_leftfinger, panda_rightfinger]); got {links!r}")
+                         f"(the Panda's: [panda_link7, panda_hand, panda_leftfinger, panda_rightfinger]); got {links!r}")
     unknown = sorted(set(links) - set(link_names)) if link_names is not None else []
     if unknown:
         raise ValueError(f"{env_id}: gripper_links names {unknown}, not links with collision geometry; allowed: {link_names}")
@@ -84,6 +92,7 @@ def arm_z_bounds(controller) -> tuple[int, float, float]:
     cfg = getattr(arm, "config", None)
     if not isinstance(cfg, PDEEPosControllerConfig) or not cfg.normalize_action or not cfg.frame.startswith("root_translation"):
         raise ValueError(f"gripper_floor needs the arm's controller to be a normalised pd_ee_delta_pos (or, held, "
-                         f"pd_ee_delta_pose) in the root_translation frame; got {type(cfg).__name__}")
+                         f"pd_ee_delta_pose) in the root_translation frame; got {type(cfg).__name__}, normalize_action="
+                         f"{getattr(cfg, 'normalize_action', None)}, frame={getattr(cfg, 'frame', None)}")
     low, high = (torch.as_tensor(b, dtype=torch.float32).expand(3)[2].item() for b in (cfg.pos_lower, cfg.pos_upper))
     return controller.action_mapping["arm"][0] + 2, low, high

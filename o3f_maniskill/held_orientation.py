@@ -13,14 +13,16 @@ How: ManiSkill runs pd_ee_delta_pose underneath (tasks/table.py), whose action i
 rotation, then the gripper. The rotation it composes on the left of the hand's current one, in the
 robot's root frame, is the XYZ Euler angles e = rot_lower * r with |r| clipped to 1 (ManiSkill's
 PDEEPoseController; the Panda's rot_lower = -0.1 rad). The step back to the home orientation h from
-the current c is the rotation h c^-1 (its quaternion taken with w >= 0, the short way), so
+the current c is the rotation h c^-1, so
 
     r = euler_xyz(h c^-1) / rot_lower                 (ManiSkill clips |r| to 1: at most 0.1 rad a step)
 
 and the action passed on is (xyz, r, gripper). Home is the hand's orientation in the root frame right
 after each reset (envs reset apart keep theirs: `env_idx`). VPG's primitives.turn_towards steers with
-the axis-angle instead, equal to second order at 0.1 rad a step; this is the exact composition, and
-the one docs/results.md's figures were measured with.
+the axis-angle instead, equal to second order at 0.1 rad a step; this is the composition ManiSkill
+makes on physx_cpu (where it solves the IK for the target pose; on physx_cuda it takes one linearised
+step, which reads these angles as a rotation vector), and the one docs/results.md's figures were
+measured with.
 """
 
 from __future__ import annotations
@@ -35,10 +37,12 @@ OUTER_MODE = "pd_ee_delta_pos"  # what the policy writes
 INNER_MODE = "pd_ee_delta_pose"  # what ManiSkill runs
 
 
-def check_hold_orientation(hold, control_mode: str, env_id: str) -> bool:
-    """env.task.hold_orientation checked: a bool, true only with control_mode pd_ee_delta_pos."""
+def check_hold_orientation(hold, control_mode: str, env_id: str, robot: str) -> bool:
+    """env.task.hold_orientation checked: a bool, true only on the Panda with control_mode pd_ee_delta_pos."""
     if not isinstance(hold, bool):
         raise ValueError(f"{env_id}: hold_orientation={hold!r}; allowed: true or false")
+    if hold and robot != "panda":
+        raise ValueError(f"{env_id}: hold_orientation=true is for the Panda (robot_uids=panda); got robot_uids={robot}")
     if hold and control_mode != OUTER_MODE:
         raise ValueError(f"{env_id}: hold_orientation=true needs control_mode={OUTER_MODE} (it turns the hand back "
                          f"under that action); got control_mode={control_mode}")
@@ -48,8 +52,7 @@ def check_hold_orientation(hold, control_mode: str, env_id: str) -> bool:
 def step_back(home: torch.Tensor, current: torch.Tensor, rot_lower: float) -> torch.Tensor:
     """(B, 3) pd_ee_delta_pose's normalised rotation action that turns wxyz quats `current` towards `home`
     (B, 4 each, the root frame), before ManiSkill's clip of its norm to 1 (module docstring)."""
-    delta = quaternion_multiply(home, quaternion_invert(current))
-    delta = torch.where(delta[:, :1] < 0, -delta, delta)
+    delta = quaternion_multiply(home, quaternion_invert(current))  # q and -q: one matrix, one answer
     return matrix_to_euler_angles(quaternion_to_matrix(delta), "XYZ") / rot_lower
 
 
@@ -69,9 +72,11 @@ class HeldOrientation(gym.ActionWrapper):
             raise ValueError(f"{u.ENV_ID}: hold_orientation needs a normalised {INNER_MODE} arm controller in the "
                              f"root_translation:root_aligned_body_rotation frame with one negative rot_lower; got "
                              f"frame={arm.frame}, rot_lower={arm.rot_lower}")
-        inner = u.single_action_space  # xyz, rotation, then the gripper
-        self.single_action_space = gym.spaces.Box(np.delete(inner.low, [3, 4, 5]), np.delete(inner.high, [3, 4, 5]),
-                                                  dtype=np.float32)
+        inner = u.single_action_space  # the arm's xyz and rotation, then the gripper
+        start = u.agent.controller.action_mapping["arm"][0]
+        self.rot = slice(start + 3, start + 6)  # the arm's rotation columns in the inner action
+        keep = np.delete(np.arange(inner.shape[0]), np.arange(start + 3, start + 6))
+        self.single_action_space = gym.spaces.Box(inner.low[keep], inner.high[keep], dtype=np.float32)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, u.num_envs)
         self.home = self._arm.ee_pose_at_base.q.clone()
         u.held_orientation = True  # the task's step refuses to run with hold_orientation without this wrapper
@@ -92,7 +97,8 @@ class HeldOrientation(gym.ActionWrapper):
         return out
 
     def action(self, action) -> torch.Tensor:
-        """(B, 4) pd_ee_delta_pos actions -> (B, 7) pd_ee_delta_pose actions (module docstring)."""
+        """(B, 4) pd_ee_delta_pos actions -> (B, 7) pd_ee_delta_pose actions: the rotation put in after the arm's
+        xyz (module docstring)."""
         action = torch.as_tensor(action, dtype=torch.float32, device=self.home.device)
         if action.ndim == 1:
             action = action[None]
@@ -100,7 +106,7 @@ class HeldOrientation(gym.ActionWrapper):
             raise ValueError(f"hold_orientation: actions have {self.single_action_space.shape[0]} columns (delta xyz, "
                              f"then the gripper); got shape {tuple(action.shape)}")
         rot = step_back(self.home, self._arm.ee_pose_at_base.q, self.rot_lower)
-        return torch.cat([action[:, :3], rot, action[:, 3:]], dim=1)
+        return torch.cat([action[:, :self.rot.start], rot, action[:, self.rot.start:]], dim=1)
 
 
 def for_task(env: gym.Env) -> gym.Env:

@@ -167,8 +167,8 @@ def evaluate_options(cfg: dict) -> dict:
     from o3f_maniskill.agents.scripted import scripted_executor_for
     from o3f_maniskill.batched_env import make_vec_env
     from o3f_maniskill.config import load_o3f_config, load_agent_config
-    from o3f_maniskill.evaluation import (TEST_SEED_BASE, SET_STRIDE, check_switches, env_kwargs, load_run,
-                                          resolve_checkpoints, sampling_seed)
+    from o3f_maniskill.evaluation import (TEST_SEED_BASE, SET_STRIDE, check_action_settings, check_switches, env_kwargs,
+                                          load_run, resolve_checkpoints, sampling_seed)
     from o3f_maniskill.executor_env import ExecutorVecEnv
     from o3f_maniskill.tables import to_csv
 
@@ -203,6 +203,7 @@ def evaluate_options(cfg: dict) -> dict:
         agent, o3f = load_agent_config("o3f"), load_o3f_config("cpu" if backend == "cpu" else "default")
         title, out_dir = "Scripted teacher", Path(ev["out_dir"] or Path("runs") / env_id / "eval" / "scripted")
         kwargs = dict(env_cfg["task"])
+        check_action_settings(kwargs, f"{env_id} (the scripted teacher's {kwargs.get('control_mode')})")
     else:
         paths = resolve_checkpoints(cfg["checkpoint"], cfg["env"]["env_id"])
         if len(paths) != 1:
@@ -223,7 +224,7 @@ def evaluate_options(cfg: dict) -> dict:
         out_dir = out_dir if ev["out_dir"] else out_dir.with_name(f"{out_dir.name}-held")
     floor = env_cfg["task"].get("gripper_floor")  # ours, a safety limit the task applies (o3f_maniskill/gripper_floor.py)
     if floor is not None:
-        title += f" (gripper floor {floor} m, scripted)"
+        title += f" (gripper floor {floor:g} m, scripted)"
         out_dir = out_dir if ev["out_dir"] else out_dir.with_name(f"{out_dir.name}-gripper_floor{floor:g}")
     if ev["option_modes"]:
         o3f = dict(o3f, sampler=dict(o3f["sampler"], modes=list(ev["option_modes"])))

@@ -52,7 +52,7 @@ def trace(checkpoint: str, suite: str, indices: list[int], overrides: list[str])
     run.free_goals, run.no_repeat = E.apply_free_goals(ev, run), E.apply_no_repeat(ev, run)
     episodes = [e for e in E.build_test_set(env_cfg, cfg["seed"], max(indices) + 1, 0, [suite]) if e.index in indices]
     env = make_vec_env(env_cfg["env_id"], 1, backend="cpu", device="cpu", in_process=True,
-                       **E.env_kwargs(env_cfg, run, False))
+                       **E.env_kwargs(env_cfg, run, run.o3f["rewards"]["executor"]["variant"] == "authors"))
     task = env._env.unwrapped
     names = [link.name for link in task._collision_links]
     threshold = task.cfg["table_collision_force"]

@@ -168,8 +168,9 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             raise ValueError(f"{self.ENV_ID}: robot_uids={robot!r} is not supported; allowed: {self.SUPPORTED_ROBOTS}")
         if self.cfg["control_mode"] == TWIST_MODE:
             check_arm_twist(self.cfg.get("arm_twist"), self.ENV_ID)
-        check_gripper_floor(self.cfg["gripper_floor"], self.cfg["gripper_links"], self.cfg["control_mode"], None, self.ENV_ID)
-        check_hold_orientation(self.cfg["hold_orientation"], self.cfg["control_mode"], self.ENV_ID)
+        check_gripper_floor(self.cfg["gripper_floor"], self.cfg["gripper_links"], self.cfg["control_mode"], None,
+                            self.ENV_ID, robot)
+        check_hold_orientation(self.cfg["hold_orientation"], self.cfg["control_mode"], self.ENV_ID, robot)
         size = self.cfg["table_size"]
         if len(size) != 2 or min(size) <= 0:
             raise ValueError(f"{self.ENV_ID}: table_size={size!r} must be two positive lengths (x, y) in metres")
@@ -309,7 +310,7 @@ class ClutterTableEnv(BaseEnv, metaclass=abc.ABCMeta):
             raise ValueError(f"{self.ENV_ID}: table_collision_exclude names unknown links {sorted(unknown)}")
         self._collision_links = [link for link in links if link.name not in excluded]
         if check_gripper_floor(self.cfg["gripper_floor"], self.cfg["gripper_links"], self.cfg["control_mode"],
-                               self.link_names, self.ENV_ID) is not None:
+                               self.link_names, self.ENV_ID, self.cfg["robot_uids"]) is not None:
             self._gripper_box_index = torch.tensor([self.link_names.index(n) for n in self.cfg["gripper_links"]],
                                                    device=self.device)
 

@@ -331,6 +331,9 @@ def test_the_gripper_floor_and_the_held_orientation_are_named_in_rows_and_folder
     options = evaluate(compose_cfg("eval", [*floored, "eval.options=2"]))
     assert "(gripper floor 0.005 m, scripted)" in Path(options["out_dir"], "options.md").read_text()
     assert options["out_dir"].endswith("-options-seed0-gripper_floor0.005")
+    # a bad floor is named before any env is built, row labelled or folder named
+    with pytest.raises(ValueError, match=r"O3FGrasp-v0 \(.*\.pt's pd_ee_delta_pos\): gripper_floor='abc'; allowed"):
+        evaluate(compose_cfg("eval", [*floored[:-1], "env.task.gripper_floor=abc"]))
     # env.task.hold_orientation (ours: o3f_maniskill/held_orientation.py, tested there) too, alone and with the floor
     held = evaluate(compose_cfg("eval", [*floored[:-1], "env.task.hold_orientation=true"]))
     assert list(held["results"]["methods"]) == ["O3F (held orientation)"] and held["out_dir"].endswith("-seed0-held")
@@ -354,8 +357,10 @@ def test_the_table_collision_probe_traces_test_episodes_in_one_process(checkpoin
     assert probe.tilt_deg(quarter) == pytest.approx(90.0, abs=1e-3)
     assert probe.episode_range("2-4") == [2, 3, 4] and probe.episode_range("3,7") == [3, 7]
     out = probe.trace(str(checkpoints[0]), "hard", [0, 1], [*TINY_EVAL[:2], "eval.progress=false"])
-    assert out["episodes"] == 2 and out["table_collisions"] == len(out["collisions"]) <= 2
-    assert 0 <= out["success"] + out["dropped"] + out["table_collisions"] <= 2
+    assert out["episodes"] == 2 and out["success"] + out["dropped"] + out["table_collisions"] <= 2
+    for hit in out["collisions"]:  # each names links above the collision threshold, and the hand before the step
+        assert hit["links"] and min(hit["links"].values()) > 20.0 and 0.0 <= hit["tilt_deg"] <= 180.0
+    assert (out["tilt_deg_median"] is None) == (out["table_collisions"] == 0)
 
 
 def test_selectable_after_miss_leaves_out_only_a_missed_object_and_never_the_last_active_one():

@@ -48,19 +48,20 @@ def test_the_lowest_point_of_oriented_boxes_against_their_corners():
 
 
 def test_bad_floors_links_and_control_modes_are_refused_with_what_is_allowed():
-    assert check_gripper_floor(None, [], "pd_joint_delta_pos", None, "X") is None
-    assert check_gripper_floor(0.005, HAND, "pd_ee_delta_pos", HAND, "X") == 0.005
+    assert check_gripper_floor(None, [], "pd_joint_delta_pos", None, "X", "fetch") is None
+    assert check_gripper_floor(0.005, HAND, "pd_ee_delta_pos", HAND, "X", "panda") == 0.005
     for bad in (-0.01, 0.5, "0.01", True):
         with pytest.raises(ValueError, match=rf"X: gripper_floor={bad!r}; allowed: null \(off\) or a height"):
-            check_gripper_floor(bad, HAND, "pd_ee_delta_pos", None, "X")
+            check_gripper_floor(bad, HAND, "pd_ee_delta_pos", None, "X", "panda")
     with pytest.raises(ValueError, match=r"X: gripper_floor=0.005 needs gripper_links, .*; got \[\]"):
-        check_gripper_floor(0.005, [], "pd_ee_delta_pos", None, "X")
+        check_gripper_floor(0.005, [], "pd_ee_delta_pos", None, "X", "panda")
+    with pytest.raises(ValueError, match=r"X: gripper_floor=0.005 is for the Panda .*; got robot_uids=fetch"):
+        check_gripper_floor(0.005, HAND, "pd_ee_delta_pos", None, "X", "fetch")
     with pytest.raises(ValueError, match=r"O3FGrasp-v0: gripper_floor=0.02 needs control_mode=pd_ee_delta_pos .*; got "
                                          "control_mode=pd_joint_delta_pos"):
         gym.make("O3FGrasp-v0", num_envs=1, gripper_floor=0.02, control_mode="pd_joint_delta_pos")
-    with pytest.raises(ValueError, match=r"O3FMobileGrasp-v0: gripper_floor=0.02 needs control_mode=pd_ee_delta_pos .*; "
-                                         "got control_mode=pd_ee_twist"):
-        gym.make("O3FMobileGrasp-v0", num_envs=1, gripper_floor=0.02, control_mode="pd_ee_twist")
+    with pytest.raises(ValueError, match=r"O3FMobileGrasp-v0: gripper_floor=0.02 is for the Panda .*; got robot_uids=fetch"):
+        gym.make("O3FMobileGrasp-v0", num_envs=1, gripper_floor=0.02, control_mode="pd_ee_delta_pos")
     with pytest.raises(ValueError, match=r"O3FGrasp-v0: gripper_links names \['panda_tcp'\], not links with collision "
                                          r"geometry; allowed: \['panda_link0'"):
         gym.make("O3FGrasp-v0", num_envs=1, gripper_floor=0.005, gripper_links=["panda_hand", "panda_tcp"])

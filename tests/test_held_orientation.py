@@ -16,7 +16,7 @@ from o3f_maniskill.held_orientation import check_hold_orientation, for_task, ste
 def test_the_step_back_is_the_rotation_from_the_current_orientation_to_home_scaled_by_rot_lower():
     """By hand: home the identity, the hand turned 0.05 rad about x: the rotation back is -0.05 rad about x,
     ManiSkill composes rot_lower * r, so r = -0.05 / -0.1 = 0.5 on x; the same for the quaternion's negative
-    (one orientation, two signs); a turn about z (yaw) comes back on z."""
+    (one orientation, two signs: one rotation matrix); a turn about z (yaw) comes back on z."""
     home = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
     tilted = torch.tensor([[math.cos(0.025), math.sin(0.025), 0.0, 0.0]])
     assert torch.allclose(step_back(home, tilted, -0.1), torch.tensor([[0.5, 0.0, 0.0]]), atol=1e-5)
@@ -27,9 +27,11 @@ def test_the_step_back_is_the_rotation_from_the_current_orientation_to_home_scal
 
 
 def test_bad_settings_and_an_unwrapped_env_are_refused_with_what_is_allowed():
-    assert check_hold_orientation(False, "pd_ee_twist", "X") is False
+    assert check_hold_orientation(False, "pd_ee_twist", "X", "fetch") is False
     with pytest.raises(ValueError, match="X: hold_orientation='yes'; allowed: true or false"):
-        check_hold_orientation("yes", "pd_ee_delta_pos", "X")
+        check_hold_orientation("yes", "pd_ee_delta_pos", "X", "panda")
+    with pytest.raises(ValueError, match="X: hold_orientation=true is for the Panda .robot_uids=panda.; got robot_uids=fetch"):
+        check_hold_orientation(True, "pd_ee_delta_pos", "X", "fetch")
     with pytest.raises(ValueError, match="O3FGrasp-v0: hold_orientation=true needs control_mode=pd_ee_delta_pos .*; "
                                          "got control_mode=pd_joint_delta_pos"):
         gym.make("O3FGrasp-v0", num_envs=1, hold_orientation=True, control_mode="pd_joint_delta_pos")
