@@ -4,11 +4,11 @@ commanded to move its gripper down so far that the lowest point of the gripper's
 table top (env.task.gripper_floor; null: off, the default).
 
 Why: a Panda's finger boxes reach the table top, and press it with more than the collision threshold
-(20 N), when its tcp is 9 mm above it (driven straight down: tests/test_gripper_floor.py). The learned
-executor descends to a table-level cube at 1-3.5 cm a control step and can overshoot into the table,
-and contacts with other cubes tilt its hand (pd_ee_delta_pos holds the orientation it has, not a
-top-down one), which brings a finger or the wrist lower still: most of its hard-scene table
-collisions are one of the two (docs/results.md, "The gripper floor"). Real arms have workspace limits
+(20 N), when its tcp is ~1 cm above it (driven straight down: tests/test_gripper_floor.py), and a
+tilted hand (pd_ee_delta_pos holds the orientation it has, not a top-down one) brings a finger or the
+wrist lower still: in every hard-scene table collision traced the hand was tilted 35-66 deg
+(docs/results.md, "The hand tilts", where the held orientation is the fix measured; this floor is
+built and tested, with no test-set figure yet). Real arms have workspace limits
 for the same reason. The floor reads only the robot's own link poses (proprioception) and the table
 top's height (z = 0); no object state.
 

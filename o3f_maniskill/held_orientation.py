@@ -4,8 +4,8 @@ the episode's reset, every control step.
 
 Why: ManiSkill's pd_ee_delta_pos keeps the orientation the hand *has*: its target rotation is the
 current one, so every knock against a cube tilts the hand for good. In hard scenes the learned
-executor's hand ends tilted 35-66 deg in every episode traced to a table collision (a finger or the
-wrist reaching down past the tcp; docs/results.md, "The hand tilts"), while the authors' executor has
+executor's hand was tilted 35-66 deg in every table collision traced (a finger on the table in 9 of
+11, the hand and the forearm in one each; docs/results.md, "The hand tilts"), while the authors' executor has
 a fixed top-down gripper (docs/sources.md "Executor"). This mode keeps the same 4-D action and turns
 the hand back.
 
