@@ -49,6 +49,13 @@ def check_hold_orientation(hold, control_mode: str, env_id: str, robot: str) -> 
     return hold
 
 
+def tilt_deg(tcp_quat: torch.Tensor) -> torch.Tensor:
+    """(B,) degrees between each Panda tcp's z axis (its approach, straight down when the hand is level) and the
+    world's -z, from (B, 4) wxyz quats: acos(-R[2, 2]), R[:, 2] being the tcp's z axis in the world."""
+    down_z = quaternion_to_matrix(tcp_quat)[:, 2, 2]
+    return torch.rad2deg(torch.acos((-down_z).clamp(-1.0, 1.0)))
+
+
 def step_back(home: torch.Tensor, current: torch.Tensor, rot_lower: float) -> torch.Tensor:
     """(B, 3) pd_ee_delta_pose's normalised rotation action that turns wxyz quats `current` towards `home`
     (B, 4 each, the root frame), before ManiSkill's clip of its norm to 1 (module docstring)."""

@@ -17,22 +17,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 
-import torch
 from hydra import compose, initialize_config_module
-from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from omegaconf import OmegaConf
 
 from o3f_maniskill import evaluation as E
 from o3f_maniskill.batched_env import make_vec_env
-
-
-def tilt_deg(tcp_quat: torch.Tensor) -> float:
-    """The angle (deg) between the tcp's z axis (the Panda's approach, down when level) and the world's -z."""
-    down = quaternion_to_matrix(tcp_quat[None])[0][:, 2]
-    return math.degrees(math.acos(max(-1.0, min(1.0, -float(down[2])))))
+from o3f_maniskill.held_orientation import tilt_deg
 
 
 def episode_range(text: str) -> list[int]:
@@ -64,7 +56,7 @@ def trace(checkpoint: str, suite: str, indices: list[int], overrides: list[str])
 
         def step(venv, obs):  # the scene before the step, the table contacts after it (before any reset's step)
             scene = venv.scene()
-            before = dict(tcp_z=round(float(scene["tcp_pos"][0, 2]), 4), tilt_deg=round(tilt_deg(scene["tcp_quat"][0]), 1))
+            before = dict(tcp_z=round(float(scene["tcp_pos"][0, 2]), 4), tilt_deg=round(float(tilt_deg(scene["tcp_quat"])[0]), 1))
             out = inner(venv, obs)
             forces = task._cpu_contact_forces(task.table_scene.table, task._collision_links)
             if current.get("episode") is not None:

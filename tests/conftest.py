@@ -113,10 +113,7 @@ def tilt_hand(env, angle: float) -> None:
 
 
 def tilt_deg(env) -> float:
-    """The angle (deg) between a Panda's tcp z axis (its approach, straight down when level) and the world's -z."""
-    import math
+    """The tilt (deg) of env 0's Panda hand from level (o3f_maniskill.held_orientation.tilt_deg)."""
+    from o3f_maniskill.held_orientation import tilt_deg as tilt
 
-    from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
-
-    down = quaternion_to_matrix(env.unwrapped.agent.tcp.pose.q)[0][:, 2]
-    return math.degrees(math.acos(max(-1.0, min(1.0, -float(down[2])))))
+    return float(tilt(env.unwrapped.agent.tcp.pose.q)[0])

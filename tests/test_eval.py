@@ -343,18 +343,11 @@ def test_the_gripper_floor_and_the_held_orientation_are_named_in_rows_and_folder
 
 
 def test_the_table_collision_probe_traces_test_episodes_in_one_process(checkpoints):
-    """scripts/probe_table_collisions.py: the hand's tilt by hand (the Panda's level tcp is turned 180 deg
-    about x: its z axis points down), episode ranges, and a traced run of eval.py's test episodes whose
-    counts agree with its own list."""
-    import math
-
+    """scripts/probe_table_collisions.py: episode ranges, and a traced run of eval.py's test episodes whose
+    counts agree with its own list (the tilt it reads: tests/test_held_orientation.py)."""
     from conftest import load_script
 
     probe = load_script("probe_table_collisions")
-    level = torch.tensor([0.0, 1.0, 0.0, 0.0])
-    assert probe.tilt_deg(level) == pytest.approx(0.0, abs=1e-3)
-    quarter = torch.tensor([math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0])  # z axis to -y: level
-    assert probe.tilt_deg(quarter) == pytest.approx(90.0, abs=1e-3)
     assert probe.episode_range("2-4") == [2, 3, 4] and probe.episode_range("3,7") == [3, 7]
     out = probe.trace(str(checkpoints[0]), "hard", [0, 1], [*TINY_EVAL[:2], "eval.progress=false"])
     assert out["episodes"] == 2 and out["success"] + out["dropped"] + out["table_collisions"] <= 2

@@ -10,7 +10,7 @@ import torch
 
 import o3f_maniskill  # noqa: F401  (registers the tasks)
 from conftest import tilt_deg, tilt_hand
-from o3f_maniskill.held_orientation import check_hold_orientation, for_task, step_back
+from o3f_maniskill.held_orientation import check_hold_orientation, for_task, step_back, tilt_deg as tilt_of
 
 
 def test_the_step_back_is_the_rotation_from_the_current_orientation_to_home_scaled_by_rot_lower():
@@ -24,6 +24,22 @@ def test_the_step_back_is_the_rotation_from_the_current_orientation_to_home_scal
     yawed = torch.tensor([[math.cos(0.1), 0.0, 0.0, math.sin(0.1)]])
     assert torch.allclose(step_back(home, yawed, -0.1), torch.tensor([[0.0, 0.0, 2.0]]), atol=1e-5)
     assert torch.allclose(step_back(yawed, yawed, -0.1), torch.zeros(1, 3), atol=1e-6)
+
+
+def test_the_tilt_is_the_angle_of_the_tcp_z_axis_from_straight_down_batched_and_sign_free():
+    """A level Panda tcp is turned 180 deg about x (its z axis points down): 0 deg; a quarter turn about x puts
+    z along -y: 90 deg; 180 deg about y from level is z up: 180 deg; q and -q are one orientation."""
+    level = [0.0, 1.0, 0.0, 0.0]
+    quarter = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]
+    up = [1.0, 0.0, 0.0, 0.0]  # identity: the tcp's z axis up
+    q = torch.tensor([level, quarter, up, [-x for x in quarter]])
+    assert tilt_of(q).tolist() == pytest.approx([0.0, 90.0, 180.0, 90.0], abs=1e-3)
+    # brute force: the angle between R @ e_z and -e_z, one quat at a time
+    from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+    for one in torch.nn.functional.normalize(torch.randn(16, 4, generator=torch.Generator().manual_seed(0)), dim=1):
+        z = quaternion_to_matrix(one[None])[0] @ torch.tensor([0.0, 0.0, 1.0])
+        want = math.degrees(math.acos(max(-1.0, min(1.0, float(-z[2])))))
+        assert float(tilt_of(one[None])[0]) == pytest.approx(want, abs=1e-3)
 
 
 def test_bad_settings_and_an_unwrapped_env_are_refused_with_what_is_allowed():
@@ -71,3 +87,27 @@ def test_a_tilted_hand_is_turned_back_when_held_and_kept_tilted_otherwise_with_t
     held_before, held_after, held_travel = _tilted_then_moved(hold=True)
     assert held_before > 35 and held_after < 5  # back to the reset orientation (2-3 deg off level)
     assert travel > 0.1 and abs(held_travel - travel) < 0.02  # 20 steps of 0.02 m commanded
+
+
+def test_a_partial_reset_takes_home_only_for_the_envs_it_resets():
+    """`env_idx` (GPU envs reset apart): the other envs keep their home orientation. physx_cpu runs one env
+    a process, so this drives HeldOrientation.reset over a stand-in with the arm controller's one read
+    (`ee_pose_at_base.q`) and a batch of three."""
+    from types import SimpleNamespace
+
+    from o3f_maniskill.held_orientation import HeldOrientation
+
+    arm = SimpleNamespace(ee_pose_at_base=SimpleNamespace(q=torch.eye(4)[:3].clone()))
+    inner = SimpleNamespace(reset=lambda **kw: ("obs", {}),
+                            agent=SimpleNamespace(controller=SimpleNamespace(controllers={"arm": arm})))
+    inner.unwrapped = inner
+    held = HeldOrientation.__new__(HeldOrientation)  # its __init__ checks a real controller (tested above)
+    held.env = inner
+    held.reset()
+    first = arm.ee_pose_at_base.q.clone()
+    assert torch.equal(held.home, first)
+    arm.ee_pose_at_base.q = torch.eye(4)[1:].clone()  # every hand has turned since
+    held.reset(options=dict(env_idx=torch.tensor([1])))
+    assert torch.equal(held.home[[0, 2]], first[[0, 2]]) and torch.equal(held.home[1], torch.eye(4)[2])
+    held.reset(options=dict(env_idx=[0, 2]))
+    assert torch.equal(held.home, torch.eye(4)[1:])
