@@ -226,6 +226,9 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
                         (", with the teacher's behaviour term" if scripted is not None else ""), "joint": "it learns on",
                         "distill": "the student starts from it"}
                 print(f"[o3f] executor from {train_cfg['executor_checkpoint']} ({role.get(mode, 'frozen')})")
+                trained, here = executor_held(train_cfg["executor_checkpoint"]), bool(env_kwargs.get("hold_orientation"))
+                if trained is not None and trained != here:  # the same 4-D actions, another controller under them
+                    print(f"[o3f] that executor trained with env.task.hold_orientation={trained}; this run: {here}")
         if resume_ckpt is None and train_cfg.get("planner_checkpoint"):
             runner.load_planner(train_cfg["planner_checkpoint"])
             if setup["main"]:
@@ -240,6 +243,15 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
     finally:
         env.close()
     return _finish(summary, env_id, setup)
+
+
+def executor_held(path) -> bool | None:
+    """Whether the run of executor checkpoint `path` (a model_<i>.pt or its run folder) trained with
+    env.task.hold_orientation (null there: off); None where its folder has no config.yaml."""
+    folder = Path(path) if Path(path).is_dir() else Path(path).parent
+    if not (folder / "config.yaml").is_file():
+        return None
+    return bool(yaml.safe_load((folder / "config.yaml").read_text())["env"].get("task", {}).get("hold_orientation"))
 
 
 def _fine_tunes(train_cfg: dict, resume_ckpt) -> bool:

@@ -31,7 +31,7 @@ eval:
                             # o3f_maniskill/free_goals.py) on / off for this evaluation; rows with them on say "(free goals)"
                             # unless eval.method names them (results.json records it per checkpoint); not with eval.options
   method: null              # row label for all checkpoints; null: each agent config's `method` (O3F)
-  out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>[-sampled][-stochastic][-no_repeat|-repeats][-free_goals|-no_free_goals][-held][-gripper_floor<F>]/ for one checkpoint, runs/<env>/eval/<time>/ for several
+  out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>[-sampled][-stochastic][-no_repeat|-repeats][-free_goals|-no_free_goals][-held|-not_held][-gripper_floor<F>]/ for one checkpoint, runs/<env>/eval/<time>/ for several
   paper_rows: true          # print the paper's own figures (env.paper_results) under ours
   oet_pictures: true        # oet_<suite>.png: the planner's OET of each suite's first test scene
   progress: true

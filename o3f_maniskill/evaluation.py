@@ -283,7 +283,7 @@ def resolve_checkpoints(spec, env_id: str | None = None) -> list[Path]:
 
 
 # env.task settings that change what an action does (ours), and their off values: eval.py applies env.task's, and
-# says where they differ from the run's
+# says where they differ from the run's; hold_orientation null (the env configs' default): as the run trained
 ACTION_SETTINGS = {"hold_orientation": False, "gripper_floor": None}
 
 
@@ -306,7 +306,7 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
     if method is None:  # evaluate() adds what the row must say: a scripted executor, free goals, sampled options
         method = agent.get("method", agent["name"])
     task = cfg["env"].get("task", {})
-    actions = {k: task.get(k, off) for k, off in ACTION_SETTINGS.items()}
+    actions = {k: off if task.get(k) is None else task[k] for k, off in ACTION_SETTINGS.items()}  # null: off
     return Run(path, method, cfg["o3f"], executor, agent, task.get("control_mode"), arm_twist=task.get("arm_twist"),
                actions=actions)
 
@@ -450,6 +450,8 @@ def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
         if kwargs.get("arm_twist") != run.arm_twist:  # its actions mean that IK and scale, whatever env.task says now
             print(f"[o3f] {run.path}: its twist actions go through the arm_twist it trained with", flush=True)
         kwargs["arm_twist"] = run.arm_twist
+    if kwargs.get("hold_orientation") is None:  # as the run trained (a shipped policy evaluates as it was trained)
+        kwargs["hold_orientation"] = run.actions.get("hold_orientation", False)
     for key, off in ACTION_SETTINGS.items():  # applied as env.task says (rows and folders name them), but not silently
         now, trained = kwargs.get(key, off), run.actions.get(key, off)
         if now != trained:
@@ -473,6 +475,7 @@ def check_action_settings(task: dict, env_id: str) -> None:
 
 def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int, gripper_floor: float | None = None,
              held: bool = False) -> Path:
+    """`held`: the one run's hand held (env_kwargs' hold_orientation)."""
     if ev["out_dir"]:
         return Path(ev["out_dir"])
     if len(runs) == 1:  # sampled evaluations apart from the deterministic one
@@ -481,8 +484,10 @@ def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int, gripper_floor: f
             suffix += "-no_repeat" if ev["planner_no_repeat"] else "-repeats"
         if ev.get("free_goals") is not None:  # the option space changed here
             suffix += "-free_goals" if ev["free_goals"] else "-no_free_goals"
-        if held:  # env.task.hold_orientation: the controller changed
+        if held:  # the hand held (env.task.hold_orientation, or as the run trained): the controller changed
             suffix += "-held"
+        elif runs[0].actions.get("hold_orientation"):  # a run trained with it, evaluated without
+            suffix += "-not_held"
         if gripper_floor is not None:  # env.task.gripper_floor: the task's actions changed
             suffix += f"-gripper_floor{gripper_floor:g}"
         return runs[0].path.parent / "eval" / f"{runs[0].path.stem}-seed{seed}{suffix}"
@@ -506,10 +511,10 @@ def evaluate(cfg: dict) -> dict:
     env_id = env_cfg["env_id"]
     runs = [load_run(p, env_id, ev.get("method"), ev["executor"]) for p in resolve_checkpoints(cfg["checkpoint"], env_id)]
     floor = env_cfg["task"].get("gripper_floor")  # ours, a safety limit the task applies (o3f_maniskill/gripper_floor.py)
-    held = bool(env_cfg["task"].get("hold_orientation"))  # ours: the hand turned back (o3f_maniskill/held_orientation.py)
     report_grasps = any(r.o3f["rewards"]["executor"]["variant"] == "authors" for r in runs)
     run_kwargs = [env_kwargs(env_cfg, run, report_grasps) for run in runs]  # checked, before any env, row or folder
-    for run in runs:  # before any env is built
+    for run, kwargs in zip(runs, run_kwargs):  # before any env is built
+        held = kwargs["hold_orientation"]  # ours: the hand turned back (o3f_maniskill/held_orientation.py)
         check_sampling(ev, run)
         run.free_goals = apply_free_goals(ev, run)
         run.no_repeat = apply_no_repeat(ev, run)
@@ -526,7 +531,7 @@ def evaluate(cfg: dict) -> dict:
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))
-    out_dir = _out_dir(ev, runs, env_id, seed, floor, held)
+    out_dir = _out_dir(ev, runs, env_id, seed, floor, run_kwargs[0]["hold_orientation"])
     print(f"[o3f] eval {env_id}: {len(runs)} checkpoint(s), {len(episodes)} test episodes each, backend {backend}, "
           f"{num_envs} envs; out {out_dir}")
     suite_names = list(dict.fromkeys(e.suite for e in episodes))

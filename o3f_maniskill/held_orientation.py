@@ -1,4 +1,5 @@
-"""The held orientation (env.task.hold_orientation, ours after the authors' code; off by default): the
+"""The held orientation (env.task.hold_orientation, ours after the authors' code; off by default, and in eval.py as
+the run trained): the
 pd_ee_delta_pos action (delta xyz, gripper) with the hand brought back to the orientation it had at
 the episode's reset, every control step.
 
@@ -38,9 +39,13 @@ INNER_MODE = "pd_ee_delta_pose"  # what ManiSkill runs
 
 
 def check_hold_orientation(hold, control_mode: str, env_id: str, robot: str) -> bool:
-    """env.task.hold_orientation checked: a bool, true only on the Panda with control_mode pd_ee_delta_pos."""
+    """env.task.hold_orientation checked: true, false or null (off here; eval.py reads null as the run trained),
+    true only on the Panda with control_mode pd_ee_delta_pos."""
+    if hold is None:
+        return False
     if not isinstance(hold, bool):
-        raise ValueError(f"{env_id}: hold_orientation={hold!r}; allowed: true or false")
+        raise ValueError(f"{env_id}: hold_orientation={hold!r}; allowed: true, false or null (off; eval.py: as the "
+                         "run trained)")
     if hold and robot != "panda":
         raise ValueError(f"{env_id}: hold_orientation=true is for the Panda (robot_uids=panda); got robot_uids={robot}")
     if hold and control_mode != OUTER_MODE:

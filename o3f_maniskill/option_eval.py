@@ -219,9 +219,11 @@ def evaluate_options(cfg: dict) -> dict:
         out_dir = Path(ev["out_dir"] or path.parent / "eval" /
                        f"{path.stem}-options-seed{seed}{'-stochastic' * ev['stochastic']}")
         kwargs = env_kwargs(env_cfg, run, o3f["rewards"]["executor"]["variant"] == "authors")
-    if env_cfg["task"].get("hold_orientation"):  # ours: the hand turned back (o3f_maniskill/held_orientation.py)
+    if kwargs.get("hold_orientation"):  # ours: the hand turned back (o3f_maniskill/held_orientation.py; env_kwargs: as trained)
         title += " (held orientation)"
         out_dir = out_dir if ev["out_dir"] else out_dir.with_name(f"{out_dir.name}-held")
+    elif not scripted and run.actions.get("hold_orientation"):  # trained with it, evaluated without
+        out_dir = out_dir if ev["out_dir"] else out_dir.with_name(f"{out_dir.name}-not_held")
     floor = env_cfg["task"].get("gripper_floor")  # ours, a safety limit the task applies (o3f_maniskill/gripper_floor.py)
     if floor is not None:
         title += f" (gripper floor {floor:g} m, scripted)"

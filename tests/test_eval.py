@@ -342,6 +342,40 @@ def test_the_gripper_floor_and_the_held_orientation_are_named_in_rows_and_folder
     assert both["out_dir"].endswith("-options-seed0-held-gripper_floor0.005")
 
 
+def test_a_run_trained_with_the_held_orientation_is_evaluated_with_it_unless_told(checkpoints, tmp_path, capsys):
+    """env.task.hold_orientation null (the env configs' default): as the run trained, as the control mode is;
+    true / false override it, with a line that says so and a folder that says which."""
+    import shutil
+
+    import yaml
+
+    from o3f_maniskill.evaluation import load_run
+
+    run = tmp_path / "held"
+    shutil.copytree(checkpoints[0].parent, run, ignore=shutil.ignore_patterns("eval"))
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["env"]["task"]["hold_orientation"] = True  # as train.py writes a run trained with it
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    tiny = [*TINY_EVAL, "eval.episodes=1", "eval.suites=[hard]", "eval.oet_pictures=false", f"checkpoint={run}"]
+    held = evaluate(compose_cfg("eval", tiny))
+    assert list(held["results"]["methods"]) == ["O3F (held orientation)"] and held["out_dir"].endswith("-seed0-held")
+    assert "its run trained with" not in capsys.readouterr().out
+    plain = evaluate(compose_cfg("eval", [*tiny, "env.task.hold_orientation=false"]))
+    assert list(plain["results"]["methods"]) == ["O3F"] and plain["out_dir"].endswith("-seed0-not_held")
+    assert "env.task.hold_orientation=False here; its run trained with True" in capsys.readouterr().out
+    options = evaluate(compose_cfg("eval", [*tiny, "eval.options=2"]))
+    assert options["out_dir"].endswith("-options-seed0-held")
+    # a run that trained before the setting (or with null) evaluates without it
+    assert load_run(checkpoints[0], "O3FGrasp-v0").actions["hold_orientation"] is False
+    # a planner trained over that executor without the held orientation: train.py says so
+    from o3f_maniskill.agents.launch import executor_held, train
+
+    assert executor_held(run) is True and executor_held(checkpoints[0]) is False and executor_held(tmp_path) is None
+    train(compose_cfg("train", [*TINY_AGENT, "train.mode=planner", f"train.executor_checkpoint={run}",
+                                f"run_dir={tmp_path / 'planner'}"]))
+    assert "that executor trained with env.task.hold_orientation=True; this run: False" in capsys.readouterr().out
+
+
 def test_the_table_collision_probe_traces_test_episodes_in_one_process(checkpoints):
     """scripts/probe_table_collisions.py: episode ranges, and a traced run of eval.py's test episodes whose
     counts agree with its own list (the tilt it reads: tests/test_held_orientation.py)."""

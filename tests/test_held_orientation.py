@@ -44,7 +44,8 @@ def test_the_tilt_is_the_angle_of_the_tcp_z_axis_from_straight_down_batched_and_
 
 def test_bad_settings_and_an_unwrapped_env_are_refused_with_what_is_allowed():
     assert check_hold_orientation(False, "pd_ee_twist", "X", "fetch") is False
-    with pytest.raises(ValueError, match="X: hold_orientation='yes'; allowed: true or false"):
+    assert check_hold_orientation(None, "pd_ee_twist", "X", "fetch") is False  # null: off (eval.py: as trained)
+    with pytest.raises(ValueError, match="X: hold_orientation='yes'; allowed: true, false or null"):
         check_hold_orientation("yes", "pd_ee_delta_pos", "X", "panda")
     with pytest.raises(ValueError, match="X: hold_orientation=true is for the Panda .robot_uids=panda.; got robot_uids=fetch"):
         check_hold_orientation(True, "pd_ee_delta_pos", "X", "fetch")

@@ -44,10 +44,10 @@ task:
   # The gripper floor (ours, a safety limit; null: off): with pd_ee_delta_pos the arm is never commanded
   # to move the gripper_links' collision boxes under this height (m above the table top); the Panda's
   # finger boxes reach the table at a tcp height of ~0.009. o3f_maniskill/gripper_floor.py; rows with it say so.
-  # The held orientation (ours, after the authors' fixed top-down gripper; false: ManiSkill's pd_ee_delta_pos,
+  # The held orientation (ours, after the authors' fixed top-down gripper; off: ManiSkill's pd_ee_delta_pos,
   # which keeps whatever tilt a knock gave the hand): the same 4-D action, the hand turned back to its
   # orientation at reset every step. o3f_maniskill/held_orientation.py; rows with it say so.
-  hold_orientation: false
+  hold_orientation: null    # null: off, and in eval.py as the run trained; true / false: on / off
   gripper_floor: null
   gripper_links: [panda_link7, panda_hand, panda_leftfinger, panda_rightfinger]
   report_object_grasps: false
