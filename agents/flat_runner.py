@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 
 from o3f_maniskill.agents.ppo_runner import PPORunner, model_signature, obs_shapes
-from o3f_maniskill.agents.proposers import trained_no_repeat
 from o3f_maniskill.agents.runner import _mean
 from o3f_maniskill.options import OPTION_DIM
 
@@ -17,9 +16,6 @@ from o3f_maniskill.options import OPTION_DIM
 class FlatRunner(PPORunner):
     def __init__(self, venv, cfg: dict, log_dir: str | Path | None = None, device="cpu", env_id: str = "",
                  ranks=None):
-        if trained_no_repeat(cfg.get("planner") or {}):  # agent/ppo.yaml inherits o3f.yaml's planner block
-            raise ValueError("agent.planner.no_repeat=true: the flat PPO baseline has no planner for the rule to "
-                             "act on; allowed: false")
         super().__init__(venv, cfg, log_dir, device, ranks)
         obs = venv.get_observations()
         self.executor = self.build_executor(obs)

@@ -24,6 +24,7 @@ from o3f_maniskill.agents.distill import check_behavior
 from o3f_maniskill.agents.flat_runner import FlatRunner
 from o3f_maniskill.agents.modes import planner_proposes, resolve_mode, resolve_stages
 from o3f_maniskill.agents.o3f_runner import O3FRunner
+from o3f_maniskill.agents.proposers import trained_no_repeat
 from o3f_maniskill.agents.run_lock import RunLock
 from o3f_maniskill.agents.scripted import scripted_executor_for
 from o3f_maniskill.batched_env import make_vec_env
@@ -150,6 +151,9 @@ def train(cfg: dict) -> dict:
     train_cfg["total_steps"] = resolve_total_steps(train_cfg, agent)
     train_cfg["executor_checkpoint"] = recipe_executor(train_cfg, agent, cfg["resume"])
     mode = resolve_mode(train_cfg, agent)  # every mode rule lives there
+    if mode == "flat" and trained_no_repeat(agent.get("planner") or {}):  # ppo.yaml inherits o3f.yaml's planner block
+        raise ValueError("agent.planner.no_repeat=true: the flat PPO baseline has no planner for the rule to act on; "
+                         "allowed: false")
     if mode == "vpg":
         return train_vpg(cfg)
     executor_kind = train_cfg.get("executor", "learned")
@@ -158,6 +162,8 @@ def train(cfg: dict) -> dict:
     if train_cfg.get("distributed"):
         ranks = distributed.init(gpu=resolve_backend(train_cfg)[0] == "gpu")
     setup = _prepare(cfg, env_id, ranks)
+    if setup["resume_ckpt"] is not None:
+        resume_held(cfg["env"]["task"], setup["run_dir"])
     if planner_proposes(agent, mode) and setup["resume_ckpt"] is None and not train_cfg.get("planner_checkpoint"):
         raise ValueError("agent.distill.options=planner: a trained planner proposes the distill stage's options; "
                          "give it with train.planner_checkpoint=<run folder or model_<i>.pt>")
@@ -228,7 +234,8 @@ def _train_locked(cfg, setup, mode, env_id, env_kwargs, flat_reward, executor_ki
                 print(f"[o3f] executor from {train_cfg['executor_checkpoint']} ({role.get(mode, 'frozen')})")
                 trained, here = executor_held(train_cfg["executor_checkpoint"]), bool(env_kwargs.get("hold_orientation"))
                 if trained is not None and trained != here:  # the same 4-D actions, another controller under them
-                    print(f"[o3f] that executor trained with env.task.hold_orientation={trained}; this run: {here}")
+                    print(f"[o3f] that executor trained with env.task.hold_orientation={str(trained).lower()}; this "
+                          f"run: {str(here).lower()} (pass env.task.hold_orientation={str(trained).lower()} to match)")
         if resume_ckpt is None and train_cfg.get("planner_checkpoint"):
             runner.load_planner(train_cfg["planner_checkpoint"])
             if setup["main"]:
@@ -252,6 +259,20 @@ def executor_held(path) -> bool | None:
     if not (folder / "config.yaml").is_file():
         return None
     return bool(yaml.safe_load((folder / "config.yaml").read_text())["env"].get("task", {}).get("hold_orientation"))
+
+
+def resume_held(task: dict, run_dir) -> None:
+    """A resumed run goes on with the held orientation it trained with: env.task.hold_orientation null takes
+    the run's (its config.yaml), another explicit value is refused (eval.py reads the run's config)."""
+    trained = executor_held(run_dir)
+    now = task.get("hold_orientation")
+    if trained is None or now == trained:
+        return
+    if now is None:
+        task["hold_orientation"] = trained
+        return
+    raise ValueError(f"env.task.hold_orientation={str(now).lower()}: run {run_dir} trained with "
+                     f"{str(trained).lower()}; resume it as it trained (leave the setting out) or start a new run")
 
 
 def _fine_tunes(train_cfg: dict, resume_ckpt) -> bool:

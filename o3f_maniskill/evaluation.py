@@ -283,7 +283,7 @@ def resolve_checkpoints(spec, env_id: str | None = None) -> list[Path]:
 
 
 # env.task settings that change what an action does (ours), and their off values: eval.py applies env.task's, and
-# says where they differ from the run's; hold_orientation null (the env configs' default): as the run trained
+# says where they differ from the run's; hold_orientation null (the env configs' default): as the run trained, gripper_floor null: off
 ACTION_SETTINGS = {"hold_orientation": False, "gripper_floor": None}
 
 

@@ -1,6 +1,5 @@
-"""The held orientation (env.task.hold_orientation, ours after the authors' code; off by default, and in eval.py as
-the run trained): the
-pd_ee_delta_pos action (delta xyz, gripper) with the hand brought back to the orientation it had at
+"""The held orientation (env.task.hold_orientation, ours after the authors' code; null by default: off, and in
+eval.py as the run trained): the pd_ee_delta_pos action (delta xyz, gripper) with the hand brought back to the orientation it had at
 the episode's reset, every control step.
 
 Why: ManiSkill's pd_ee_delta_pos keeps the orientation the hand *has*: its target rotation is the

@@ -365,6 +365,8 @@ def test_a_run_trained_with_the_held_orientation_is_evaluated_with_it_unless_tol
     assert "env.task.hold_orientation=False here; its run trained with True" in capsys.readouterr().out
     options = evaluate(compose_cfg("eval", [*tiny, "eval.options=2"]))
     assert options["out_dir"].endswith("-options-seed0-held")
+    options = evaluate(compose_cfg("eval", [*tiny, "eval.options=2", "env.task.hold_orientation=false"]))
+    assert options["out_dir"].endswith("-options-seed0-not_held")
     # a run that trained before the setting (or with null) evaluates without it
     assert load_run(checkpoints[0], "O3FGrasp-v0").actions["hold_orientation"] is False
     # a planner trained over that executor without the held orientation: train.py says so
@@ -373,7 +375,17 @@ def test_a_run_trained_with_the_held_orientation_is_evaluated_with_it_unless_tol
     assert executor_held(run) is True and executor_held(checkpoints[0]) is False and executor_held(tmp_path) is None
     train(compose_cfg("train", [*TINY_AGENT, "train.mode=planner", f"train.executor_checkpoint={run}",
                                 f"run_dir={tmp_path / 'planner'}"]))
-    assert "that executor trained with env.task.hold_orientation=True; this run: False" in capsys.readouterr().out
+    assert "that executor trained with env.task.hold_orientation=true; this run: false" in capsys.readouterr().out
+    # a resume goes on as the run trained: null takes the run's setting, another value is refused
+    from o3f_maniskill.agents.launch import resume_held
+
+    task = dict(hold_orientation=None)
+    resume_held(task, run)
+    assert task["hold_orientation"] is True
+    with pytest.raises(ValueError, match=r"env.task.hold_orientation=false: run .* trained with true; resume it"):
+        resume_held(dict(hold_orientation=False), run)
+    resume_held(untouched := dict(hold_orientation=None), tmp_path)  # no config.yaml there: nothing to follow
+    assert untouched["hold_orientation"] is None
 
 
 def test_the_table_collision_probe_traces_test_episodes_in_one_process(checkpoints):

@@ -28,13 +28,13 @@ def test_the_step_back_is_the_rotation_from_the_current_orientation_to_home_scal
 
 def test_the_tilt_is_the_angle_of_the_tcp_z_axis_from_straight_down_batched_and_sign_free():
     """A level Panda tcp is turned 180 deg about x (its z axis points down): 0 deg; a quarter turn about x puts
-    z along -y: 90 deg; 180 deg about y from level is z up: 180 deg; q and -q are one orientation."""
+    z along -y: 90 deg; the identity (z up) 180 deg; q and -q are one orientation; a batch gives each its own."""
     level = [0.0, 1.0, 0.0, 0.0]
     quarter = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]
     up = [1.0, 0.0, 0.0, 0.0]  # identity: the tcp's z axis up
     q = torch.tensor([level, quarter, up, [-x for x in quarter]])
     assert tilt_of(q).tolist() == pytest.approx([0.0, 90.0, 180.0, 90.0], abs=1e-3)
-    # brute force: the angle between R @ e_z and -e_z, one quat at a time
+    # batched against one quat at a time (the angle between R @ e_z and -e_z)
     from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
     for one in torch.nn.functional.normalize(torch.randn(16, 4, generator=torch.Generator().manual_seed(0)), dim=1):
         z = quaternion_to_matrix(one[None])[0] @ torch.tensor([0.0, 0.0, 1.0])

@@ -101,7 +101,7 @@ task:
   # finger boxes reach the table at a tcp height of ~0.009. o3f_maniskill/gripper_floor.py; rows with it say so.
   # The held orientation and the gripper floor (ours; configs/env/O3FGrasp-v0.yaml) are for the Panda: the
   # Fetch's pd_ee_delta_pos action also moves the torso, which carries the arm. Off here.
-  hold_orientation: null    # null: off, and in eval.py as the run trained; true / false: on / off
+  hold_orientation: null    # null or false: off (true is refused: Panda only)
   gripper_floor: null
   gripper_links: []
   report_object_grasps: false
