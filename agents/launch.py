@@ -24,7 +24,7 @@ from o3f_maniskill.agents.distill import check_behavior
 from o3f_maniskill.agents.flat_runner import FlatRunner
 from o3f_maniskill.agents.modes import planner_proposes, resolve_mode, resolve_stages
 from o3f_maniskill.agents.o3f_runner import O3FRunner
-from o3f_maniskill.agents.proposers import trained_no_repeat
+from o3f_maniskill.agents.proposers import PLANNER_RULES, trained_rule
 from o3f_maniskill.agents.run_lock import RunLock
 from o3f_maniskill.agents.scripted import scripted_executor_for
 from o3f_maniskill.batched_env import make_vec_env
@@ -151,9 +151,10 @@ def train(cfg: dict) -> dict:
     train_cfg["total_steps"] = resolve_total_steps(train_cfg, agent)
     train_cfg["executor_checkpoint"] = recipe_executor(train_cfg, agent, cfg["resume"])
     mode = resolve_mode(train_cfg, agent)  # every mode rule lives there
-    if mode == "flat" and trained_no_repeat(agent.get("planner") or {}):  # ppo.yaml inherits o3f.yaml's planner block
-        raise ValueError("agent.planner.no_repeat=true: the flat PPO baseline has no planner for the rule to act on; "
-                         "allowed: false")
+    for rule in PLANNER_RULES if mode == "flat" else ():  # ppo.yaml inherits o3f.yaml's planner block
+        if trained_rule(agent.get("planner") or {}, rule):
+            raise ValueError(f"agent.planner.{rule}=true: the flat PPO baseline has no planner for the rule to act on; "
+                             "allowed: false")
     if mode == "vpg":
         return train_vpg(cfg)
     executor_kind = train_cfg.get("executor", "learned")
@@ -258,7 +259,9 @@ def executor_held(path) -> bool | None:
     folder = Path(path) if Path(path).is_dir() else Path(path).parent
     if not (folder / "config.yaml").is_file():
         return None
-    return bool(yaml.safe_load((folder / "config.yaml").read_text())["env"].get("task", {}).get("hold_orientation"))
+    from o3f_maniskill.evaluation import trained_actions
+
+    return bool(trained_actions(yaml.safe_load((folder / "config.yaml").read_text()))["hold_orientation"])
 
 
 def resume_held(task: dict, run_dir) -> None:

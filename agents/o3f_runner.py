@@ -38,7 +38,7 @@ from o3f_maniskill.agents.models import check_dropout
 from o3f_maniskill.agents.modes import distill_options, resolve_stages
 from o3f_maniskill.agents.ppo_runner import PPORunner, build_ppo, model_signature, obs_shapes
 from o3f_maniskill.agents.proposers import (PlannerOptions, SampledOptions, give_options, start_options,
-                                            trained_no_repeat)
+                                            trained_rule)
 from o3f_maniskill.agents.runner import _fmt, _mean
 from o3f_maniskill.agents.select_head import check_select_frame
 from o3f_maniskill.agents.smdp import DecisionBuffer
@@ -105,8 +105,9 @@ class O3FRunner(PPORunner):
         one = p_obs[torch.zeros(self.decisions_per_update, dtype=torch.long, device=p_obs.device)]
         self.planner = build_ppo(one, self.decisions_per_update, OPTION_DIM, p_cfg, 1, device, self.multi_gpu)
         check_select_frame(self.planner.actor, venv)
-        # the planner's options, under the no-repeat rule where agent.planner.no_repeat (ours) asks for it
-        self.planned = PlannerOptions.for_env(self.planner.actor, venv, no_repeat=trained_no_repeat(p_cfg))
+        # the planner's options, under the scripted rules agent.planner.no_repeat / skip_reached (ours) ask for
+        self.planned = PlannerOptions.for_env(self.planner.actor, venv, no_repeat=trained_rule(p_cfg, "no_repeat"),
+                                              skip_reached=trained_rule(p_cfg, "skip_reached"))
         self.proposer = None  # the stage's, from the first iteration on: sampled or planned
         planner_env = self._planner_env(env_id or venv.env.env_id)
         # the planner stage's scenes and option ends, also for a distill stage whose options the planner

@@ -23,7 +23,7 @@ from rsl_rl.utils import resolve_class
 
 from o3f_maniskill.agents.checkpoint import CheckpointError, check_signature, load_checkpoint, newest_checkpoint
 from o3f_maniskill.agents.ppo_runner import obs_shapes, used_groups
-from o3f_maniskill.agents.proposers import PlannerOptions, give_options, start_options, trained_no_repeat
+from o3f_maniskill.agents.proposers import PlannerOptions, give_options, start_options, trained_rule
 from o3f_maniskill.agents.select_head import check_select_frame
 from o3f_maniskill.executor_env import ExecutorVecEnv
 from o3f_maniskill.options import OPTION_DIM, Option
@@ -84,28 +84,31 @@ class OptionPolicy:
             check_select_frame(planner, venv)
         return cls(executor, planner, cfg, device)
 
-    def proposer(self, venv: ExecutorVecEnv, stochastic: bool = False, no_repeat: bool | None = None) -> PlannerOptions:
+    def proposer(self, venv: ExecutorVecEnv, stochastic: bool = False, no_repeat: bool | None = None,
+                 skip_reached: bool | None = None) -> PlannerOptions:
         """The planner as an option proposer for `venv`: deterministic (the Beta mean; a select map's most
         likely column), or `stochastic`: options sampled from its distribution, as in training (the
-        authors' success figures are training episodes'); `no_repeat`: PlannerOptions' scripted rule (ours),
-        None: as the planner trained (agent.planner.no_repeat)."""
+        authors' success figures are training episodes'); `no_repeat`, `skip_reached`: PlannerOptions' scripted
+        rules (ours), None: as the planner trained (agent.planner.<rule>)."""
         if self.planner is None:
             raise ValueError("a flat policy (agent=ppo) has no planner: it proposes no options")
-        if no_repeat is None:
-            no_repeat = trained_no_repeat(self.cfg["planner"])
-        return PlannerOptions.for_env(self.planner, venv, stochastic=stochastic, no_repeat=no_repeat)
+        no_repeat = trained_rule(self.cfg["planner"], "no_repeat") if no_repeat is None else no_repeat
+        skip_reached = trained_rule(self.cfg["planner"], "skip_reached") if skip_reached is None else skip_reached
+        return PlannerOptions.for_env(self.planner, venv, stochastic=stochastic, no_repeat=no_repeat,
+                                      skip_reached=skip_reached)
 
-    def begin(self, venv, planner_stochastic: bool = False, no_repeat: bool | None = None) -> TensorDict:
+    def begin(self, venv, planner_stochastic: bool = False, no_repeat: bool | None = None,
+              skip_reached: bool | None = None) -> TensorDict:
         """New episodes in every env and, for an option policy, the planner's first options (sampled
-        if `planner_stochastic`; `no_repeat`: see `proposer`); returns the observations the executor
+        if `planner_stochastic`; the rules: see `proposer`); returns the observations the executor
         (or flat policy) acts on."""
         if self.planner is None:
-            if planner_stochastic or no_repeat:
-                raise ValueError(f"planner_stochastic={planner_stochastic}, no_repeat={no_repeat}: a flat policy "
-                                 "(agent=ppo) has no planner to sample or to keep from repeating")
+            if planner_stochastic or no_repeat or skip_reached:
+                raise ValueError(f"planner_stochastic={planner_stochastic}, no_repeat={no_repeat}, skip_reached="
+                                 f"{skip_reached}: a flat policy (agent=ppo) has no planner to sample or to rule")
             return venv.reset()
         venv.reset()
-        self._proposer = self.proposer(venv, planner_stochastic, no_repeat)
+        self._proposer = self.proposer(venv, planner_stochastic, no_repeat, skip_reached)
         return start_options(venv, self._proposer)
 
     def step(self, venv, obs: TensorDict, actions: torch.Tensor | None = None):

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import torch
 
-from o3f_maniskill.options import OPTION_DIM, Option, OptionSpace, cached_arange, last_option_missed
+from o3f_maniskill.options import OPTION_DIM, Option, OptionSpace, cached_arange, gather_slot, last_option_missed
 from o3f_maniskill.sampling import OptionSampler
 
 
@@ -51,21 +51,30 @@ class PlannerOptions:
     the env's StateBuilder.planner_obs), a sample of its distribution (stochastic) or its deterministic
     output (the Beta's mean; with a select map, the most likely column's centre for select x, y),
     mapped through the option space. `last` holds the last call's (envs, observations, raw actions) for a runner that
-    records decisions. `no_repeat` (ours, a scripted rule, off by default): where the episode's last option missed
-    its goal (the scene's `last_option_object`), that object cannot be chosen again at once; the select point goes
-    to the nearest other active object (the planner's observations, and the goal's resting height and free space,
-    are the scene's as it is: only the choice of object changes)."""
+    records decisions. Two scripted rules (ours, off by default; PLANNER_RULES), which change only the choice of
+    object (the planner's observations, and the goal's resting height and free space, are the scene's as it is):
+    `no_repeat`: where the episode's last option missed its goal (the scene's `last_option_object`), that object
+    cannot be chosen again at once; the select point goes to the nearest other active object. `reached_within`
+    (the skip-reached rule; a callable giving the env's goal tolerance now, None: off): an option whose object
+    already lies at its goal is not given (`skip_reached`)."""
 
     def __init__(self, actor, planner_obs, space: OptionSpace, max_decisions: int, stochastic: bool = True,
-                 no_repeat: bool = False):
+                 no_repeat: bool = False, reached_within=None):
         self.actor, self.planner_obs, self.space = actor, planner_obs, space
         self.options_per_episode, self.stochastic = int(max_decisions), stochastic  # paper VI-A: 16 decisions
-        self.no_repeat = no_repeat
+        self.no_repeat, self.reached_within = no_repeat, reached_within
         self.last: tuple | None = None
 
     @classmethod
-    def for_env(cls, actor, venv, stochastic: bool = True, no_repeat: bool = False) -> "PlannerOptions":
-        return cls(actor, venv.states.planner_obs, venv.option_space, venv.max_options, stochastic, no_repeat)
+    def for_env(cls, actor, venv, stochastic: bool = True, no_repeat: bool = False,
+                skip_reached: bool = False) -> "PlannerOptions":
+        """`skip_reached`: the rule reads the env's goal tolerance at each decision (a stage may change it)."""
+        within = (lambda: venv.tolerance) if skip_reached else None
+        return cls(actor, venv.states.planner_obs, venv.option_space, venv.max_options, stochastic, no_repeat, within)
+
+    @property
+    def skip_reached(self) -> bool:
+        return self.reached_within is not None
 
     @torch.inference_mode()
     def propose(self, scene: dict, mask: torch.Tensor, new_episode: torch.Tensor) -> Option:
@@ -75,16 +84,47 @@ class PlannerOptions:
         self.last = (envs, p_obs, raw)
         unit = torch.zeros((mask.shape[0], OPTION_DIM), device=raw.device)
         unit[envs] = raw.clamp(0, 1)
-        return self.space.from_unit(unit, scene, selectable_after_miss(scene) if self.no_repeat else None)
+        selectable = selectable_after_miss(scene) if self.no_repeat else None
+        option = self.space.from_unit(unit, scene, selectable)
+        if self.reached_within is not None:
+            option = skip_reached(self.space, unit, scene, mask, selectable, option, self.reached_within())
+        return option
 
 
-def trained_no_repeat(planner_cfg: dict) -> bool:
-    """agent.planner.no_repeat (ours, a scripted rule; false where a run's config predates it): whether the
-    planner trains, and eval.py by default evaluates it, under PlannerOptions' no-repeat rule."""
-    value = planner_cfg.get("no_repeat", False)
+# agent.planner.<rule>: PlannerOptions' scripted rules (ours, off in the paper's recipe), each a bool
+PLANNER_RULES = ("no_repeat", "skip_reached")
+
+
+def trained_rule(planner_cfg: dict, rule: str) -> bool:
+    """agent.planner.<rule> (false where a run's config predates it): whether the planner trains, and eval.py by
+    default evaluates it, under that rule of PlannerOptions."""
+    if rule not in PLANNER_RULES:
+        raise ValueError(f"planner rule {rule!r}; allowed: {', '.join(PLANNER_RULES)}")
+    value = planner_cfg.get(rule, False)
     if not isinstance(value, bool):
-        raise ValueError(f"agent.planner.no_repeat={value!r}: true or false")
+        raise ValueError(f"agent.planner.{rule}={value!r}: true or false")
     return value
+
+
+def skip_reached(space: OptionSpace, unit: torch.Tensor, scene: dict, mask: torch.Tensor,
+                 selectable: torch.Tensor | None, option: Option, tolerance: float) -> Option:
+    """The skip-reached rule: where an option's object already lies within `tolerance` of its goal (the option
+    would end at once, reached, a decision spent on nothing; the object not the task's target), the select point
+    goes to the nearest other allowed object, the same planner output `unit` mapped again without it, until the
+    object is not there yet or no other is left (then the last one stays). Why: a deterministic planner that sees
+    the scene unchanged asks for the same thing again, to the end of its decisions (docs/results.md, "Options
+    that are already done"). At most N remaps of the envs in `mask`, each one batched map."""
+    allowed = scene["object_active"] if selectable is None else scene["object_active"] & selectable
+    slots = cached_arange(allowed.shape[1], allowed.device)[None, :]
+    for _ in range(allowed.shape[1]):
+        centre = gather_slot(scene["object_centers"], option.object_index)
+        there = mask & ~option.is_task & ((centre - option.goal).norm(dim=-1) <= tolerance)
+        allowed = allowed & ~(there[:, None] & (slots == option.object_index[:, None]))
+        there &= allowed.any(dim=1)
+        if not bool(there.any()):
+            return option
+        option = space.from_unit(unit, scene, allowed).where(there, option)
+    return option
 
 
 def selectable_after_miss(scene: dict) -> torch.Tensor:

@@ -23,6 +23,7 @@ eval:
   stochastic: false         # sample the executor's actions instead of its mean, on the test set or eval.options (seeded by `seed`,
                             # not reproducible across env counts); refused for VPG (greedy) and a scripted executor
   planner_no_repeat: null   # ours, a scripted rule: after an option that missed its goal the planner cannot pick that object again at once (agents/proposers.py, PlannerOptions); null: as the run trained (agent.planner.no_repeat), true / false: on / off; rows with it say "(no-repeat rule, scripted)" unless eval.method names them
+  planner_skip_reached: null # ours, a scripted rule: an option whose object already lies at its goal (it would end at once) is not given; the planner's choice goes to the next nearest object (agents/proposers.py, skip_reached); null: as the run trained (agent.planner.skip_reached), true / false: on / off; rows with it say "(skip-reached rule, scripted)"
   planner_stochastic: false # sample the planner's options (as training does) instead of its most likely one (seeded the same way;
                             # the rows say "(sampled options)" unless eval.method names them). The authors' figures are training
                             # success (the last 100 training episodes, options sampled; docs/sources.md "Evaluation");
@@ -31,7 +32,7 @@ eval:
                             # o3f_maniskill/free_goals.py) on / off for this evaluation; rows with them on say "(free goals)"
                             # unless eval.method names them (results.json records it per checkpoint); not with eval.options
   method: null              # row label for all checkpoints; null: each agent config's `method` (O3F)
-  out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>[-sampled][-stochastic][-no_repeat|-repeats][-free_goals|-no_free_goals][-held|-not_held][-gripper_floor<F>]/ for one checkpoint, runs/<env>/eval/<time>/ for several
+  out_dir: null             # null: <run>/eval/<checkpoint>-seed<seed>[-sampled][-stochastic][-no_repeat|-repeats][-skip_reached|-no_skip_reached][-free_goals|-no_free_goals][-held|-not_held][-gripper_floor<F>]/ for one checkpoint, runs/<env>/eval/<time>/ for several
   paper_rows: true          # print the paper's own figures (env.paper_results) under ours
   oet_pictures: true        # oet_<suite>.png: the planner's OET of each suite's first test scene
   progress: true

@@ -29,7 +29,9 @@ scripted rule) keeps the planner from choosing again, right away, the object who
 missed: a run that trained under it (agent.planner.no_repeat) is evaluated under it, and
 `eval.planner_no_repeat` turns it on or off whatever the run trained with; its rows say
 "(no-repeat rule, scripted)". The counts table's "Same object after a miss" says how often a
-planner does that without it.
+planner does that without it. The skip-reached rule (ours, scripted; agent.planner.skip_reached,
+`eval.planner_skip_reached` likewise) gives no option whose object already lies at its goal: the
+planner's choice goes to the next nearest object; its rows say "(skip-reached rule, scripted)".
 A run whose planner's goals rest (options.rest_goals, ours, as it trained) says "(rest goals)".
 """
 
@@ -97,13 +99,13 @@ class O3FAgent:
     same two calls."""
 
     def __init__(self, policy, scripted=None, stochastic: bool = False, planner_stochastic: bool = False,
-                 no_repeat: bool = False):
+                 no_repeat: bool = False, skip_reached: bool = False):
         self.policy, self.scripted, self.stochastic = policy, scripted, stochastic
-        self.planner_stochastic, self.no_repeat = planner_stochastic, no_repeat
+        self.planner_stochastic, self.no_repeat, self.skip_reached = planner_stochastic, no_repeat, skip_reached
 
     def begin(self, venv):
         """New episodes in every env; the observations to act on."""
-        return self.policy.begin(venv, self.planner_stochastic, self.no_repeat)
+        return self.policy.begin(venv, self.planner_stochastic, self.no_repeat, self.skip_reached)
 
     def step(self, venv, obs):
         """One step of every env: (observations, extras)."""
@@ -245,6 +247,7 @@ class Run:
     free_goals: bool = False  # its planner's goals go through free goals (as trained, or eval.free_goals)
     no_repeat: bool = False  # its planner's options go through the no-repeat rule (as trained, or
     # eval.planner_no_repeat)
+    skip_reached: bool = False  # ... and the skip-reached rule (as trained, or eval.planner_skip_reached)
 
 
 def newest_run_checkpoint(env_id: str, root: str | Path = "runs") -> Path:
@@ -287,6 +290,13 @@ def resolve_checkpoints(spec, env_id: str | None = None) -> list[Path]:
 ACTION_SETTINGS = {"hold_orientation": False, "gripper_floor": None}
 
 
+def trained_actions(run_cfg: dict) -> dict:
+    """A run's config.yaml (parsed) -> the action settings it trained with, {hold_orientation, gripper_floor}
+    (null or absent: off). eval.py and train.py's executor check both read them here."""
+    task = run_cfg["env"].get("task", {})
+    return {k: off if task.get(k) is None else task[k] for k, off in ACTION_SETTINGS.items()}
+
+
 def load_run(path: Path, env_id: str, method: str | None = None, executor: str = "auto") -> Run:
     """`executor`: auto (as the run trained: train.executor), learned or scripted."""
     from o3f_maniskill.agents.checkpoint import CheckpointError
@@ -306,19 +316,26 @@ def load_run(path: Path, env_id: str, method: str | None = None, executor: str =
     if method is None:  # evaluate() adds what the row must say: a scripted executor, free goals, sampled options
         method = agent.get("method", agent["name"])
     task = cfg["env"].get("task", {})
-    actions = {k: off if task.get(k) is None else task[k] for k, off in ACTION_SETTINGS.items()}  # null: off
+    actions = trained_actions(cfg)
     return Run(path, method, cfg["o3f"], executor, agent, task.get("control_mode"), arm_twist=task.get("arm_twist"),
                actions=actions)
 
 
+def rule_tags(run: Run) -> list[str]:
+    """The row's words for the planner's scripted rules: "no-repeat rule, scripted", "no-repeat and
+    skip-reached rules, scripted", or none."""
+    names = ["no-repeat"] * run.no_repeat + ["skip-reached"] * run.skip_reached
+    return [f"{' and '.join(names)} rule{'s' * (len(names) > 1)}, scripted"] if names else []
+
+
 def check_switches(ev: dict) -> None:
-    """eval.stochastic and eval.planner_stochastic are booleans, eval.planner_no_repeat and eval.free_goals
-    null (as the run trained) or one."""
+    """eval.stochastic and eval.planner_stochastic are booleans, eval.planner_no_repeat,
+    eval.planner_skip_reached and eval.free_goals null (as the run trained) or one."""
     for key in ("stochastic", "planner_stochastic"):
         if not isinstance(ev[key], bool):
             raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
-    null_or_bool(ev, "planner_no_repeat")
-    null_or_bool(ev, "free_goals")
+    for key in ("planner_no_repeat", "planner_skip_reached", "free_goals"):
+        null_or_bool(ev, key)
 
 
 def null_or_bool(ev: dict, key: str) -> bool | None:
@@ -342,9 +359,10 @@ def check_sampling(ev: dict, run: Run) -> None:
     if ev["planner_stochastic"] and run.agent["mode"] in ("vpg", "flat"):
         raise ValueError(f"eval.planner_stochastic=true: {run.path} is a {run.agent['mode']} policy, with no option "
                          f"planner")
-    if ev["planner_no_repeat"] is not None and run.agent["mode"] in ("vpg", "flat"):
-        raise ValueError(f"eval.planner_no_repeat={str(ev['planner_no_repeat']).lower()}: {run.path} is a "
-                         f"{run.agent['mode']} policy, with no option planner; leave it null")
+    for key in ("planner_no_repeat", "planner_skip_reached"):
+        if ev.get(key) is not None and run.agent["mode"] in ("vpg", "flat"):
+            raise ValueError(f"eval.{key}={str(ev[key]).lower()}: {run.path} is a {run.agent['mode']} policy, with "
+                             "no option planner; leave it null")
 
 
 def apply_free_goals(ev: dict, run: Run) -> bool:
@@ -372,18 +390,19 @@ def apply_free_goals(ev: dict, run: Run) -> bool:
         raise ValueError(f"{run.path} with eval.free_goals={'null' if want is None else str(want).lower()}: {err}") from None
 
 
-def apply_no_repeat(ev: dict, run: Run) -> bool:
-    """eval.planner_no_repeat (null, true or false; its type checked by check_switches): null keeps the rule as
-    the run's planner trained (agent.planner.no_repeat, false for a run from before it); true or false turns it
-    on or off. -> whether the run's planner options go through it. A VPG or flat policy has no planner: false."""
-    from o3f_maniskill.agents.proposers import trained_no_repeat
+def apply_rule(ev: dict, run: Run, rule: str) -> bool:
+    """eval.planner_<rule> (null, true or false; its type checked by check_switches), for a scripted rule of
+    the planner's (proposers.PLANNER_RULES: no_repeat, skip_reached): null keeps the rule as the run's planner
+    trained (agent.planner.<rule>, false for a run from before it); true or false turns it on or off. -> whether
+    the run's planner options go through it. A VPG or flat policy has no planner: false."""
+    from o3f_maniskill.agents.proposers import trained_rule
 
     if run.agent["mode"] in ("vpg", "flat"):
         return False
-    if ev["planner_no_repeat"] is not None:
-        return ev["planner_no_repeat"]
+    if ev.get(f"planner_{rule}") is not None:
+        return ev[f"planner_{rule}"]
     try:
-        return trained_no_repeat(run.agent.get("planner", {}))
+        return trained_rule(run.agent.get("planner", {}), rule)
     except ValueError as err:
         raise ValueError(f"{run.path}'s config: {err}") from None
 
@@ -415,7 +434,7 @@ def make_agent(run: Run, venv, ev: dict, env_id: str):
                   f"control_mode); the run trained with {run.control_mode}", flush=True)
     # over the scripted executor the planner alone, whatever actions the run's executor had
     policy = OptionPolicy.load(run.path, venv, planner_only=scripted is not None)  # venv: make_venv's
-    return O3FAgent(policy, scripted, ev["stochastic"], ev["planner_stochastic"], run.no_repeat)
+    return O3FAgent(policy, scripted, ev["stochastic"], ev["planner_stochastic"], run.no_repeat, run.skip_reached)
 
 
 def make_venv(run: Run, env, seed: int):
@@ -450,16 +469,26 @@ def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
         if kwargs.get("arm_twist") != run.arm_twist:  # its actions mean that IK and scale, whatever env.task says now
             print(f"[o3f] {run.path}: its twist actions go through the arm_twist it trained with", flush=True)
         kwargs["arm_twist"] = run.arm_twist
-    if kwargs.get("hold_orientation") is None:  # as the run trained (a shipped policy evaluates as it was trained)
+    inherited = kwargs.get("hold_orientation") is None
+    if inherited:  # as the run trained (a shipped policy evaluates as it was trained)
         kwargs["hold_orientation"] = run.actions.get("hold_orientation", False)
     for key, off in ACTION_SETTINGS.items():  # applied as env.task says (rows and folders name them), but not silently
         now, trained = kwargs.get(key, off), run.actions.get(key, off)
         if now != trained:
-            print(f"[o3f] {run.path}: env.task.{key}={now} here; its run trained with {trained}", flush=True)
-    check_action_settings(kwargs, f"{env_cfg.get('env_id', 'env')} ({run.path}'s {kwargs.get('control_mode')})")
+            print(f"[o3f] {run.path}: env.task.{key}={spelled(now)} here; its run trained with {spelled(trained)}",
+                  flush=True)
+    where = f"{env_cfg.get('env_id', 'env')} ({run.path}'s {kwargs.get('control_mode')}"
+    where += ", hold_orientation as the run trained: env.task.hold_orientation=false turns it off)" if (
+        inherited and kwargs["hold_orientation"]) else ")"
+    check_action_settings(kwargs, where)
     if run.agent["mode"] == "flat" and run.agent.get("flat_reward") == "dense":
         kwargs["reward_mode"] = "normalized_dense"  # FlatVecEnv reads it (its episode returns)
     return kwargs
+
+
+def spelled(value) -> str:
+    """A setting as the command line spells it: true / false / null, numbers as they are."""
+    return "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
 
 
 def check_action_settings(task: dict, env_id: str) -> None:
@@ -482,6 +511,8 @@ def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int, gripper_floor: f
         suffix = "-sampled" * ev["planner_stochastic"] + "-stochastic" * ev["stochastic"]
         if ev["planner_no_repeat"] is not None:  # the rule turned on or off here
             suffix += "-no_repeat" if ev["planner_no_repeat"] else "-repeats"
+        if ev.get("planner_skip_reached") is not None:
+            suffix += "-skip_reached" if ev["planner_skip_reached"] else "-no_skip_reached"
         if ev.get("free_goals") is not None:  # the option space changed here
             suffix += "-free_goals" if ev["free_goals"] else "-no_free_goals"
         if held:  # the hand held (env.task.hold_orientation, or as the run trained): the controller changed
@@ -513,21 +544,28 @@ def evaluate(cfg: dict) -> dict:
     floor = env_cfg["task"].get("gripper_floor")  # ours, a safety limit the task applies (o3f_maniskill/gripper_floor.py)
     report_grasps = any(r.o3f["rewards"]["executor"]["variant"] == "authors" for r in runs)
     run_kwargs = [env_kwargs(env_cfg, run, report_grasps) for run in runs]  # checked, before any env, row or folder
+    row_settings: dict[str, tuple] = {}  # row label -> (its first checkpoint, what its evaluation adds)
     for run, kwargs in zip(runs, run_kwargs):  # before any env is built
         held = kwargs["hold_orientation"]  # ours: the hand turned back (o3f_maniskill/held_orientation.py)
         check_sampling(ev, run)
         run.free_goals = apply_free_goals(ev, run)
-        run.no_repeat = apply_no_repeat(ev, run)
+        run.no_repeat, run.skip_reached = apply_rule(ev, run, "no_repeat"), apply_rule(ev, run, "skip_reached")
         # an oracle executor, scripted geometry or sampled options: said in the row (its planner's numbers
         # over a scripted executor say nothing about a learned one)
         tags = (["scripted executor"] * (run.executor == "scripted") + ["free goals"] * run.free_goals
                 + ["rest goals"] * bool(run.o3f["options"].get("rest_goals", False))
                 + ["sampled options"] * ev["planner_stochastic"]
-                + ["no-repeat rule, scripted"] * run.no_repeat
+                + rule_tags(run)
                 + ["held orientation"] * held
                 + ([f"gripper floor {floor:g} m, scripted"] if floor is not None else []))
         if tags and ev.get("method") is None:
             run.method += f" ({', '.join(tags)})"
+        row_settings.setdefault(run.method, (run.path, tags))
+        first, first_tags = row_settings[run.method]
+        if first_tags != tags:  # a row is one setting's mean over training seeds
+            raise ValueError(f"eval.method={ev.get('method')!r} puts {first} ({', '.join(first_tags) or 'no additions'}) "
+                             f"and {run.path} ({', '.join(tags) or 'no additions'}) in one row; a row averages "
+                             "checkpoints evaluated alike: evaluate them apart, or leave eval.method out")
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))
@@ -557,6 +595,7 @@ def evaluate(cfg: dict) -> dict:
             per_suite = {s: summarize([r for r in records if r["suite"] == s]) for s in suite_names}
             methods.setdefault(run.method, dict(checkpoints=[]))["checkpoints"].append(
                 dict(path=str(run.path), executor=run.executor, free_goals=run.free_goals, no_repeat=run.no_repeat,
+                     skip_reached=run.skip_reached,
                      **{k: kwargs.get(k, off) for k, off in ACTION_SETTINGS.items()},
                      suites=per_suite,
                      episodes=records, options=option_rows))

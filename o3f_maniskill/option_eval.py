@@ -193,9 +193,10 @@ def evaluate_options(cfg: dict) -> dict:
     if ev["planner_stochastic"]:
         raise ValueError("eval.planner_stochastic=true with eval.options=N: the executor alone, on sampled options, "
                          "has no planner; leave one of them out")
-    if ev["planner_no_repeat"] is not None:
-        raise ValueError(f"eval.planner_no_repeat={str(ev['planner_no_repeat']).lower()} with eval.options=N: the "
-                         "executor alone, on sampled options, has no planner; leave it null")
+    for key in ("planner_no_repeat", "planner_skip_reached"):
+        if ev.get(key) is not None:
+            raise ValueError(f"eval.{key}={str(ev[key]).lower()} with eval.options=N: the executor alone, on sampled "
+                             "options, has no planner; leave it null")
     if scripted and ev["stochastic"]:
         raise ValueError("eval.stochastic=true with checkpoint=scripted: the scripted teacher has no action "
                          "distribution to sample; leave one of them out")

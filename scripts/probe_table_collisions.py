@@ -41,7 +41,8 @@ def trace(checkpoint: str, suite: str, indices: list[int], overrides: list[str])
     env_cfg, ev = cfg["env"], cfg["eval"]
     run = E.load_run(E.resolve_checkpoints(checkpoint, env_cfg["env_id"])[0], env_cfg["env_id"], None, ev["executor"])
     E.check_sampling(ev, run)
-    run.free_goals, run.no_repeat = E.apply_free_goals(ev, run), E.apply_no_repeat(ev, run)
+    run.free_goals, run.no_repeat = E.apply_free_goals(ev, run), E.apply_rule(ev, run, "no_repeat")
+    run.skip_reached = E.apply_rule(ev, run, "skip_reached")
     episodes = [e for e in E.build_test_set(env_cfg, cfg["seed"], max(indices) + 1, 0, [suite]) if e.index in indices]
     env = make_vec_env(env_cfg["env_id"], 1, backend="cpu", device="cpu", in_process=True,
                        **E.env_kwargs(env_cfg, run, run.o3f["rewards"]["executor"]["variant"] == "authors"))

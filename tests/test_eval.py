@@ -113,6 +113,24 @@ def test_a_learned_policy_is_evaluated_in_the_control_mode_it_trained_with(capsy
     assert env_kwargs(env_cfg, vpg, False)["control_mode"] == "pd_ee_delta_pose"
 
 
+def test_a_held_orientation_taken_from_the_run_says_so_where_it_cannot_apply(capsys):
+    from o3f_maniskill.evaluation import Run, env_kwargs
+
+    held = Run(Path("r/model_1.pt"), "O3F", {}, "scripted", dict(mode="joint"), "pd_ee_delta_pos",
+               actions=dict(hold_orientation=True))
+    turned = dict(task=dict(level="hard", robot_uids="panda", control_mode="pd_ee_delta_pose", hold_orientation=None))
+    with pytest.raises(ValueError, match="hold_orientation as the run trained: env.task.hold_orientation=false "
+                                         "turns it off.*needs control_mode=pd_ee_delta_pos"):
+        env_kwargs(turned, held, False)  # the scripted teacher drives pd_ee_delta_pose, where the hold cannot act
+    asked = dict(task=dict(level="hard", robot_uids="panda", control_mode="pd_ee_delta_pose", hold_orientation=True))
+    with pytest.raises(ValueError, match="needs control_mode=pd_ee_delta_pos") as err:
+        env_kwargs(asked, held, False)
+    assert "as the run trained" not in str(err.value)  # asked for on the command line: nothing inherited
+    plain = dict(task=dict(level="hard", robot_uids="panda", control_mode="pd_ee_delta_pos", hold_orientation=False))
+    assert env_kwargs(plain, held, False)["hold_orientation"] is False
+    assert "env.task.hold_orientation=false here; its run trained with true" in capsys.readouterr().out
+
+
 def test_summary_mean_std_and_the_papers_average():
     runs = []
     for easy, hard in (([1, 1, 1, 0], [0, 0, 0, 1]), ([1, 1, 0, 0], [0, 0, 0, 0])):
@@ -278,7 +296,7 @@ def test_a_planner_trained_under_the_no_repeat_rule_is_evaluated_under_it_unless
 
     import yaml
     from o3f_maniskill.agents.policy import OptionPolicy
-    from o3f_maniskill.evaluation import Run, apply_no_repeat, check_sampling
+    from o3f_maniskill.evaluation import Run, apply_rule, check_sampling
 
     ruled = tmp_path / "ruled"
     shutil.copytree(checkpoints[0].parent, ruled)
@@ -301,11 +319,12 @@ def test_a_planner_trained_under_the_no_repeat_rule_is_evaluated_under_it_unless
     trained = lambda mode, rule: Run(Path("r/model_1.pt"), "O3F", {}, "learned",  # noqa: E731
                                      dict(mode=mode, planner=dict(no_repeat=rule)))
     for want, rule, expect in ((None, True, True), (None, False, False), (False, True, False), (True, False, True)):
-        assert apply_no_repeat(dict(planner_no_repeat=want), trained("joint", rule)) is expect
-    assert apply_no_repeat(dict(planner_no_repeat=None), Run(Path("r/m.pt"), "O3F", {}, "learned", dict(mode="joint"))) is False
-    assert apply_no_repeat(dict(planner_no_repeat=None), trained("flat", True)) is False
+        assert apply_rule(dict(planner_no_repeat=want), trained("joint", rule), "no_repeat") is expect
+    assert apply_rule(dict(planner_no_repeat=None), Run(Path("r/m.pt"), "O3F", {}, "learned", dict(mode="joint")),
+                      "no_repeat") is False
+    assert apply_rule(dict(planner_no_repeat=None), trained("flat", True), "no_repeat") is False
     with pytest.raises(ValueError, match="r/model_1.pt's config: agent.planner.no_repeat='yes': true or false"):
-        apply_no_repeat(dict(planner_no_repeat=None), trained("joint", "yes"))
+        apply_rule(dict(planner_no_repeat=None), trained("joint", "yes"), "no_repeat")
     ev = dict(stochastic=False, planner_stochastic=False, planner_no_repeat=False)
     with pytest.raises(ValueError, match="eval.planner_no_repeat=false: r/model_1.pt is a flat policy, with no option "
                                          "planner; leave it null"):
@@ -317,6 +336,42 @@ def test_a_planner_trained_under_the_no_repeat_rule_is_evaluated_under_it_unless
     venv = SimpleNamespace(states=SimpleNamespace(planner_obs=None), option_space=None, max_options=2)  # for_env reads these
     policy = OptionPolicy(None, torch.nn.Identity(), dict(planner=dict(no_repeat=True)), "cpu")
     assert policy.proposer(venv).no_repeat is True and policy.proposer(venv, no_repeat=False).no_repeat is False
+
+
+def test_the_skip_reached_rule_gives_no_option_already_done_and_is_labelled(checkpoints, tmp_path):
+    """eval.planner_skip_reached (ours, scripted; what it does: the test above): the row, the folder and
+    results.json say so; a run whose config says agent.planner.skip_reached=true is evaluated under it, and
+    OptionPolicy proposes as it trained, the rule reading the env's tolerance."""
+    from types import SimpleNamespace
+
+    from o3f_maniskill.agents.policy import OptionPolicy
+    from o3f_maniskill.evaluation import Run, apply_rule, check_sampling, rule_tags
+
+    overrides = [*TINY_EVAL, "eval.episodes=2", "eval.suites=[easy]", "eval.oet_pictures=false", f"checkpoint={checkpoints[0]}"]
+    ruled = evaluate(compose_cfg("eval", [*overrides, "eval.planner_skip_reached=true"]))
+    assert list(ruled["results"]["methods"]) == ["O3F (skip-reached rule, scripted)"]
+    both_rules = Run(Path("r/model_1.pt"), "O3F", {}, "learned", dict(mode="joint"), no_repeat=True, skip_reached=True)
+    assert rule_tags(both_rules) == ["no-repeat and skip-reached rules, scripted"]
+    assert ruled["out_dir"].endswith("-seed0-skip_reached")
+    assert ruled["results"]["methods"]["O3F (skip-reached rule, scripted)"]["checkpoints"][0]["skip_reached"] is True
+    # a run trained under it, evaluated as it trained, or without it where told
+    trained = lambda mode, rule: Run(Path("r/model_1.pt"), "O3F", {}, "learned",  # noqa: E731
+                                     dict(mode=mode, planner=dict(skip_reached=rule)))
+    for want, rule, expect in ((None, True, True), (None, False, False), (False, True, False), (True, False, True)):
+        assert apply_rule(dict(planner_skip_reached=want), trained("joint", rule), "skip_reached") is expect
+    assert apply_rule(dict(planner_skip_reached=None), trained("vpg", True), "skip_reached") is False
+    with pytest.raises(ValueError, match="eval.planner_skip_reached=true: r/model_1.pt is a flat policy"):
+        check_sampling(dict(stochastic=False, planner_stochastic=False, planner_no_repeat=None,
+                            planner_skip_reached=True), trained("flat", False))
+    with pytest.raises(ValueError, match="eval.planner_skip_reached=false with eval.options=N"):
+        evaluate(compose_cfg("eval", [*overrides, "eval.planner_skip_reached=false", "eval.options=4"]))
+    with pytest.raises(ValueError, match="agent.planner.skip_reached=1: true or false"):
+        apply_rule(dict(planner_skip_reached=None), trained("joint", 1), "skip_reached")
+    venv = SimpleNamespace(states=SimpleNamespace(planner_obs=None), option_space=None, max_options=2, tolerance=0.05)
+    policy = OptionPolicy(None, torch.nn.Identity(), dict(planner=dict(skip_reached=True)), "cpu")
+    assert policy.proposer(venv).skip_reached and policy.proposer(venv).reached_within() == 0.05
+    assert not policy.proposer(venv, skip_reached=False).skip_reached
+    assert not OptionPolicy(None, torch.nn.Identity(), dict(planner={}), "cpu").proposer(venv).skip_reached
 
 
 def test_the_gripper_floor_and_the_held_orientation_are_named_in_rows_and_folders(checkpoints):
@@ -362,13 +417,19 @@ def test_a_run_trained_with_the_held_orientation_is_evaluated_with_it_unless_tol
     assert "its run trained with" not in capsys.readouterr().out
     plain = evaluate(compose_cfg("eval", [*tiny, "env.task.hold_orientation=false"]))
     assert list(plain["results"]["methods"]) == ["O3F"] and plain["out_dir"].endswith("-seed0-not_held")
-    assert "env.task.hold_orientation=False here; its run trained with True" in capsys.readouterr().out
+    assert "env.task.hold_orientation=false here; its run trained with true" in capsys.readouterr().out
     options = evaluate(compose_cfg("eval", [*tiny, "eval.options=2"]))
     assert options["out_dir"].endswith("-options-seed0-held")
     options = evaluate(compose_cfg("eval", [*tiny, "eval.options=2", "env.task.hold_orientation=false"]))
     assert options["out_dir"].endswith("-options-seed0-not_held")
     # a run that trained before the setting (or with null) evaluates without it
     assert load_run(checkpoints[0], "O3FGrasp-v0").actions["hold_orientation"] is False
+    # one row label over checkpoints evaluated differently is refused (a row is one setting's seeds)
+    both = [*tiny[:-1], f"checkpoint=[{checkpoints[0]},{run}]"]
+    with pytest.raises(ValueError, match=r"eval.method='O3F' puts .* \(no additions\) and .* \(held orientation\) in one row"):
+        evaluate(compose_cfg("eval", [*both, "eval.method=O3F"]))
+    rows = evaluate(compose_cfg("eval", both))["results"]["methods"]  # without the label: two rows
+    assert list(rows) == ["O3F", "O3F (held orientation)"]
     # a planner trained over that executor without the held orientation: train.py says so
     from o3f_maniskill.agents.launch import executor_held, train
 
@@ -413,6 +474,59 @@ def test_selectable_after_miss_leaves_out_only_a_missed_object_and_never_the_las
     expected = torch.ones(4, 3, dtype=torch.bool)
     expected[0, 1] = False
     assert torch.equal(selectable_after_miss(scene), expected)
+
+
+def test_skip_reached_remaps_only_options_already_done_to_the_next_nearest_object():
+    """The skip-reached rule against hand-worked cases (tolerance 0.05 m; slot 0 the target, at the origin;
+    slot 1 at (-0.2, -0.2), slot 2 at (-0.1, -0.15), all on the table): the planner's select point on slot 1.
+    env 0: its goal 0.5 cm from slot 1 -> slot 2 (the next nearest), the same goal; env 1: the goal far -> slot 1;
+    env 2: the select point on the target -> the task's own move, kept; env 3: slot 1 the only active object ->
+    kept (something is chosen); env 4: not asked (mask) -> untouched; env 5: slots 1 and 2 both at the goal ->
+    the target, the next nearest left; env 6: slot 2 not selectable (the no-repeat rule's choice) -> the target."""
+    from o3f_maniskill.agents.proposers import skip_reached
+    from o3f_maniskill.options import OptionSpace
+
+    lower, upper = torch.tensor([-0.35, -0.35, 0.0]), torch.tensor([0.15, 0.35, 0.34])
+    space = OptionSpace(lower, upper)
+    b, h = 7, 0.025
+    centers = torch.tensor([[0.0, 0.0, h], [-0.2, -0.2, h], [-0.1, -0.15, h]]).repeat(b, 1, 1)
+    centers[5, 1, :2] = torch.tensor([-0.17, -0.18])
+    centers[5, 2, :2] = torch.tensor([-0.13, -0.17])
+    active = torch.ones(b, 3, dtype=torch.bool)
+    active[3, [0, 2]] = False
+    task_goal = torch.tensor([0.0, 0.0, 0.135]).repeat(b, 1)
+    scene = dict(object_centers=centers, object_active=active, target_index=torch.zeros(b, dtype=torch.long),
+                 task_goal=task_goal)
+    select = centers[:, 1].clone()
+    select[2] = centers[2, 0]
+    goal = torch.tensor([-0.195, -0.2, 0.03]).repeat(b, 1)
+    goal[1] = torch.tensor([0.1, 0.3, 0.03])
+    goal[5] = torch.tensor([-0.15, -0.175, 0.03])
+    world = torch.cat([select, goal], dim=1)
+    unit = (world - torch.cat([lower, lower])) / torch.cat([upper - lower, upper - lower])
+    mask = torch.ones(b, dtype=torch.bool)
+    mask[4] = False
+    selectable = torch.ones(b, 3, dtype=torch.bool)
+    selectable[6, 2] = False
+    first = space.from_unit(unit, scene, selectable)
+    assert first.object_index.tolist() == [1, 1, 0, 1, 1, 1, 1]  # the planner's own choice
+    out = skip_reached(space, unit, scene, mask, selectable, first, 0.05)
+    assert out.object_index.tolist() == [2, 1, 0, 1, 1, 0, 0]
+    assert out.is_task.tolist() == [False, False, True, False, False, True, True]
+    assert torch.allclose(out.goal[[0, 1, 3, 4]], goal[[0, 1, 3, 4]], atol=1e-6)  # the goal as asked
+    assert torch.allclose(out.goal[[2, 5, 6]], task_goal[[2, 5, 6]])  # the target: the task's goal
+    assert skip_reached(space, unit, scene, mask, None, first, 0.001).object_index.tolist() == first.object_index.tolist()
+    # PlannerOptions applies it where it is on, at the tolerance the env has at that decision
+    from o3f_maniskill.agents.proposers import PlannerOptions
+
+    tolerance = [0.05]
+    planner = PlannerOptions(lambda obs, stochastic_output: unit, lambda sc: torch.zeros(b, 1), space, 16,
+                             stochastic=False, reached_within=lambda: tolerance[0])
+    assert planner.propose(scene, torch.ones(b, dtype=torch.bool), mask).object_index.tolist() == [2, 1, 0, 1, 2, 0, 2]
+    tolerance[0] = 0.001
+    assert planner.propose(scene, torch.ones(b, dtype=torch.bool), mask).object_index.tolist() == first.object_index.tolist()
+    planner.reached_within = None
+    assert planner.propose(scene, torch.ones(b, dtype=torch.bool), mask).object_index.tolist() == first.object_index.tolist()
 
 
 def test_free_goals_turned_on_or_off_at_evaluation_are_labelled_and_bad_settings_named(checkpoints, tmp_path,

@@ -94,3 +94,5 @@ def test_flat_mode_only_with_the_flat_agent(tmp_path):
         train(compose_cfg("train", [*FLAT, "train.executor=scripted", f"run_dir={tmp_path}"]))
     with pytest.raises(ValueError, match="agent.planner.no_repeat=true: the flat PPO baseline has no planner"):
         train(compose_cfg("train", [*FLAT, "agent.planner.no_repeat=true", f"run_dir={tmp_path}"]))
+    with pytest.raises(ValueError, match="agent.planner.skip_reached=true: the flat PPO baseline has no planner"):
+        train(compose_cfg("train", [*FLAT, "agent.planner.skip_reached=true", f"run_dir={tmp_path}"]))

@@ -235,6 +235,11 @@ def test_a_planner_trained_under_the_no_repeat_rule_never_asks_again_for_a_misse
         repeats = torch.cat(asked)
         assert repeats.numel() >= 10  # the rule had options to act on
         assert repeats.any() != no_repeat
+        assert not runner.planned.skip_reached  # the other rule stays off unless asked for
+    agent["planner"]["skip_reached"] = True  # the skip-reached rule: its tolerance read from the env at each decision
+    venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
+    runner = O3FRunner(venv, agent, log_dir=tmp_path / "skip", env_id="O3FGrasp-v0")
+    assert runner.planned.skip_reached and runner.planned.reached_within() == venv.tolerance
     agent["planner"]["no_repeat"] = "yes"
     with pytest.raises(ValueError, match="agent.planner.no_repeat='yes': true or false"):
         O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), agent, log_dir=tmp_path / "bad", env_id="O3FGrasp-v0")

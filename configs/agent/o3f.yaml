@@ -65,6 +65,10 @@ planner:
   # ours, a scripted rule, off in the paper's recipe: after an option that missed its goal the planner cannot
   # choose that object again at once (agents/proposers.py, PlannerOptions); eval.py then applies it as trained
   no_repeat: false
+  # ours, a scripted rule, off in the paper's recipe: an option whose object already lies at its goal (within the
+  # option tolerance: it would end at once, a decision spent on nothing) is not given; the planner's choice goes to
+  # the next nearest object (agents/proposers.py, skip_reached); eval.py then applies it as trained
+  skip_reached: false
   obs_groups:
     actor: [oet, joints, task]
     critic: [oet, joints, task]
