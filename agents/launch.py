@@ -165,6 +165,7 @@ def train(cfg: dict) -> dict:
     setup = _prepare(cfg, env_id, ranks)
     if setup["resume_ckpt"] is not None:
         resume_held(cfg["env"]["task"], setup["run_dir"])
+        resume_rules(agent.get("planner") or {}, setup["run_dir"])
     if planner_proposes(agent, mode) and setup["resume_ckpt"] is None and not train_cfg.get("planner_checkpoint"):
         raise ValueError("agent.distill.options=planner: a trained planner proposes the distill stage's options; "
                          "give it with train.planner_checkpoint=<run folder or model_<i>.pt>")
@@ -276,6 +277,22 @@ def resume_held(task: dict, run_dir) -> None:
         return
     raise ValueError(f"env.task.hold_orientation={str(now).lower()}: run {run_dir} trained with "
                      f"{str(trained).lower()}; resume it as it trained (leave the setting out) or start a new run")
+
+
+def resume_rules(planner_cfg: dict, run_dir) -> None:
+    """A resumed run goes on under the planner's scripted rules it trained with (its config.yaml's
+    agent.planner.<rule>, PLANNER_RULES): another value is refused. Both default to false, so a rule left off
+    the resume's command line would otherwise turn off silently, and eval.py then read it as never trained."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.is_file():
+        return
+    trained = yaml.safe_load(path.read_text()).get("agent", {}).get("planner") or {}
+    for rule in PLANNER_RULES:
+        was, now = trained_rule(trained, rule), trained_rule(planner_cfg, rule)
+        if was != now:
+            raise ValueError(f"agent.planner.{rule}={str(now).lower()}: run {run_dir} trained with "
+                             f"{str(was).lower()}; resume it with agent.planner.{rule}={str(was).lower()} or start "
+                             "a new run")
 
 
 def _fine_tunes(train_cfg: dict, resume_ckpt) -> bool:

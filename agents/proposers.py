@@ -108,12 +108,15 @@ def trained_rule(planner_cfg: dict, rule: str) -> bool:
 
 def skip_reached(space: OptionSpace, unit: torch.Tensor, scene: dict, mask: torch.Tensor,
                  selectable: torch.Tensor | None, option: Option, tolerance: float) -> Option:
-    """The skip-reached rule: where an option's object already lies within `tolerance` of its goal (the option
-    would end at once, reached, a decision spent on nothing; the object not the task's target), the select point
-    goes to the nearest other allowed object, the same planner output `unit` mapped again without it, until the
-    object is not there yet or no other is left (then the last one stays). Why: a deterministic planner that sees
-    the scene unchanged asks for the same thing again, to the end of its decisions (docs/results.md, "Options
-    that are already done"). At most N remaps of the envs in `mask`, each one batched map."""
+    """The skip-reached rule: where an option's object already lies within `tolerance` of its goal (its centre;
+    the option's end also asks for rest, which objects between options nearly always are: such an option ends
+    at once, reached, a decision spent on nothing; the object not the task's target), the select point goes to
+    the nearest other allowed object, the same planner output `unit` mapped again without it, until the object
+    is not there yet or no other is left (then the last one stays, even where the no-repeat rule left the
+    target out). Why: a deterministic planner that sees the scene unchanged asks for the same thing again, to
+    the end of its decisions (docs/results.md, "Options that are already done"). At most N remaps of the envs
+    in `mask`, each one batched map over every env (with free goals ~B x K x N work a remap; most decisions
+    need none or one)."""
     allowed = scene["object_active"] if selectable is None else scene["object_active"] & selectable
     slots = cached_arange(allowed.shape[1], allowed.device)[None, :]
     for _ in range(allowed.shape[1]):

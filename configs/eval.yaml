@@ -23,7 +23,7 @@ eval:
   stochastic: false         # sample the executor's actions instead of its mean, on the test set or eval.options (seeded by `seed`,
                             # not reproducible across env counts); refused for VPG (greedy) and a scripted executor
   planner_no_repeat: null   # ours, a scripted rule: after an option that missed its goal the planner cannot pick that object again at once (agents/proposers.py, PlannerOptions); null: as the run trained (agent.planner.no_repeat), true / false: on / off; rows with it say "(no-repeat rule, scripted)" unless eval.method names them
-  planner_skip_reached: null # ours, a scripted rule: an option whose object already lies at its goal (it would end at once) is not given; the planner's choice goes to the next nearest object (agents/proposers.py, skip_reached); null: as the run trained (agent.planner.skip_reached), true / false: on / off; rows with it say "(skip-reached rule, scripted)"
+  planner_skip_reached: null # ours, a scripted rule: an option whose object already lies at its goal (it would end at once) is not given; the planner's choice goes to the next nearest object (agents/proposers.py, skip_reached); null: as the run trained (agent.planner.skip_reached), true / false: on / off; rows with it say "(skip-reached rule, scripted)" ("(no-repeat and skip-reached rules, scripted)" with both) unless eval.method names them
   planner_stochastic: false # sample the planner's options (as training does) instead of its most likely one (seeded the same way;
                             # the rows say "(sampled options)" unless eval.method names them). The authors' figures are training
                             # success (the last 100 training episodes, options sampled; docs/sources.md "Evaluation");

@@ -477,10 +477,10 @@ def env_kwargs(env_cfg: dict, run: Run, report_grasps: bool) -> dict:
         if now != trained:
             print(f"[o3f] {run.path}: env.task.{key}={spelled(now)} here; its run trained with {spelled(trained)}",
                   flush=True)
-    where = f"{env_cfg.get('env_id', 'env')} ({run.path}'s {kwargs.get('control_mode')}"
-    where += ", hold_orientation as the run trained: env.task.hold_orientation=false turns it off)" if (
-        inherited and kwargs["hold_orientation"]) else ")"
-    check_action_settings(kwargs, where)
+    where = f"{env_cfg.get('env_id', 'env')} ({run.path}'s {kwargs.get('control_mode')})"
+    hint = " (hold_orientation as the run trained: env.task.hold_orientation=false turns it off)" if (
+        inherited and kwargs["hold_orientation"]) else ""
+    check_action_settings(kwargs, where, hold_hint=hint)
     if run.agent["mode"] == "flat" and run.agent.get("flat_reward") == "dense":
         kwargs["reward_mode"] = "normalized_dense"  # FlatVecEnv reads it (its episode returns)
     return kwargs
@@ -491,15 +491,16 @@ def spelled(value) -> str:
     return "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
 
 
-def check_action_settings(task: dict, env_id: str) -> None:
+def check_action_settings(task: dict, env_id: str, hold_hint: str = "") -> None:
     """env.task's hold_orientation and gripper_floor against the controller and robot the run acts with
-    (`task`: env_kwargs' settings), before any env is built or any folder named."""
+    (`task`: env_kwargs' settings), before any env is built or any folder named. `hold_hint`: added to the
+    hold's error where the setting came from the run, not the command line."""
     from o3f_maniskill.gripper_floor import check_gripper_floor
     from o3f_maniskill.held_orientation import check_hold_orientation
 
     robot, mode = task.get("robot_uids"), task.get("control_mode")
     check_gripper_floor(task.get("gripper_floor"), task.get("gripper_links"), mode, None, env_id, robot)
-    check_hold_orientation(task.get("hold_orientation", False), mode, env_id, robot)
+    check_hold_orientation(task.get("hold_orientation", False), mode, env_id + hold_hint, robot)
 
 
 def _out_dir(ev: dict, runs: list[Run], env_id: str, seed: int, gripper_floor: float | None = None,
@@ -563,9 +564,11 @@ def evaluate(cfg: dict) -> dict:
         row_settings.setdefault(run.method, (run.path, tags))
         first, first_tags = row_settings[run.method]
         if first_tags != tags:  # a row is one setting's mean over training seeds
-            raise ValueError(f"eval.method={ev.get('method')!r} puts {first} ({', '.join(first_tags) or 'no additions'}) "
-                             f"and {run.path} ({', '.join(tags) or 'no additions'}) in one row; a row averages "
-                             "checkpoints evaluated alike: evaluate them apart, or leave eval.method out")
+            label = f"eval.method={ev['method']}" if ev.get("method") is not None else f"row label {run.method!r}"
+            raise ValueError(f"{label} puts {first} ({', '.join(first_tags) or 'no additions'}) and {run.path} "
+                             f"({', '.join(tags) or 'no additions'}) in one row; a row averages checkpoints "
+                             "evaluated alike: evaluate them apart" + (", or leave eval.method out" if
+                                                                      ev.get("method") is not None else ""))
     episodes = build_test_set(env_cfg, seed, ev["episodes"], ev["fixed_episodes"], ev.get("suites"))
     backend, num_envs, device = resolve_backend(ev)
     num_envs = min(num_envs, len(episodes))

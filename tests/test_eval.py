@@ -119,8 +119,8 @@ def test_a_held_orientation_taken_from_the_run_says_so_where_it_cannot_apply(cap
     held = Run(Path("r/model_1.pt"), "O3F", {}, "scripted", dict(mode="joint"), "pd_ee_delta_pos",
                actions=dict(hold_orientation=True))
     turned = dict(task=dict(level="hard", robot_uids="panda", control_mode="pd_ee_delta_pose", hold_orientation=None))
-    with pytest.raises(ValueError, match="hold_orientation as the run trained: env.task.hold_orientation=false "
-                                         "turns it off.*needs control_mode=pd_ee_delta_pos"):
+    with pytest.raises(ValueError, match="pose. .hold_orientation as the run trained: env.task.hold_orientation="
+                                         "false turns it off.: hold_orientation=true needs control_mode=pd_ee_delta_pos"):
         env_kwargs(turned, held, False)  # the scripted teacher drives pd_ee_delta_pose, where the hold cannot act
     asked = dict(task=dict(level="hard", robot_uids="panda", control_mode="pd_ee_delta_pose", hold_orientation=True))
     with pytest.raises(ValueError, match="needs control_mode=pd_ee_delta_pos") as err:
@@ -338,17 +338,25 @@ def test_a_planner_trained_under_the_no_repeat_rule_is_evaluated_under_it_unless
     assert policy.proposer(venv).no_repeat is True and policy.proposer(venv, no_repeat=False).no_repeat is False
 
 
-def test_the_skip_reached_rule_gives_no_option_already_done_and_is_labelled(checkpoints, tmp_path):
+def test_the_skip_reached_rule_gives_no_option_already_done_and_is_labelled(checkpoints, tmp_path, monkeypatch):
     """eval.planner_skip_reached (ours, scripted; what it does: the test above): the row, the folder and
     results.json say so; a run whose config says agent.planner.skip_reached=true is evaluated under it, and
     OptionPolicy proposes as it trained, the rule reading the env's tolerance."""
     from types import SimpleNamespace
 
     from o3f_maniskill.agents.policy import OptionPolicy
-    from o3f_maniskill.evaluation import Run, apply_rule, check_sampling, rule_tags
+    from o3f_maniskill.evaluation import Run, apply_rule, check_sampling, load_run, rule_tags
 
+    import o3f_maniskill.agents.proposers as proposers
+
+    calls, rule = [], proposers.skip_reached
+    monkeypatch.setattr(proposers, "skip_reached", lambda *a: calls.append(a[-1]) or rule(*a))  # the decisions it saw
     overrides = [*TINY_EVAL, "eval.episodes=2", "eval.suites=[easy]", "eval.oet_pictures=false", f"checkpoint={checkpoints[0]}"]
+    evaluate(compose_cfg("eval", [*overrides, f"eval.out_dir={tmp_path / 'plain'}"]))
+    assert calls == []  # off unless asked for (or trained with)
     ruled = evaluate(compose_cfg("eval", [*overrides, "eval.planner_skip_reached=true"]))
+    deploy = load_run(checkpoints[0], "O3FGrasp-v0").o3f["options"]["tolerance_deploy"]
+    assert len(calls) >= 2 and set(calls) == {deploy}  # each proposal (batched over the envs asking), at deployment
     assert list(ruled["results"]["methods"]) == ["O3F (skip-reached rule, scripted)"]
     both_rules = Run(Path("r/model_1.pt"), "O3F", {}, "learned", dict(mode="joint"), no_repeat=True, skip_reached=True)
     assert rule_tags(both_rules) == ["no-repeat and skip-reached rules, scripted"]
@@ -426,9 +434,9 @@ def test_a_run_trained_with_the_held_orientation_is_evaluated_with_it_unless_tol
     assert load_run(checkpoints[0], "O3FGrasp-v0").actions["hold_orientation"] is False
     # one row label over checkpoints evaluated differently is refused (a row is one setting's seeds)
     both = [*tiny[:-1], f"checkpoint=[{checkpoints[0]},{run}]"]
-    with pytest.raises(ValueError, match=r"eval.method='O3F' puts .* \(no additions\) and .* \(held orientation\) in one row"):
+    with pytest.raises(ValueError, match=r"eval.method=O3F puts .* \(no additions\) and .* \(held orientation\) in one row"):
         evaluate(compose_cfg("eval", [*both, "eval.method=O3F"]))
-    rows = evaluate(compose_cfg("eval", both))["results"]["methods"]  # without the label: two rows
+    rows = evaluate(compose_cfg("eval", [*both, f"eval.out_dir={tmp_path / 'rows'}"]))["results"]["methods"]  # two rows
     assert list(rows) == ["O3F", "O3F (held orientation)"]
     # a planner trained over that executor without the held orientation: train.py says so
     from o3f_maniskill.agents.launch import executor_held, train

@@ -240,6 +240,10 @@ def test_a_planner_trained_under_the_no_repeat_rule_never_asks_again_for_a_misse
     venv = ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0)
     runner = O3FRunner(venv, agent, log_dir=tmp_path / "skip", env_id="O3FGrasp-v0")
     assert runner.planned.skip_reached and runner.planned.reached_within() == venv.tolerance
+    train = venv.tolerance
+    # a stage's option ends change the tolerance (train <-> deploy): the rule reads it at each decision
+    venv.train_on({}, train == venv.cfg["options"]["tolerance_train"])
+    assert venv.tolerance != train and runner.planned.reached_within() == venv.tolerance
     agent["planner"]["no_repeat"] = "yes"
     with pytest.raises(ValueError, match="agent.planner.no_repeat='yes': true or false"):
         O3FRunner(ExecutorVecEnv(env, load_o3f_config("cpu"), seed=0), agent, log_dir=tmp_path / "bad", env_id="O3FGrasp-v0")

@@ -247,3 +247,18 @@ def test_a_recipes_own_executor_and_o3f_settings_yield_to_the_command_line(tmp_p
     with pytest.raises(CheckpointError, match=r"agent.executor_checkpoint='pretrained/O3FGrasp-v0'.*not there from.*"
                                               r"train.executor_checkpoint="):
         recipe_executor(cfg["train"], cfg["agent"], cfg["resume"])
+
+
+def test_a_resume_keeps_the_planner_rules_its_run_trained_with(tmp_path):
+    """agent.planner.no_repeat / skip_reached default to false, so a resume that leaves one off would turn it off:
+    refused, naming the value to pass; the same values, or a folder without config.yaml, go on."""
+    from o3f_maniskill.agents.launch import resume_rules
+
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(dict(agent=dict(planner=dict(skip_reached=True)))))
+    resume_rules(dict(skip_reached=True, no_repeat=False), tmp_path)
+    with pytest.raises(ValueError, match=r"agent.planner.skip_reached=false: run .* trained with true; resume it with "
+                                         r"agent.planner.skip_reached=true"):
+        resume_rules(dict(no_repeat=False), tmp_path)
+    with pytest.raises(ValueError, match="agent.planner.no_repeat=true: run .* trained with false"):
+        resume_rules(dict(no_repeat=True, skip_reached=True), tmp_path)
+    resume_rules(dict(no_repeat=True), tmp_path / "elsewhere")  # nothing to follow
