@@ -29,6 +29,7 @@ from o3f_maniskill.agents.run_lock import RunLock
 from o3f_maniskill.agents.scripted import scripted_executor_for
 from o3f_maniskill.batched_env import make_vec_env
 from o3f_maniskill.config import deep_update, load_o3f_config
+from o3f_maniskill.evaluation import spelled, trained_actions
 from o3f_maniskill.executor_env import ExecutorVecEnv
 from o3f_maniskill.flat_env import FlatVecEnv
 from o3f_maniskill.primitives import PrimitiveVecEnv
@@ -260,8 +261,6 @@ def executor_held(path) -> bool | None:
     folder = Path(path) if Path(path).is_dir() else Path(path).parent
     if not (folder / "config.yaml").is_file():
         return None
-    from o3f_maniskill.evaluation import trained_actions
-
     return bool(trained_actions(yaml.safe_load((folder / "config.yaml").read_text()))["hold_orientation"])
 
 
@@ -275,8 +274,8 @@ def resume_held(task: dict, run_dir) -> None:
     if now is None:
         task["hold_orientation"] = trained
         return
-    raise ValueError(f"env.task.hold_orientation={str(now).lower()}: run {run_dir} trained with "
-                     f"{str(trained).lower()}; resume it as it trained (leave the setting out) or start a new run")
+    raise ValueError(f"env.task.hold_orientation={spelled(now)}: run {run_dir} trained with {spelled(trained)}; "
+                     "resume it as it trained (leave the setting out) or start a new run")
 
 
 def resume_rules(planner_cfg: dict, run_dir) -> None:
@@ -290,9 +289,8 @@ def resume_rules(planner_cfg: dict, run_dir) -> None:
     for rule in PLANNER_RULES:
         was, now = trained_rule(trained, rule), trained_rule(planner_cfg, rule)
         if was != now:
-            raise ValueError(f"agent.planner.{rule}={str(now).lower()}: run {run_dir} trained with "
-                             f"{str(was).lower()}; resume it with agent.planner.{rule}={str(was).lower()} or start "
-                             "a new run")
+            raise ValueError(f"agent.planner.{rule}={spelled(now)}: run {run_dir} trained with {spelled(was)}; "
+                             f"resume it with agent.planner.{rule}={spelled(was)} or start a new run")
 
 
 def _fine_tunes(train_cfg: dict, resume_ckpt) -> bool:

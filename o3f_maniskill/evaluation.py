@@ -45,6 +45,7 @@ from pathlib import Path
 import torch
 import yaml
 
+from o3f_maniskill.agents.proposers import PLANNER_RULES
 from o3f_maniskill.arm_twist import TWIST_MODE
 from o3f_maniskill.batched_env import WorkerDied
 from o3f_maniskill.options import gather_slot, last_option_missed
@@ -55,6 +56,7 @@ SUITE_STRIDE = 10_000  # episodes per suite at most
 SET_STRIDE = 100_000  # one test-set seed spans up to 10 suites
 MAX_TEST_SEED = (2**32 - 1 - TEST_SEED_BASE) // SET_STRIDE - 1  # numpy seeds must stay below 2**32
 SPARE_SEED = 2**32 - 1  # envs with no test episode left run this one (minus the env index), uncounted
+RULE_SWITCHES = tuple(f"planner_{rule}" for rule in PLANNER_RULES)  # eval.planner_<rule>: one a planner rule
 
 
 @dataclass(frozen=True)
@@ -334,7 +336,7 @@ def check_switches(ev: dict) -> None:
     for key in ("stochastic", "planner_stochastic"):
         if not isinstance(ev[key], bool):
             raise ValueError(f"eval.{key}={ev[key]!r}: true or false")
-    for key in ("planner_no_repeat", "planner_skip_reached", "free_goals"):
+    for key in (*RULE_SWITCHES, "free_goals"):
         null_or_bool(ev, key)
 
 
@@ -359,7 +361,7 @@ def check_sampling(ev: dict, run: Run) -> None:
     if ev["planner_stochastic"] and run.agent["mode"] in ("vpg", "flat"):
         raise ValueError(f"eval.planner_stochastic=true: {run.path} is a {run.agent['mode']} policy, with no option "
                          f"planner")
-    for key in ("planner_no_repeat", "planner_skip_reached"):
+    for key in RULE_SWITCHES:
         if ev.get(key) is not None and run.agent["mode"] in ("vpg", "flat"):
             raise ValueError(f"eval.{key}={str(ev[key]).lower()}: {run.path} is a {run.agent['mode']} policy, with "
                              "no option planner; leave it null")

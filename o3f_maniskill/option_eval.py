@@ -167,8 +167,8 @@ def evaluate_options(cfg: dict) -> dict:
     from o3f_maniskill.agents.scripted import scripted_executor_for
     from o3f_maniskill.batched_env import make_vec_env
     from o3f_maniskill.config import load_o3f_config, load_agent_config
-    from o3f_maniskill.evaluation import (TEST_SEED_BASE, SET_STRIDE, check_action_settings, check_switches, env_kwargs,
-                                          load_run, resolve_checkpoints, sampling_seed)
+    from o3f_maniskill.evaluation import (RULE_SWITCHES, TEST_SEED_BASE, SET_STRIDE, check_action_settings,
+                                          check_switches, env_kwargs, load_run, resolve_checkpoints, sampling_seed)
     from o3f_maniskill.executor_env import ExecutorVecEnv
     from o3f_maniskill.tables import to_csv
 
@@ -193,7 +193,7 @@ def evaluate_options(cfg: dict) -> dict:
     if ev["planner_stochastic"]:
         raise ValueError("eval.planner_stochastic=true with eval.options=N: the executor alone, on sampled options, "
                          "has no planner; leave one of them out")
-    for key in ("planner_no_repeat", "planner_skip_reached"):
+    for key in RULE_SWITCHES:
         if ev.get(key) is not None:
             raise ValueError(f"eval.{key}={str(ev[key]).lower()} with eval.options=N: the executor alone, on sampled "
                              "options, has no planner; leave it null")
