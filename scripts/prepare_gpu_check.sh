@@ -74,19 +74,23 @@ sapien_ver=$($VENV_PY -c 'import importlib.metadata as m; print(m.version("sapie
 $VENV_PY -m pip download -q --no-deps --only-binary=:all: --python-version "$PYVER" --implementation cp \
     $platforms -d "$tmp/sapien" "sapien==$sapien_ver"
 (cd "$tmp/sapien" && $VENV_PY -m zipfile -e sapien-*.whl tree >/dev/null)
-# the C++ headers, the denoiser's CUDA device (loaded only to denoise on the GPU), the depth-sensor patterns
+# the C++ headers, the denoiser's CUDA device (loaded only to denoise on the GPU), the depth-sensor
+# patterns, and macOS's Vulkan loader (a .dylib, never loaded on Linux)
 rm -rf "$tmp/sapien/tree/sapien/include" "$tmp/sapien/tree/sapien/oidn_library/"libOpenImageDenoise_device_cuda* \
-    "$tmp/sapien/tree/sapien/sensor/assets"
-tar -C "$tmp/sapien/tree" -cf - . | xz -T0 -6 > "$OUT/sapien.tar.xz"
+    "$tmp/sapien/tree/sapien/sensor/assets" "$tmp/sapien/tree/sapien/vulkan_library/"*.dylib
+# -9e: the tree grows with docs/results; the strongest preset buys it room under the 64 MiB
+tar -C "$tmp/sapien/tree" -cf - . | xz -T0 -9e > "$OUT/sapien.tar.xz"
 
 echo "[prepare] mani_skill, code + Panda and Fetch assets"
 ms=mani_skill
 ms_info=$(cd "$site" && ls -d mani_skill-*.dist-info)
+# other tasks' meshes are read only when those tasks build a scene; their modules import without them
 tar -C "$site" -cf - --exclude='__pycache__' --exclude="$ms/assets" --exclude='*.hdr' \
-    --exclude="$ms/utils/scene_builder/ai2thor/metadata" $ms "$ms_info" > "$tmp/ms.tar"
+    --exclude="$ms/utils/scene_builder/ai2thor/metadata" --exclude="$ms/envs/tasks/humanoid/assets" \
+    --exclude="$ms/utils/scene_builder/kitchen_counter/assets" $ms "$ms_info" > "$tmp/ms.tar"
 tar -C "$site" -rf "$tmp/ms.tar" $ms/assets/robots/panda/panda_v2.urdf $ms/assets/robots/panda/panda_v2.srdf \
     $ms/assets/robots/panda/franka_description $ms/assets/robots/fetch $ms/assets/partnet_mobility/meta
-xz -T0 -6 < "$tmp/ms.tar" > "$OUT/mani_skill.tar.xz"
+xz -T0 -9e < "$tmp/ms.tar" > "$OUT/mani_skill.tar.xz"
 
 echo "[prepare] Vulkan loader (Debian's libvulkan1) for a GPU image without one"
 mkdir -p "$OUT/gl"
