@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -41,3 +43,20 @@ def test_prepared_files_fit_and_install_offline(tmp_path):
     # only the robots the tasks use came along
     assert not (site / "mani_skill" / "assets" / "robots" / "xarm7").exists()
     assert (site / "mani_skill" / "assets" / "robots" / "panda" / "panda_v2.urdf").is_file()
+
+
+# docs/results.md's rule: a measurement's file over this size is committed gzip-compressed (.gz), since the
+# tracked tree travels with the GPU check, inside the device tool's 64 MiB (it went over twice as CSVs piled up)
+RESULTS_FILE_LIMIT = 100_000
+
+
+def test_large_result_files_are_committed_compressed():
+    listed = subprocess.run(["git", "ls-files", "-z", "docs/results"], cwd=REPO, capture_output=True, timeout=60)
+    if listed.returncode != 0:  # not a git checkout (an unpacked archive): nothing tracked to check
+        pytest.skip(f"git ls-files failed here: {listed.stderr.decode().strip()[:200]}")
+    paths = [REPO / p for p in listed.stdout.decode().split("\0") if p]
+    assert paths, "git lists no files under docs/results"
+    text = (".csv", ".json", ".txt", ".md", ".jsonl", ".log")
+    big = [f"{p.relative_to(REPO)} ({p.stat().st_size:,} bytes)" for p in paths
+           if p.is_file() and p.suffix in text and p.stat().st_size > RESULTS_FILE_LIMIT]
+    assert not big, f"over {RESULTS_FILE_LIMIT:,} bytes: gzip -9n them and name the .gz in the docs: {big}"
