@@ -51,7 +51,10 @@ RESULTS_FILE_LIMIT = 100_000
 
 
 def test_large_result_files_are_committed_compressed():
-    listed = subprocess.run(["git", "ls-files", "-z", "docs/results"], cwd=REPO, capture_output=True, timeout=60)
+    try:
+        listed = subprocess.run(["git", "ls-files", "-z", "docs/results"], cwd=REPO, capture_output=True, timeout=60)
+    except FileNotFoundError:
+        pytest.skip("no git on PATH: nothing tracked to check")
     if listed.returncode != 0:  # not a git checkout (an unpacked archive): nothing tracked to check
         pytest.skip(f"git ls-files failed here: {listed.stderr.decode().strip()[:200]}")
     paths = [REPO / p for p in listed.stdout.decode().split("\0") if p]
