@@ -363,7 +363,7 @@ def check_sampling(ev: dict, run: Run) -> None:
                          f"planner")
     for key in RULE_SWITCHES:
         if ev.get(key) is not None and run.agent["mode"] in ("vpg", "flat"):
-            raise ValueError(f"eval.{key}={str(ev[key]).lower()}: {run.path} is a {run.agent['mode']} policy, with "
+            raise ValueError(f"eval.{key}={spelled(ev[key])}: {run.path} is a {run.agent['mode']} policy, with "
                              "no option planner; leave it null")
 
 
@@ -379,7 +379,7 @@ def apply_free_goals(ev: dict, run: Run) -> bool:
     want = null_or_bool(ev, "free_goals")
     if run.agent["mode"] in ("vpg", "flat"):
         if want is not None:
-            raise ValueError(f"eval.free_goals={str(want).lower()}: {run.path} is a {run.agent['mode']} policy, with no "
+            raise ValueError(f"eval.free_goals={spelled(want)}: {run.path} is a {run.agent['mode']} policy, with no "
                              f"option space to project goals in; leave it null")
         return False
     options = run.o3f["options"]
@@ -389,7 +389,7 @@ def apply_free_goals(ev: dict, run: Run) -> bool:
     try:  # the block as the env will read it, checked before any env is built
         return FreeGoals.from_config(options.get("free_goals")) is not None
     except ValueError as err:
-        raise ValueError(f"{run.path} with eval.free_goals={'null' if want is None else str(want).lower()}: {err}") from None
+        raise ValueError(f"{run.path} with eval.free_goals={spelled(want)}: {err}") from None
 
 
 def apply_rule(ev: dict, run: Run, rule: str) -> bool:

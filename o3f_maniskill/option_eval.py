@@ -168,7 +168,8 @@ def evaluate_options(cfg: dict) -> dict:
     from o3f_maniskill.batched_env import make_vec_env
     from o3f_maniskill.config import load_o3f_config, load_agent_config
     from o3f_maniskill.evaluation import (RULE_SWITCHES, TEST_SEED_BASE, SET_STRIDE, check_action_settings,
-                                          check_switches, env_kwargs, load_run, resolve_checkpoints, sampling_seed)
+                                          check_switches, env_kwargs, load_run, resolve_checkpoints, sampling_seed,
+                                          spelled)
     from o3f_maniskill.executor_env import ExecutorVecEnv
     from o3f_maniskill.tables import to_csv
 
@@ -195,7 +196,7 @@ def evaluate_options(cfg: dict) -> dict:
                          "has no planner; leave one of them out")
     for key in RULE_SWITCHES:
         if ev.get(key) is not None:
-            raise ValueError(f"eval.{key}={str(ev[key]).lower()} with eval.options=N: the executor alone, on sampled "
+            raise ValueError(f"eval.{key}={spelled(ev[key])} with eval.options=N: the executor alone, on sampled "
                              "options, has no planner; leave it null")
     if scripted and ev["stochastic"]:
         raise ValueError("eval.stochastic=true with checkpoint=scripted: the scripted teacher has no action "
